@@ -1,0 +1,582 @@
+"""Loading a quadruped MJCF into one robot object: every name resolved once, legs FL, FR, RL, RR.
+
+A robot is any MJCF with a free-floating base, four legs of three hinge joints each and one foot
+geom per leg. :func:`load_robot` finds the legs by name (``FL``/``FR``/``RL``/``RR``,
+``LF``/``RF``/``LH``/``RH``, ``front_left`` …), by geometry where the names say nothing, or from an
+explicit mapping; it replaces whatever actuators the model has by torque motors, and adds an IMU
+site and a depth camera where the model has none. The edited :class:`mujoco.MjSpec` is the single
+source for both the simulator and the pinocchio model (:mod:`optistate_env.robots.kinematics`).
+
+Names are resolved to ids against a compiled model by :meth:`Robot.index`, once per compiled
+world (terrain geoms shift geom ids, so indices belong to the world, not to the robot).
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+__all__ = [
+    "LEG_NAMES",
+    "BUILTIN_ROBOT",
+    "LegSpec",
+    "Robot",
+    "RobotIndex",
+    "builtin_robot_path",
+    "load_robot",
+]
+
+log = logging.getLogger(__name__)
+
+LEG_NAMES: tuple[str, ...] = ("FL", "FR", "RL", "RR")
+BUILTIN_ROBOT = "builtin"
+
+# Accepted spellings of each leg, matched against the tokens of joint / body names.
+_LEG_ALIASES: dict[str, tuple[str, ...]] = {
+    "FL": ("fl", "lf", "front_left", "left_front", "frontleft", "leftfront", "lfront"),
+    "FR": ("fr", "rf", "front_right", "right_front", "frontright", "rightfront", "rfront"),
+    "RL": ("rl", "lh", "hl", "bl", "lb", "rear_left", "left_rear", "hind_left", "left_hind",
+           "back_left", "left_back", "rearleft", "hindleft", "backleft"),
+    "RR": ("rr", "rh", "hr", "br", "rb", "rear_right", "right_rear", "hind_right", "right_hind",
+           "back_right", "right_back", "rearright", "hindright", "backright"),
+}
+
+# Names of what the loader adds to a model that lacks it.
+IMU_SITE = "optistate_imu"
+DEPTH_CAMERA = "optistate_depth"
+SENSOR_GYRO = "optistate_gyro"
+SENSOR_ACCEL = "optistate_accel"
+SENSOR_QUAT = "optistate_quat"
+MOTOR_PREFIX = "optistate_motor"
+
+_HINGE = int(mujoco.mjtJoint.mjJNT_HINGE)
+_FREE = int(mujoco.mjtJoint.mjJNT_FREE)
+_SPHERE = int(mujoco.mjtGeom.mjGEOM_SPHERE)
+
+DEFAULT_TORQUE_LIMIT = 33.5  # N m, used (with a warning) when a model states no limit at all
+
+
+def builtin_robot_path() -> Path:
+    """Path of the built-in Go1-class quadruped MJCF shipped with the package."""
+    return Path(str(resources.files("optistate_env.robots") / "assets" / "quadruped.xml"))
+
+
+@dataclass(frozen=True)
+class LegSpec:
+    """One leg: its name in the project's order and the MJCF names of its parts."""
+
+    name: str  # "FL", "FR", "RL" or "RR"
+    joints: tuple[str, str, str]  # hinge joint names, hip (proximal) to knee (distal)
+    bodies: tuple[str, str, str]  # the bodies those joints move
+    foot_geom: str  # name of the foot geom (a sphere)
+    foot_body: str  # body the foot geom belongs to
+    foot_pos_body: tuple[float, float, float]  # (3,) foot centre in foot_body's frame, m
+    foot_radius: float  # m
+
+
+@dataclass(frozen=True)
+class RobotIndex:
+    """Ids and addresses of a robot inside one compiled :class:`mujoco.MjModel`."""
+
+    base_body: int
+    free_qpos: int  # qpos address of the free joint (7 entries: pos, quat wxyz)
+    free_dof: int  # dof address of the free joint (6 entries: lin vel world, ang vel body)
+    joint_qpos: np.ndarray  # (12,) qpos addresses, legs FL, FR, RL, RR × (hip, thigh, knee)
+    joint_dof: np.ndarray  # (12,) dof addresses
+    actuators: np.ndarray  # (12,) actuator ids, same order
+    foot_geoms: np.ndarray  # (4,)
+    foot_bodies: np.ndarray  # (4,)
+    robot_geoms: np.ndarray  # every geom of the robot's bodies
+    robot_bodies: np.ndarray  # every body of the robot (base subtree)
+    imu_site: int
+    camera: int
+    gyro_adr: int  # sensordata addresses (3 entries each, quat 4)
+    accel_adr: int
+    quat_adr: int
+
+
+class Robot:
+    """A quadruped ready to simulate: an edited MjSpec plus its resolved structure.
+
+    Attributes:
+        name: model name.
+        source: path the MJCF was loaded from.
+        spec: the edited :class:`mujoco.MjSpec` (torque motors, IMU sensors, depth camera). Worlds
+            copy it before adding terrain; do not edit it in place.
+        legs: four :class:`LegSpec` in the order FL, FR, RL, RR.
+        base_body: name of the floating base body.
+        joint_names: (12,) hinge names, legs FL, FR, RL, RR × (hip, thigh, knee).
+        torque_limit: (12,) N m, symmetric limits of the torque motors.
+        joint_range: (12, 2) rad, (lower, upper); ±inf where the joint is unlimited.
+        mass: total mass, kg.
+        stand_pose: (12,) joint angles of the nominal standing pose, rad.
+        stand_height: base height above flat ground in that pose (feet touching), m.
+    """
+
+    def __init__(
+        self,
+        *,
+        name: str,
+        source: Path,
+        spec: mujoco.MjSpec,
+        legs: tuple[LegSpec, ...],
+        base_body: str,
+        torque_limit: np.ndarray,
+        joint_range: np.ndarray,
+        stand_pose: np.ndarray | None,
+        imu_site: str = IMU_SITE,
+        camera: str = DEPTH_CAMERA,
+    ) -> None:
+        self.name = name
+        self.imu_site = imu_site
+        self.camera = camera
+        self.source = source
+        self.spec = spec
+        self.legs = legs
+        self.base_body = base_body
+        self.joint_names: tuple[str, ...] = tuple(j for leg in legs for j in leg.joints)
+        self.torque_limit = np.asarray(torque_limit, dtype=float)
+        self.joint_range = np.asarray(joint_range, dtype=float)
+        self._xml = spec.to_xml()
+        model = self.compile()
+        self.mass = float(np.sum(model.body_mass))
+        self._kinematics = None
+        kin = self.kinematics
+        self.stand_pose = (
+            np.asarray(stand_pose, dtype=float) if stand_pose is not None else kin.stand_pose_ik()
+        )
+        feet_b = kin.foot_positions(self.stand_pose)
+        radius = np.array([leg.foot_radius for leg in legs])
+        self.stand_height = float(np.mean(-feet_b[:, 2] + radius))
+
+    @property
+    def kinematics(self):  # -> Kinematics (import deferred: kinematics builds on this module)
+        """The pinocchio :class:`~optistate_env.robots.kinematics.Kinematics` of this robot."""
+        if self._kinematics is None:
+            from optistate_env.robots.kinematics import Kinematics
+
+            self._kinematics = Kinematics(self)
+        return self._kinematics
+
+    # -- models ---------------------------------------------------------------------------
+    def mjcf_xml(self) -> str:
+        """The edited robot as MJCF text (what both MuJoCo and pinocchio are built from)."""
+        return self._xml
+
+    def compile(self) -> mujoco.MjModel:
+        """Compile the robot alone (no terrain)."""
+        return self.spec.copy().compile()
+
+    def index(self, model: mujoco.MjModel) -> RobotIndex:
+        """Resolve every name of this robot to ids in ``model`` (a world that contains it)."""
+
+        def oid(kind: mujoco.mjtObj, name: str) -> int:
+            i = mujoco.mj_name2id(model, kind, name)
+            if i < 0:
+                raise ValueError(f"robot part {name!r} not found in the compiled model")
+            return i
+
+        base = oid(mujoco.mjtObj.mjOBJ_BODY, self.base_body)
+        free = [j for j in range(model.njnt) if model.jnt_bodyid[j] == base
+                and model.jnt_type[j] == _FREE]
+        joints = [oid(mujoco.mjtObj.mjOBJ_JOINT, n) for n in self.joint_names]
+        acts = [oid(mujoco.mjtObj.mjOBJ_ACTUATOR, f"{MOTOR_PREFIX}_{n}") for n in self.joint_names]
+        bodies = [b for b in range(model.nbody) if _is_descendant(model, b, base)]
+        geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] in bodies]
+        sensor = {n: oid(mujoco.mjtObj.mjOBJ_SENSOR, n)
+                  for n in (SENSOR_GYRO, SENSOR_ACCEL, SENSOR_QUAT)}
+        return RobotIndex(
+            base_body=base,
+            free_qpos=int(model.jnt_qposadr[free[0]]),
+            free_dof=int(model.jnt_dofadr[free[0]]),
+            joint_qpos=np.array([model.jnt_qposadr[j] for j in joints]),
+            joint_dof=np.array([model.jnt_dofadr[j] for j in joints]),
+            actuators=np.array(acts),
+            foot_geoms=np.array([oid(mujoco.mjtObj.mjOBJ_GEOM, leg.foot_geom) for leg in self.legs]),
+            foot_bodies=np.array([oid(mujoco.mjtObj.mjOBJ_BODY, leg.foot_body) for leg in self.legs]),
+            robot_geoms=np.array(geoms),
+            robot_bodies=np.array(bodies),
+            imu_site=oid(mujoco.mjtObj.mjOBJ_SITE, self.imu_site),
+            camera=oid(mujoco.mjtObj.mjOBJ_CAMERA, self.camera),
+            gyro_adr=int(model.sensor_adr[sensor[SENSOR_GYRO]]),
+            accel_adr=int(model.sensor_adr[sensor[SENSOR_ACCEL]]),
+            quat_adr=int(model.sensor_adr[sensor[SENSOR_QUAT]]),
+        )
+
+    def __repr__(self) -> str:
+        return (f"Robot({self.name!r}, mass={self.mass:.2f} kg, legs="
+                f"{ {leg.name: leg.joints for leg in self.legs} })")
+
+
+def _is_descendant(model: mujoco.MjModel, body: int, ancestor: int) -> bool:
+    while body > 0:
+        if body == ancestor:
+            return True
+        body = int(model.body_parentid[body])
+    return ancestor == 0
+
+
+# ---------------------------------------------------------------------------------------------
+# Loading
+# ---------------------------------------------------------------------------------------------
+
+
+def load_robot(
+    path: str | Path | None = None,
+    *,
+    leg_map: dict[str, dict[str, object]] | None = None,
+    imu_site: str | None = None,
+    camera: str | None = None,
+) -> Robot:
+    """Load a quadruped MJCF (``None`` or ``"builtin"``: the built-in Go1-class robot).
+
+    Args:
+        path: MJCF file.
+        leg_map: explicit legs, overriding name and geometry detection:
+            ``{"FL": {"joints": ["j1", "j2", "j3"], "foot": "geom_name"}, ...}`` for all four
+            legs, joints listed hip to knee (``"foot"`` is optional).
+        imu_site: name of an existing site to use as the IMU (default: a site named ``imu``,
+            else one is added at the base origin).
+        camera: name of an existing camera to use as the depth camera (default: a camera named
+            ``depth``, else one is added at the front of the base pointing 45° down).
+
+    Raises:
+        ValueError: the file is missing or not valid MJCF, or the model is not a quadruped of
+            this kind (free base, 4 legs × 3 hinges, a foot geom per leg); the message names what
+            was expected and what was found.
+    """
+    if path is None or str(path) == BUILTIN_ROBOT:
+        path = builtin_robot_path()
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"robot MJCF not found: expected a file, got {str(path)!r}")
+    try:
+        spec = mujoco.MjSpec.from_file(str(path))
+        model = spec.compile()
+    except Exception as exc:  # mujoco raises ValueError / mujoco.FatalError variants
+        raise ValueError(f"could not parse robot MJCF {str(path)!r}: {exc}") from exc
+
+    base = _find_base(model)
+    legs = _find_legs(model, base, leg_map)
+    joint_names = [name for leg in legs for name in leg.joints]
+    torque_limit = _torque_limits(model, joint_names)
+    joint_range = np.array([
+        model.jnt_range[_jid(model, n)] if model.jnt_limited[_jid(model, n)] else (-np.inf, np.inf)
+        for n in joint_names
+    ])
+    stand_pose = _keyframe_stand_pose(model, joint_names)
+
+    _replace_actuators(spec, joint_names, torque_limit)
+    base_name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, base)
+    site_name = _ensure_imu(spec, model, base, base_name, imu_site)
+    cam_name = _ensure_camera(spec, model, base, base_name, camera)
+    _add_imu_sensors(spec, site_name)
+
+    robot = Robot(
+        name=spec.modelname or path.stem,
+        source=path,
+        spec=spec,
+        legs=tuple(legs),
+        base_body=base_name,
+        torque_limit=torque_limit,
+        joint_range=joint_range,
+        stand_pose=stand_pose,
+        imu_site=site_name,
+        camera=cam_name,
+    )
+    return robot
+
+
+def _jid(model: mujoco.MjModel, name: str) -> int:
+    return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+
+
+def _find_base(model: mujoco.MjModel) -> int:
+    free = [j for j in range(model.njnt) if model.jnt_type[j] == _FREE]
+    if len(free) != 1:
+        raise ValueError(
+            f"expected exactly one free joint (the floating base), found {len(free)}"
+        )
+    return int(model.jnt_bodyid[free[0]])
+
+
+def _tokens(name: str) -> list[str]:
+    name = re.sub(r"([a-z])([A-Z])", r"\1_\2", name)  # camelCase -> camel_Case
+    return [t for t in re.split(r"[^a-z0-9]+", name.lower()) if t]
+
+
+def _leg_from_name(name: str) -> str | None:
+    toks = _tokens(name)
+    candidates = set(toks) | {a + "_" + b for a, b in zip(toks, toks[1:])}
+    candidates |= {a + b for a, b in zip(toks, toks[1:])}
+    found = {leg for leg, aliases in _LEG_ALIASES.items() if candidates & set(aliases)}
+    return found.pop() if len(found) == 1 else None
+
+
+def _find_legs(
+    model: mujoco.MjModel, base: int, leg_map: dict[str, dict[str, object]] | None
+) -> list[LegSpec]:
+    mujoco_data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, mujoco_data)
+    hinges = [j for j in range(model.njnt) if model.jnt_type[j] == _HINGE]
+    others = [j for j in range(model.njnt) if model.jnt_type[j] not in
+              (_HINGE, _FREE)]
+    if others:
+        raise ValueError(
+            f"expected only hinge joints besides the free base joint, found {len(others)} "
+            "slide/ball joints"
+        )
+    if leg_map is not None:
+        return _legs_from_map(model, leg_map)
+    if len(hinges) != 12:
+        raise ValueError(f"expected 12 hinge joints (4 legs × 3), found {len(hinges)}")
+
+    # Group hinges by the child-of-base body whose subtree holds them.
+    groups: dict[int, list[int]] = {}
+    for j in hinges:
+        b = int(model.jnt_bodyid[j])
+        top = b
+        while int(model.body_parentid[top]) != base:
+            top = int(model.body_parentid[top])
+            if top == 0:
+                raise ValueError("expected every hinge joint to belong to the base's subtree")
+        groups.setdefault(top, []).append(j)
+    if len(groups) != 4 or any(len(g) != 3 for g in groups.values()):
+        found = sorted(len(g) for g in groups.values())
+        raise ValueError(
+            f"expected 4 legs of 3 hinge joints hanging off the base, found {len(groups)} "
+            f"chains with {found} joints"
+        )
+
+    w_R_base = mujoco_data.xmat[base].reshape(3, 3)
+    legs: dict[str, LegSpec] = {}
+    for top, joints in groups.items():
+        joints.sort(key=lambda j: _depth(model, int(model.jnt_bodyid[j])))
+        names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) or "" for j in joints]
+        bodies = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, int(model.jnt_bodyid[j]))
+                  or "" for j in joints]
+        by_name = {_leg_from_name(n) for n in names + bodies} - {None}
+        hip_b = w_R_base.T @ (mujoco_data.xpos[top] - mujoco_data.xpos[base])
+        by_geom = ("F" if hip_b[0] > 0 else "R") + ("L" if hip_b[1] > 0 else "R")
+        if len(by_name) == 1:
+            leg = by_name.pop()
+            if leg != by_geom:
+                log.warning("leg %s named %s sits where %s would: trusting the name",
+                            names, leg, by_geom)
+        else:
+            leg = by_geom
+        if leg in legs:
+            raise ValueError(f"expected one leg each of {LEG_NAMES}, found two {leg} legs")
+        foot = _find_foot(model, joints[-1], None)
+        legs[leg] = _leg_spec(model, leg, joints, foot)
+    return [legs[n] for n in LEG_NAMES]
+
+
+def _legs_from_map(model: mujoco.MjModel, leg_map: dict[str, dict[str, object]]) -> list[LegSpec]:
+    if set(leg_map) != set(LEG_NAMES):
+        raise ValueError(f"leg_map: expected keys {LEG_NAMES}, got {sorted(leg_map)}")
+    out = []
+    for leg in LEG_NAMES:
+        entry = leg_map[leg]
+        names = list(entry.get("joints", []))  # type: ignore[arg-type]
+        if len(names) != 3:
+            raise ValueError(f"leg_map[{leg!r}]: expected 3 joint names, got {names}")
+        joints = []
+        for n in names:
+            j = _jid(model, str(n))
+            if j < 0 or model.jnt_type[j] != _HINGE:
+                raise ValueError(f"leg_map[{leg!r}]: {n!r} is not a hinge joint of the model")
+            joints.append(j)
+        foot = _find_foot(model, joints[-1], entry.get("foot"))  # type: ignore[arg-type]
+        out.append(_leg_spec(model, leg, joints, foot))
+    return out
+
+
+def _depth(model: mujoco.MjModel, body: int) -> int:
+    d = 0
+    while body > 0:
+        body = int(model.body_parentid[body])
+        d += 1
+    return d
+
+
+def _find_foot(model: mujoco.MjModel, last_joint: int, name: str | None) -> int:
+    """The foot geom: given by name, else a sphere in the last link's subtree (named foot first,
+    else the one farthest from the knee)."""
+    if name is not None:
+        g = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, str(name))
+        if g < 0:
+            raise ValueError(f"foot geom {name!r} not found in the model")
+        return g
+    link = int(model.jnt_bodyid[last_joint])
+    jname = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, last_joint)
+    spheres = [g for g in range(model.ngeom)
+               if model.geom_type[g] == _SPHERE
+               and _is_descendant(model, int(model.geom_bodyid[g]), link)]
+    if not spheres:
+        raise ValueError(
+            f"expected a sphere foot geom below joint {jname!r}, found none (missing foot)"
+        )
+    named = [g for g in spheres if "foot" in (mujoco.mj_id2name(
+        model, mujoco.mjtObj.mjOBJ_GEOM, g) or "").lower()]
+    pool = named or spheres
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    knee = data.xanchor[last_joint]
+    return max(pool, key=lambda g: float(np.linalg.norm(data.geom_xpos[g] - knee)))
+
+
+def _leg_spec(model: mujoco.MjModel, leg: str, joints: list[int], foot: int) -> LegSpec:
+    def name(kind: mujoco.mjtObj, i: int, what: str) -> str:
+        n = mujoco.mj_id2name(model, kind, i)
+        if not n:
+            raise ValueError(
+                f"expected every {what} of leg {leg} to be named in the MJCF, found an unnamed "
+                f"{what} (id {i})"
+            )
+        return n
+
+    jn = [name(mujoco.mjtObj.mjOBJ_JOINT, j, "joint") for j in joints]
+    bn = [name(mujoco.mjtObj.mjOBJ_BODY, int(model.jnt_bodyid[j]), "link") for j in joints]
+    fb = int(model.geom_bodyid[foot])
+    return LegSpec(
+        name=leg,
+        joints=(jn[0], jn[1], jn[2]),
+        bodies=(bn[0], bn[1], bn[2]),
+        foot_geom=name(mujoco.mjtObj.mjOBJ_GEOM, foot, "foot geom"),
+        foot_body=name(mujoco.mjtObj.mjOBJ_BODY, fb, "foot link"),
+        foot_pos_body=tuple(float(v) for v in model.geom_pos[foot]),  # type: ignore[arg-type]
+        foot_radius=float(model.geom_size[foot][0]),
+    )
+
+
+def _torque_limits(model: mujoco.MjModel, joint_names: list[str]) -> np.ndarray:
+    limits = np.full(12, np.nan)
+    for i, n in enumerate(joint_names):
+        j = _jid(model, n)
+        if model.jnt_actfrclimited[j]:
+            limits[i] = float(np.max(np.abs(model.jnt_actfrcrange[j])))
+    for a in range(model.nu):
+        if model.actuator_trntype[a] != int(mujoco.mjtTrn.mjTRN_JOINT):
+            continue
+        j = int(model.actuator_trnid[a, 0])
+        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j)
+        if name not in joint_names:
+            continue
+        i = joint_names.index(name)
+        gear = abs(float(model.actuator_gear[a, 0])) or 1.0
+        if model.actuator_forcelimited[a]:
+            lim = float(np.max(np.abs(model.actuator_forcerange[a]))) * gear
+        elif _is_motor(model, a) and model.actuator_ctrllimited[a]:
+            lim = float(np.max(np.abs(model.actuator_ctrlrange[a]))) * gear
+        else:
+            continue
+        limits[i] = lim if np.isnan(limits[i]) else min(limits[i], lim)
+    if np.isnan(limits).any():
+        missing = [joint_names[i] for i in np.flatnonzero(np.isnan(limits))]
+        log.warning("no torque limit stated for %s: using %.1f N m", missing, DEFAULT_TORQUE_LIMIT)
+        limits[np.isnan(limits)] = DEFAULT_TORQUE_LIMIT
+    return limits
+
+
+def _is_motor(model: mujoco.MjModel, a: int) -> bool:
+    return (
+        model.actuator_dyntype[a] == int(mujoco.mjtDyn.mjDYN_NONE)
+        and model.actuator_gaintype[a] == int(mujoco.mjtGain.mjGAIN_FIXED)
+        and model.actuator_biastype[a] == int(mujoco.mjtBias.mjBIAS_NONE)
+    )
+
+
+def _replace_actuators(spec: mujoco.MjSpec, joint_names: list[str], limits: np.ndarray) -> None:
+    """Delete every actuator; add one torque motor per leg joint in the project's order."""
+    kinds = {a.name or "?": _spec_actuator_kind(a) for a in spec.actuators}
+    if any(k != "motor" for k in kinds.values()):
+        log.info("replacing non-torque actuators by torque motors: %s", kinds)
+    for a in list(spec.actuators):
+        spec.delete(a)
+    for name, lim in zip(joint_names, limits):
+        spec.add_actuator(
+            name=f"{MOTOR_PREFIX}_{name}",
+            target=name,
+            trntype=mujoco.mjtTrn.mjTRN_JOINT,
+            ctrllimited=True,
+            ctrlrange=[-lim, lim],
+        )
+
+
+def _spec_actuator_kind(a: mujoco.MjsActuator) -> str:
+    if (a.dyntype == mujoco.mjtDyn.mjDYN_NONE and a.gaintype == mujoco.mjtGain.mjGAIN_FIXED
+            and a.biastype == mujoco.mjtBias.mjBIAS_NONE):
+        return "motor"
+    return "position/velocity/other"
+
+
+def _keyframe_stand_pose(model: mujoco.MjModel, joint_names: list[str]) -> np.ndarray | None:
+    for k in range(model.nkey):
+        kname = (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_KEY, k) or "").lower()
+        if kname in ("home", "stand", "standing", "init", "default"):
+            return np.array([model.key_qpos[k, model.jnt_qposadr[_jid(model, n)]]
+                             for n in joint_names])
+    return None
+
+
+def _ensure_imu(spec: mujoco.MjSpec, model: mujoco.MjModel, base: int, base_name: str,
+                name: str | None) -> str:
+    if name is not None:
+        if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, name) < 0:
+            raise ValueError(f"IMU site {name!r} not found in the model")
+        return name
+    for candidate in ("imu", "IMU", "imu_site"):
+        s = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, candidate)
+        if s >= 0 and model.site_bodyid[s] == base:
+            return candidate
+    spec.body(base_name).add_site(name=IMU_SITE, pos=[0.0, 0.0, 0.0], size=[0.01, 0.01, 0.01])
+    return IMU_SITE
+
+
+def _ensure_camera(spec: mujoco.MjSpec, model: mujoco.MjModel, base: int, base_name: str,
+                   name: str | None) -> str:
+    if name is not None:
+        if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name) < 0:
+            raise ValueError(f"camera {name!r} not found in the model")
+        return name
+    c = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "depth")
+    if c >= 0 and model.cam_bodyid[c] == base:
+        return "depth"
+    # In front of the base's geoms, on its x axis, looking forward and 45° down.
+    front = 0.0
+    for g in range(model.ngeom):
+        if model.geom_bodyid[g] == base:
+            front = max(front, float(model.geom_pos[g][0] + model.geom_rbound[g]))
+    s = float(np.sqrt(0.5))
+    spec.body(base_name).add_camera(
+        name=DEPTH_CAMERA, pos=[front + 0.01, 0.0, 0.0], fovy=58.0,
+        quat=_xyaxes_quat([0, -1, 0], [s, 0, s]),
+    )
+    return DEPTH_CAMERA
+
+
+def _xyaxes_quat(x: list[float], y: list[float]) -> list[float]:
+    from optistate_env.rotations import quat_wxyz_from_matrix
+
+    xa, ya = np.asarray(x, float), np.asarray(y, float)
+    xa /= np.linalg.norm(xa)
+    ya -= xa * (xa @ ya)
+    ya /= np.linalg.norm(ya)
+    return list(quat_wxyz_from_matrix(np.column_stack([xa, ya, np.cross(xa, ya)])))
+
+
+def _add_imu_sensors(spec: mujoco.MjSpec, site: str) -> None:
+    site_t = mujoco.mjtObj.mjOBJ_SITE
+    spec.add_sensor(name=SENSOR_GYRO, type=mujoco.mjtSensor.mjSENS_GYRO, objtype=site_t,
+                    objname=site)
+    spec.add_sensor(name=SENSOR_ACCEL, type=mujoco.mjtSensor.mjSENS_ACCELEROMETER,
+                    objtype=site_t, objname=site)
+    spec.add_sensor(name=SENSOR_QUAT, type=mujoco.mjtSensor.mjSENS_FRAMEQUAT, objtype=site_t,
+                    objname=site)

@@ -1,0 +1,167 @@
+"""Rotations, Euler angles and quaternions in the project's one convention (DESIGN §3).
+
+- Euler angles are ZYX: ``θ = (roll θx, pitch θy, yaw θz)`` with
+  ``w_R_b = Rz(θz) · Ry(θy) · Rx(θx)`` mapping body-frame vectors to the world frame.
+- Quaternions: MuJoCo stores ``(w, x, y, z)``; pinocchio / Eigen use ``(x, y, z, w)``. Every
+  conversion between the two goes through :func:`quat_wxyz_to_xyzw` / :func:`quat_xyzw_to_wxyz`,
+  and nothing else in the package reorders quaternion components.
+
+All functions take single vectors; they are small, allocation-light and used on the hot path.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "euler_from_matrix",
+    "euler_rate_matrix",
+    "matrix_from_euler",
+    "matrix_from_quat_wxyz",
+    "quat_wxyz_from_euler",
+    "quat_wxyz_from_matrix",
+    "quat_wxyz_to_xyzw",
+    "quat_xyzw_to_wxyz",
+    "rot_x",
+    "rot_y",
+    "rot_z",
+    "skew",
+    "unwrap_angle",
+    "wrap_angle",
+]
+
+
+def quat_wxyz_to_xyzw(q_wxyz: np.ndarray) -> np.ndarray:
+    """(4,) quaternion (w, x, y, z), MuJoCo order -> (4,) (x, y, z, w), pinocchio order."""
+    q = np.asarray(q_wxyz, dtype=float)
+    return np.array([q[1], q[2], q[3], q[0]])
+
+
+def quat_xyzw_to_wxyz(q_xyzw: np.ndarray) -> np.ndarray:
+    """(4,) quaternion (x, y, z, w), pinocchio order -> (4,) (w, x, y, z), MuJoCo order."""
+    q = np.asarray(q_xyzw, dtype=float)
+    return np.array([q[3], q[0], q[1], q[2]])
+
+
+def rot_x(a: float) -> np.ndarray:
+    """(3, 3) rotation about x by ``a`` rad."""
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def rot_y(a: float) -> np.ndarray:
+    """(3, 3) rotation about y by ``a`` rad."""
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def rot_z(a: float) -> np.ndarray:
+    """(3, 3) rotation about z by ``a`` rad."""
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def matrix_from_euler(theta: np.ndarray) -> np.ndarray:
+    """(3,) ZYX Euler (roll, pitch, yaw) -> (3, 3) ``w_R_b = Rz(yaw) Ry(pitch) Rx(roll)``."""
+    r, p, y = (float(v) for v in theta)
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def euler_from_matrix(w_R_b: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation body->world -> (3,) ZYX Euler (roll, pitch, yaw), yaw in (-π, π].
+
+    Pitch is in [-π/2, π/2]; at the singularity (|pitch| = π/2) roll is set to zero.
+    """
+    R = np.asarray(w_R_b, dtype=float)
+    sp = -R[2, 0]
+    sp = min(1.0, max(-1.0, sp))
+    pitch = np.arcsin(sp)
+    if abs(sp) < 1.0 - 1e-12:
+        roll = np.arctan2(R[2, 1], R[2, 2])
+        yaw = np.arctan2(R[1, 0], R[0, 0])
+    else:  # gimbal lock: only roll ± yaw is defined
+        roll = 0.0
+        yaw = np.arctan2(-R[0, 1], R[1, 1])
+    return np.array([roll, pitch, yaw])
+
+
+def matrix_from_quat_wxyz(q_wxyz: np.ndarray) -> np.ndarray:
+    """(4,) unit quaternion (w, x, y, z) -> (3, 3) rotation matrix (normalises the input)."""
+    q = np.asarray(q_wxyz, dtype=float)
+    n = np.linalg.norm(q)
+    if not np.isfinite(n) or n < 1e-12:
+        raise ValueError(f"expected a non-zero finite quaternion (w, x, y, z), got {q}")
+    w, x, y, z = q / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def quat_wxyz_from_matrix(R: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation -> (4,) unit quaternion (w, x, y, z) with w >= 0 (Shepperd's method)."""
+    R = np.asarray(R, dtype=float)
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        q = np.array([(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s])
+    elif R[1, 1] > R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
+        q = np.array([(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s])
+    else:
+        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
+        q = np.array([(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s])
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
+def quat_wxyz_from_euler(theta: np.ndarray) -> np.ndarray:
+    """(3,) ZYX Euler (roll, pitch, yaw) -> (4,) unit quaternion (w, x, y, z)."""
+    return quat_wxyz_from_matrix(matrix_from_euler(theta))
+
+
+def euler_rate_matrix(theta: np.ndarray) -> np.ndarray:
+    """(3, 3) ``E`` with ``θ̇ = E(θ) ω_w`` for ZYX Euler angles and world-frame angular velocity.
+
+    Singular at |pitch| = π/2. The MPC and the paper's model use the small roll/pitch
+    approximation ``E ≈ Rz(yaw)ᵀ``.
+    """
+    _, p, y = (float(v) for v in theta)
+    cp, sp, cy, sy = np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.array(
+        [
+            [cy / cp, sy / cp, 0.0],
+            [-sy, cy, 0.0],
+            [cy * sp / cp, sy * sp / cp, 1.0],
+        ]
+    )
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """(3,) vector -> (3, 3) matrix ``[v]×`` with ``[v]× u = v × u``."""
+    x, y, z = (float(a) for a in v)
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
+    """Wrap angle(s) to (-π, π]."""
+    w = np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
+    return float(w) if np.ndim(w) == 0 else w
+
+
+def unwrap_angle(previous: float, current_wrapped: float) -> float:
+    """The continuous angle closest to ``previous`` that equals ``current_wrapped`` mod 2π."""
+    return float(previous + wrap_angle(current_wrapped - previous))

@@ -1,0 +1,154 @@
+"""Proprioceptive sensors: an IMU (AHRS orientation, gyro, accelerometer) and joint encoders.
+
+All noise comes from the :class:`numpy.random.Generator` the world passes in (the env's
+``np_random``), so one seed gives bit-identical sensor streams. Each sensor samples at its own
+rate (sample-and-hold: a read between two sample instants returns the last sample).
+
+Noise model (per sample, SI units):
+
+- gyro ``ω_b + b_g + n``, accelerometer ``a_b + b_a + n`` (specific force, body frame, includes
+  gravity: ≈ +9.81 on z at rest); white noise ``n`` and biases ``b`` that follow a random walk
+  (``σ_walk · sqrt(Δt)`` per sample).
+- AHRS orientation (what an onboard attitude filter outputs): the true orientation rotated by a
+  small tilt error (white, roll/pitch) and a yaw error that drifts slowly: a random walk plus a
+  constant drift rate drawn per episode.
+- encoders ``q + n_q`` quantised to the encoder resolution, ``q̇ + n_q̇``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from optistate_env.rotations import (
+    euler_from_matrix,
+    matrix_from_euler,
+    matrix_from_quat_wxyz,
+    quat_wxyz_from_matrix,
+)
+
+__all__ = ["IMU", "EncoderConfig", "Encoders", "IMUConfig", "IMUReading"]
+
+
+def _check_fields(obj: object, bounds: dict[str, tuple[float, float]]) -> None:
+    for f in fields(obj):  # type: ignore[arg-type]
+        if f.name not in bounds:
+            continue
+        v = getattr(obj, f.name)
+        lo, hi = bounds[f.name]
+        if not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
+            raise ValueError(
+                f"{type(obj).__name__}.{f.name}: expected a number in [{lo}, {hi}], got {v!r}"
+            )
+
+
+@dataclass(frozen=True)
+class IMUConfig:
+    """IMU noise and rate (defaults: a consumer MEMS IMU with an onboard AHRS)."""
+
+    rate_hz: float = 1000.0
+    gyro_noise: float = 0.004  # rad/s, white, per sample
+    gyro_bias_walk: float = 2e-4  # rad/s/√s
+    gyro_bias_init: float = 0.002  # rad/s, std of the initial bias
+    accel_noise: float = 0.04  # m/s², white, per sample
+    accel_bias_walk: float = 2e-3  # m/s²/√s
+    accel_bias_init: float = 0.02  # m/s²
+    tilt_noise: float = 0.002  # rad, white roll/pitch error of the AHRS
+    yaw_walk: float = 1e-3  # rad/√s, yaw error random walk
+    yaw_drift_rate: float = 2e-3  # rad/s, std of the per-episode constant yaw drift
+
+    def __post_init__(self) -> None:
+        _check_fields(self, {"rate_hz": (1.0, 1e5)} | {
+            f.name: (0.0, 10.0) for f in fields(self) if f.name != "rate_hz"})
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    """Joint encoder noise and rate."""
+
+    rate_hz: float = 1000.0
+    position_noise: float = 5e-4  # rad, white
+    velocity_noise: float = 0.02  # rad/s, white
+    resolution: float = 2 * math.pi / 2**14  # rad per count (14-bit); 0 disables quantisation
+
+    def __post_init__(self) -> None:
+        _check_fields(self, {"rate_hz": (1.0, 1e5), "position_noise": (0.0, 1.0),
+                             "velocity_noise": (0.0, 10.0), "resolution": (0.0, 0.1)})
+
+
+@dataclass(frozen=True)
+class IMUReading:
+    """One IMU sample. Frames: ``gyro_b``/``accel_b`` in the IMU (body) frame."""
+
+    time: float  # s, sample instant
+    quat_wxyz: np.ndarray  # (4,) AHRS orientation, body -> world, (w, x, y, z)
+    euler: np.ndarray  # (3,) AHRS ZYX Euler (roll, pitch, yaw), rad
+    gyro_b: np.ndarray  # (3,) rad/s
+    accel_b: np.ndarray  # (3,) m/s², specific force
+
+
+class IMU:
+    """Noisy IMU over true site quantities (orientation, angular velocity, specific force)."""
+
+    def __init__(self, config: IMUConfig, rng: np.random.Generator) -> None:
+        self.config = config
+        self.reset(rng)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        c = self.config
+        self.rng = rng
+        self.gyro_bias = rng.normal(0.0, c.gyro_bias_init, 3)
+        self.accel_bias = rng.normal(0.0, c.accel_bias_init, 3)
+        self.yaw_error = 0.0
+        self.yaw_rate = float(rng.normal(0.0, c.yaw_drift_rate))
+        self._last: IMUReading | None = None
+
+    def due(self, t: float) -> bool:
+        """Whether a new sample is taken at time ``t`` (s)."""
+        return self._last is None or t >= self._last.time + 1.0 / self.config.rate_hz - 1e-9
+
+    def read(self, t: float, quat_wxyz: np.ndarray, gyro_b: np.ndarray,
+             accel_b: np.ndarray) -> IMUReading:
+        """Sample at time ``t`` from the true values, or hold the last sample if not due."""
+        if not self.due(t):
+            assert self._last is not None
+            return self._last
+        c, rng = self.config, self.rng
+        dt = 1.0 / c.rate_hz if self._last is None else t - self._last.time
+        sq = math.sqrt(max(dt, 0.0))
+        self.gyro_bias += rng.normal(0.0, c.gyro_bias_walk * sq, 3)
+        self.accel_bias += rng.normal(0.0, c.accel_bias_walk * sq, 3)
+        self.yaw_error += self.yaw_rate * dt + rng.normal(0.0, c.yaw_walk * sq)
+        tilt = rng.normal(0.0, c.tilt_noise, 2)
+        R_err = matrix_from_euler(np.array([tilt[0], tilt[1], self.yaw_error]))
+        R = R_err @ matrix_from_quat_wxyz(quat_wxyz)  # error applied in the world frame
+        gyro = np.asarray(gyro_b) + self.gyro_bias + rng.normal(0.0, c.gyro_noise, 3)
+        accel = np.asarray(accel_b) + self.accel_bias + rng.normal(0.0, c.accel_noise, 3)
+        self._last = IMUReading(t, quat_wxyz_from_matrix(R), euler_from_matrix(R), gyro, accel)
+        return self._last
+
+
+class Encoders:
+    """Noisy, quantised joint encoders (12 joints)."""
+
+    def __init__(self, config: EncoderConfig, rng: np.random.Generator) -> None:
+        self.config = config
+        self.reset(rng)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        self.rng = rng
+        self._last: tuple[float, np.ndarray, np.ndarray] | None = None
+
+    def read(self, t: float, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(q, q̇) readings (12,) each, rad and rad/s; held between samples."""
+        c = self.config
+        if self._last is not None and t < self._last[0] + 1.0 / c.rate_hz - 1e-9:
+            return self._last[1], self._last[2]
+        qm = np.asarray(q) + self.rng.normal(0.0, c.position_noise, 12)
+        if c.resolution > 0:
+            qm = np.round(qm / c.resolution) * c.resolution
+        dqm = np.asarray(dq) + self.rng.normal(0.0, c.velocity_noise, 12)
+        self._last = (t, qm, dqm)
+        return qm, dqm

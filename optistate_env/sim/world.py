@@ -1,0 +1,236 @@
+"""The simulated world: a robot on a terrain, stepped at the physics rate, with sensors and truth.
+
+>>> world = World(terrain="rough")
+>>> world.reset(seed=0)
+>>> for _ in range(1000):
+...     world.step(torques)            # (12,) N m, legs FL, FR, RL, RR × (hip, thigh, knee)
+>>> x = world.true_state()             # (12,) [θ, r, ω, v], DESIGN §3
+>>> s = world.read_sensors()           # IMU + encoders, noisy, seeded
+
+Seeding: :meth:`World.reset` takes a seed or a :class:`numpy.random.Generator` (the env passes
+its ``np_random``); terrain randomisation and every sensor's noise are drawn from it, so the same
+seed gives bit-identical streams. Nothing reads the global numpy random state.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from optistate_env.robots.robot import Robot, load_robot
+from optistate_env.rotations import euler_from_matrix, matrix_from_quat_wxyz, unwrap_angle
+from optistate_env.sim.depth import DepthCamera, DepthConfig
+from optistate_env.sim.sensors import IMU, EncoderConfig, Encoders, IMUConfig, IMUReading
+from optistate_env.sim.terrain import Terrain, TerrainConfig, terrain_config
+
+__all__ = ["SensorReading", "World", "WorldConfig"]
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """Physics and sensor settings of a world."""
+
+    physics_dt: float = 0.001  # s (1 kHz)
+    imu: IMUConfig = field(default_factory=IMUConfig)
+    encoders: EncoderConfig = field(default_factory=EncoderConfig)
+    depth: DepthConfig = field(default_factory=DepthConfig)
+    randomize_terrain: bool = True  # draw terrain parameters from the seed at each reset
+    fall_height_fraction: float = 0.45  # fallen when base height < this × standing height
+    fall_tilt: float = 1.0  # rad, fallen when |roll| or |pitch| exceeds it
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.physics_dt, float) and 1e-4 <= self.physics_dt <= 0.01):
+            raise ValueError(
+                f"physics_dt: expected a float in [1e-4, 0.01] s, got {self.physics_dt!r}"
+            )
+        if not 0.0 < self.fall_height_fraction < 1.0:
+            raise ValueError("fall_height_fraction: expected a number in (0, 1)")
+        if not 0.0 < self.fall_tilt <= math.pi:
+            raise ValueError("fall_tilt: expected a number in (0, π]")
+
+
+@dataclass(frozen=True)
+class SensorReading:
+    """What the robot's own sensors report at one instant (no simulator internals)."""
+
+    time: float  # s
+    imu: IMUReading
+    q: np.ndarray  # (12,) joint encoder angles, rad
+    dq: np.ndarray  # (12,) joint encoder rates, rad/s
+
+
+class World:
+    """A quadruped on a terrain in MuJoCo.
+
+    Args:
+        robot: ``None`` (built-in), a path to an MJCF quadruped, or a loaded :class:`Robot`.
+        terrain: a terrain name (``flat``, ``slippery``, ``incline``, ``rough``) or a
+            :class:`TerrainConfig`.
+        config: physics and sensor settings.
+        seed: seed of the first :meth:`reset` (a world is usable right after construction).
+    """
+
+    def __init__(
+        self,
+        robot: Robot | str | None = None,
+        terrain: str | TerrainConfig = "flat",
+        config: WorldConfig | None = None,
+        seed: int | None = None,
+    ) -> None:
+        self.robot = robot if isinstance(robot, Robot) else load_robot(robot)
+        self.terrain_config = terrain if isinstance(terrain, TerrainConfig) else terrain_config(
+            terrain)
+        self.config = config or WorldConfig()
+        self.kinematics = self.robot.kinematics
+        self.model: mujoco.MjModel | None = None
+        self._camera: DepthCamera | None = None
+        self.reset(seed=seed)
+
+    # -- building -----------------------------------------------------------------------------
+    def _build(self, terrain_cfg: TerrainConfig, rng: np.random.Generator) -> None:
+        terrain = Terrain(terrain_cfg, rng)
+        spec = self.robot.spec.copy()
+        spec.option.timestep = self.config.physics_dt
+        terrain.add_to(spec)
+        spec.worldbody.add_light(pos=[0.0, 0.0, 5.0], dir=[0.0, 0.0, -1.0])
+        try:
+            model = spec.compile()
+        except Exception as exc:
+            raise ValueError(f"could not compile the world ({terrain_cfg.kind}): {exc}") from exc
+        if self._camera is not None:
+            self._camera.close()
+            self._camera = None
+        self.terrain = terrain
+        self.model = model
+        self.data = mujoco.MjData(model)
+        self.index = self.robot.index(model)
+        self._terrain_key = terrain_cfg
+
+    def reset(self, seed: int | None = None, rng: np.random.Generator | None = None) -> None:
+        """Start an episode: terrain (re)drawn from the generator, robot standing at the origin,
+        sensor biases redrawn. Give either ``seed`` or ``rng`` (the env's ``np_random``)."""
+        self.rng = rng if rng is not None else np.random.default_rng(seed)
+        cfg = self.terrain_config.sample(self.rng) if self.config.randomize_terrain else (
+            self.terrain_config)
+        # Rough ground is drawn from the generator every episode; other terrains rebuild only when
+        # their parameters change.
+        if self.model is None or cfg != self._terrain_key or cfg.kind == "rough":
+            self._build(cfg, self.rng)
+        m, d = self.model, self.data
+        assert m is not None
+        mujoco.mj_resetData(m, d)
+        idx = self.index
+        ground = max(self.terrain.height(x, y) for x, y in self.kinematics.foot_positions(
+            self.robot.stand_pose)[:, :2])
+        d.qpos[idx.free_qpos : idx.free_qpos + 3] = [0.0, 0.0, ground + self.robot.stand_height
+                                                     + 0.002]
+        d.qpos[idx.free_qpos + 3 : idx.free_qpos + 7] = [1.0, 0.0, 0.0, 0.0]
+        d.qpos[idx.joint_qpos] = self.robot.stand_pose
+        mujoco.mj_forward(m, d)
+        self.imu = IMU(self.config.imu, self.rng)
+        self.encoders = Encoders(self.config.encoders, self.rng)
+        self._yaw = 0.0
+        self._forward_time = d.time
+
+    # -- stepping -----------------------------------------------------------------------------
+    @property
+    def time(self) -> float:
+        """Simulation time since reset, s."""
+        return float(self.data.time)
+
+    @property
+    def dt(self) -> float:
+        return self.config.physics_dt
+
+    def step(self, torque: np.ndarray, n: int = 1) -> None:
+        """Apply joint torques (12,) N m (clipped to the robot's limits) for ``n`` physics steps.
+
+        Raises:
+            ValueError: wrong shape or non-finite torque.
+        """
+        tau = np.asarray(torque, dtype=float)
+        if tau.shape != (12,):
+            raise ValueError(f"expected torques of shape (12,), got {tau.shape}")
+        if not np.all(np.isfinite(tau)):
+            raise ValueError(f"expected finite torques, got {tau}")
+        lim = self.robot.torque_limit
+        self.data.ctrl[self.index.actuators] = np.clip(tau, -lim, lim)
+        for _ in range(n):
+            mujoco.mj_step(self.model, self.data)
+
+    def _sync(self) -> None:
+        """Make derived quantities (sensors, kinematics) match the current qpos/qvel."""
+        if self._forward_time != self.data.time:
+            mujoco.mj_forward(self.model, self.data)
+            self._forward_time = self.data.time
+
+    # -- truth --------------------------------------------------------------------------------
+    def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """True joint angles and rates (12,) each (rad, rad/s)."""
+        return self.data.qpos[self.index.joint_qpos].copy(), self.data.qvel[
+            self.index.joint_dof].copy()
+
+    def base_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """True base position (3,) world frame, m, and ``w_R_b`` (3, 3)."""
+        a = self.index.free_qpos
+        return self.data.qpos[a : a + 3].copy(), matrix_from_quat_wxyz(self.data.qpos[a + 3 : a + 7])
+
+    def true_state(self) -> np.ndarray:
+        """(12,) ground truth ``[θx, θy, θz, rx, ry, rz, ωx, ωy, ωz, vx, vy, vz]`` (DESIGN §3):
+        ZYX Euler angles with unwrapped yaw; base origin position, angular and linear velocity,
+        all in the world frame."""
+        r, R = self.base_pose()
+        theta = euler_from_matrix(R)
+        theta[2] = unwrap_angle(self._yaw, theta[2])
+        self._yaw = float(theta[2])
+        b = self.index.free_dof
+        v_w = self.data.qvel[b : b + 3]  # free joint: linear velocity in the world frame
+        w_w = R @ self.data.qvel[b + 3 : b + 6]  # angular velocity is in the body frame
+        return np.concatenate([theta, r, w_w, v_w])
+
+    def fallen(self) -> bool:
+        """True when the trunk is too low above the ground or tilted past ``fall_tilt``."""
+        r, R = self.base_pose()
+        roll, pitch, _ = euler_from_matrix(R)
+        height = r[2] - self.terrain.height(r[0], r[1])
+        c = self.config
+        return bool(height < c.fall_height_fraction * self.robot.stand_height
+                    or abs(roll) > c.fall_tilt or abs(pitch) > c.fall_tilt)
+
+    # -- sensors ------------------------------------------------------------------------------
+    def read_sensors(self) -> SensorReading:
+        """IMU and encoder readings now (noise from the world's generator)."""
+        self._sync()
+        d, idx, t = self.data, self.index, self.time
+        imu = self.imu.read(
+            t,
+            d.sensordata[idx.quat_adr : idx.quat_adr + 4],
+            d.sensordata[idx.gyro_adr : idx.gyro_adr + 3],
+            d.sensordata[idx.accel_adr : idx.accel_adr + 3],
+        )
+        q, dq = self.joint_state()
+        qm, dqm = self.encoders.read(t, q, dq)
+        return SensorReading(t, imu, qm, dqm)
+
+    @property
+    def camera(self) -> DepthCamera:
+        """The robot's depth camera (created on first use)."""
+        if self._camera is None:
+            self._camera = DepthCamera(self.model, self.data, self.index.camera,
+                                       self.config.depth)
+        return self._camera
+
+    def render_depth(self, noisy: bool = True, backend: str | None = None) -> np.ndarray:
+        """Depth image (H, W) float32 m, 0 = missing; noise from the world's generator."""
+        self._sync()
+        if noisy:
+            return self.camera.render(self.rng, backend)
+        return self.camera.render_clean(backend)
+
+    def close(self) -> None:
+        if self._camera is not None:
+            self._camera.close()
+            self._camera = None

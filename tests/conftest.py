@@ -1,0 +1,32 @@
+"""Shared fixtures. MUJOCO_GL must be chosen before mujoco is first imported."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from pathlib import Path  # noqa: E402
+
+import pytest  # noqa: E402
+
+from optistate_env.robots import Robot, load_robot  # noqa: E402
+
+ASSETS = Path(__file__).parent / "assets"
+SECOND_ROBOT = ASSETS / "anymal_like.xml"
+ROBOT_PATHS = {"builtin": None, "anymal_like": SECOND_ROBOT}
+
+
+@pytest.fixture(scope="session")
+def builtin_robot() -> Robot:
+    return load_robot()
+
+
+@pytest.fixture(scope="session")
+def second_robot() -> Robot:
+    return load_robot(SECOND_ROBOT)
+
+
+@pytest.fixture(scope="session", params=sorted(ROBOT_PATHS))
+def any_robot(request: pytest.FixtureRequest) -> Robot:
+    return load_robot(ROBOT_PATHS[request.param])

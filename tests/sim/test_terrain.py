@@ -1,0 +1,90 @@
+"""Terrains: validation, seeded randomisation, and ground height against MuJoCo ray casts."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from optistate_env.sim import TERRAINS, TerrainConfig, World, terrain_config
+
+
+def _ray_height(world: World, x: float, y: float) -> float:
+    geomid = np.zeros(1, dtype=np.int32)
+    top = 5.0
+    # static geoms only (flg_static=1) and exclude the robot: cast from above onto the ground
+    dist = mujoco.mj_ray(world.model, world.data, np.array([x, y, top]), np.array([0, 0, -1.0]),
+                         None, 1, world.index.base_body, geomid)
+    assert dist >= 0
+    return top - dist
+
+
+def test_unknown_terrain_lists_valid_ones():
+    with pytest.raises(ValueError, match=r"unknown terrain 'lava'.*flat.*slippery.*incline.*rough"):
+        terrain_config("lava")
+    with pytest.raises(ValueError, match="unknown terrain"):
+        World(terrain="ice")
+
+
+@pytest.mark.parametrize(
+    ("kind", "param", "value"),
+    [("flat", "friction", -0.1), ("slippery", "friction", 5.0), ("incline", "slope_deg", 45.0),
+     ("incline", "ramp_length", 0.0), ("rough", "bump_height", 0.5), ("rough", "softness", 0.0),
+     ("rough", "resolution", float("nan"))],
+)
+def test_out_of_range_parameters(kind, param, value):
+    with pytest.raises(ValueError, match=f"terrain parameter {param}: expected a number in"):
+        terrain_config(kind, **{param: value})
+
+
+def test_unknown_parameter():
+    with pytest.raises(ValueError, match="unknown terrain parameter"):
+        terrain_config("flat", stickiness=1.0)
+
+
+def test_friction_defaults():
+    assert terrain_config("flat").friction == pytest.approx(0.8)
+    assert terrain_config("slippery").friction == pytest.approx(0.2)
+    w = World(terrain="slippery", seed=3)
+    g = mujoco.mj_name2id(w.model, mujoco.mjtObj.mjOBJ_GEOM, "optistate_terrain")
+    assert 0.17 <= w.model.geom_friction[g, 0] <= 0.23
+
+
+def test_randomised_only_from_the_seed():
+    a, b, c = (World(terrain="rough", seed=s) for s in (7, 7, 8))
+    ha = a.model.hfield_data.copy()
+    np.testing.assert_array_equal(ha, b.model.hfield_data)
+    assert not np.array_equal(ha, c.model.hfield_data)
+    ia, ib, ic = (World(terrain="incline", seed=s).terrain.config.slope_deg for s in (7, 7, 8))
+    assert ia == ib != ic
+    assert 9.0 <= ia <= 11.0
+
+
+def test_incline_height_matches_geometry():
+    w = World(terrain="incline", seed=0)
+    c = w.terrain.config
+    xs = np.linspace(-0.5, c.ramp_start + 2 * c.ramp_length + c.plateau_length + 1.0, 60)
+    for x in xs:
+        assert _ray_height(w, x, 0.3) == pytest.approx(w.terrain.height(x, 0.3), abs=1e-6)
+    top = w.terrain.height(c.ramp_start + c.ramp_length + 0.1, 0.0)
+    assert top == pytest.approx(np.tan(np.radians(c.slope_deg)) * c.ramp_length)
+
+
+def test_rough_height_field_bumps_and_softness():
+    w = World(terrain="rough", seed=1)
+    c = w.terrain.config
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-3, 3, size=(200, 2))
+    ray = np.array([_ray_height(w, x, y) for x, y in pts])
+    ours = np.array([w.terrain.height(x, y) for x, y in pts])
+    # MuJoCo triangulates the grid where we interpolate bilinearly: agree to a small fraction
+    assert np.max(np.abs(ray - ours)) < 0.1 * c.bump_height
+    assert 0.02 < np.ptp(ray) <= c.bump_height + 1e-6  # bumps of a few cm
+    g = mujoco.mj_name2id(w.model, mujoco.mjtObj.mjOBJ_GEOM, "optistate_terrain")
+    assert w.model.geom_solref[g, 0] == pytest.approx(0.05)  # softer than MuJoCo's 0.02
+
+
+def test_all_terrains_build(builtin_robot):
+    for kind in TERRAINS:
+        w = World(robot=builtin_robot, terrain=TerrainConfig(kind=kind), seed=0)
+        assert w.model.ngeom > 0
