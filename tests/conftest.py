@@ -6,11 +6,11 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from pathlib import Path  # noqa: E402
+from pathlib import Path
 
-import pytest  # noqa: E402
+import pytest
 
-from optistate_env.robots import Robot, load_robot  # noqa: E402
+from optistate_env.robots import Robot, load_robot
 
 ASSETS = Path(__file__).parent / "assets"
 SECOND_ROBOT = ASSETS / "anymal_like.xml"

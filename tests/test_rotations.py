@@ -63,7 +63,9 @@ def test_euler_rate_matrix_matches_finite_difference(theta, omega):
     U, _, Vt = np.linalg.svd(R1)
     fd = (euler_from_matrix(U @ Vt) - theta) / dt
     fd = np.where(np.abs(fd) > 1e6, 0.0, fd)
-    np.testing.assert_allclose(euler_rate_matrix(theta) @ omega, fd, atol=2e-4 * (1 + abs(fd).max()))
+    np.testing.assert_allclose(
+        euler_rate_matrix(theta) @ omega, fd, atol=2e-4 * (1 + abs(fd).max())
+    )
 
 
 def test_wrap_and_unwrap():

@@ -59,8 +59,9 @@ class Kinematics:
         for leg in robot.legs:
             body = self.model.frames[self.model.getFrameId(leg.foot_body, pin.BODY)]
             placement = body.placement * pin.SE3(np.eye(3), np.asarray(leg.foot_pos_body))
-            frame = pin.Frame(f"optistate_foot_{leg.name}", body.parentJoint,
-                              placement, pin.FrameType.OP_FRAME)
+            frame = pin.Frame(
+                f"optistate_foot_{leg.name}", body.parentJoint, placement, pin.FrameType.OP_FRAME
+            )
             self.foot_frames.append(self.model.addFrame(frame))
         self.data = self.model.createData()
 
@@ -101,14 +102,16 @@ class Kinematics:
         return out
 
     def foot_velocities(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
-        """Joint angles and rates (12,) -> (4, 3) foot velocities relative to the base, base frame."""
+        """Joint angles and rates (12,) -> (4, 3) foot velocities w.r.t. the base, base frame."""
         dq = np.asarray(dq, dtype=float)
         if dq.shape != (12,):
             raise ValueError(f"expected joint velocities of shape (12,), got {dq.shape}")
         J = self.jacobians(q)
         return np.einsum("lij,lj->li", J, dq.reshape(4, 3))
 
-    def foot_state(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def foot_state(
+        self, q: np.ndarray, dq: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One pass for all three: (p_b (4, 3), ṗ_b (4, 3), J (4, 3, 3))."""
         J = self.jacobians(q)  # also leaves frame placements up to date
         p = np.empty((4, 3))
@@ -119,7 +122,7 @@ class Kinematics:
 
     def centroidal(self, q: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         """Whole-robot mass (kg), CoM (3,) in the base frame and (3, 3) rotational inertia about
-        the CoM in base axes, at joint angles ``q``: the single rigid body the MPC and the KF use."""
+        the CoM in base axes, at joint angles ``q``: the single rigid body of the MPC and KF."""
         cfg = self._config(q)
         pin.ccrba(self.model, self.data, cfg, np.zeros(self.model.nv))
         Ig = self.data.Ig
@@ -137,11 +140,13 @@ class Kinematics:
         p0 = self.foot_positions(q0)
         self._config(q0)
         pin.forwardKinematics(self.model, self.data, self._q)
-        hips = np.array([
-            self._base_R_T
-            @ (self.data.oMi[self.model.getJointId(leg.joints[0])].translation - self._base_p)
-            for leg in self._legs
-        ])
+        hips = np.array(
+            [
+                self._base_R_T
+                @ (self.data.oMi[self.model.getJointId(leg.joints[0])].translation - self._base_p)
+                for leg in self._legs
+            ]
+        )
         reach = np.linalg.norm(p0 - hips, axis=1)
         target = np.column_stack([hips[:, 0], p0[:, 1], hips[:, 2] - height_fraction * reach])
         best = None

@@ -13,6 +13,7 @@ world (terrain geoms shift geom ids, so indices belong to the world, not to the 
 
 from __future__ import annotations
 
+import itertools
 import logging
 import re
 from dataclasses import dataclass
@@ -23,8 +24,8 @@ import mujoco
 import numpy as np
 
 __all__ = [
-    "LEG_NAMES",
     "BUILTIN_ROBOT",
+    "LEG_NAMES",
     "LegSpec",
     "Robot",
     "RobotIndex",
@@ -41,10 +42,38 @@ BUILTIN_ROBOT = "builtin"
 _LEG_ALIASES: dict[str, tuple[str, ...]] = {
     "FL": ("fl", "lf", "front_left", "left_front", "frontleft", "leftfront", "lfront"),
     "FR": ("fr", "rf", "front_right", "right_front", "frontright", "rightfront", "rfront"),
-    "RL": ("rl", "lh", "hl", "bl", "lb", "rear_left", "left_rear", "hind_left", "left_hind",
-           "back_left", "left_back", "rearleft", "hindleft", "backleft"),
-    "RR": ("rr", "rh", "hr", "br", "rb", "rear_right", "right_rear", "hind_right", "right_hind",
-           "back_right", "right_back", "rearright", "hindright", "backright"),
+    "RL": (
+        "rl",
+        "lh",
+        "hl",
+        "bl",
+        "lb",
+        "rear_left",
+        "left_rear",
+        "hind_left",
+        "left_hind",
+        "back_left",
+        "left_back",
+        "rearleft",
+        "hindleft",
+        "backleft",
+    ),
+    "RR": (
+        "rr",
+        "rh",
+        "hr",
+        "br",
+        "rb",
+        "rear_right",
+        "right_rear",
+        "hind_right",
+        "right_hind",
+        "back_right",
+        "right_back",
+        "rearright",
+        "hindright",
+        "backright",
+    ),
 }
 
 # Names of what the loader adds to a model that lacks it.
@@ -183,14 +212,18 @@ class Robot:
             return i
 
         base = oid(mujoco.mjtObj.mjOBJ_BODY, self.base_body)
-        free = [j for j in range(model.njnt) if model.jnt_bodyid[j] == base
-                and model.jnt_type[j] == _FREE]
+        free = [
+            j
+            for j in range(model.njnt)
+            if model.jnt_bodyid[j] == base and model.jnt_type[j] == _FREE
+        ]
         joints = [oid(mujoco.mjtObj.mjOBJ_JOINT, n) for n in self.joint_names]
         acts = [oid(mujoco.mjtObj.mjOBJ_ACTUATOR, f"{MOTOR_PREFIX}_{n}") for n in self.joint_names]
         bodies = [b for b in range(model.nbody) if _is_descendant(model, b, base)]
         geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] in bodies]
-        sensor = {n: oid(mujoco.mjtObj.mjOBJ_SENSOR, n)
-                  for n in (SENSOR_GYRO, SENSOR_ACCEL, SENSOR_QUAT)}
+        sensor = {
+            n: oid(mujoco.mjtObj.mjOBJ_SENSOR, n) for n in (SENSOR_GYRO, SENSOR_ACCEL, SENSOR_QUAT)
+        }
         return RobotIndex(
             base_body=base,
             free_qpos=int(model.jnt_qposadr[free[0]]),
@@ -198,8 +231,12 @@ class Robot:
             joint_qpos=np.array([model.jnt_qposadr[j] for j in joints]),
             joint_dof=np.array([model.jnt_dofadr[j] for j in joints]),
             actuators=np.array(acts),
-            foot_geoms=np.array([oid(mujoco.mjtObj.mjOBJ_GEOM, leg.foot_geom) for leg in self.legs]),
-            foot_bodies=np.array([oid(mujoco.mjtObj.mjOBJ_BODY, leg.foot_body) for leg in self.legs]),
+            foot_geoms=np.array(
+                [oid(mujoco.mjtObj.mjOBJ_GEOM, leg.foot_geom) for leg in self.legs]
+            ),
+            foot_bodies=np.array(
+                [oid(mujoco.mjtObj.mjOBJ_BODY, leg.foot_body) for leg in self.legs]
+            ),
             robot_geoms=np.array(geoms),
             robot_bodies=np.array(bodies),
             imu_site=oid(mujoco.mjtObj.mjOBJ_SITE, self.imu_site),
@@ -210,8 +247,10 @@ class Robot:
         )
 
     def __repr__(self) -> str:
-        return (f"Robot({self.name!r}, mass={self.mass:.2f} kg, legs="
-                f"{ {leg.name: leg.joints for leg in self.legs} })")
+        return (
+            f"Robot({self.name!r}, mass={self.mass:.2f} kg, legs="
+            f"{ {leg.name: leg.joints for leg in self.legs} })"
+        )
 
 
 def _is_descendant(model: mujoco.MjModel, body: int, ancestor: int) -> bool:
@@ -266,10 +305,14 @@ def load_robot(
     legs = _find_legs(model, base, leg_map)
     joint_names = [name for leg in legs for name in leg.joints]
     torque_limit = _torque_limits(model, joint_names)
-    joint_range = np.array([
-        model.jnt_range[_jid(model, n)] if model.jnt_limited[_jid(model, n)] else (-np.inf, np.inf)
-        for n in joint_names
-    ])
+    joint_range = np.array(
+        [
+            model.jnt_range[_jid(model, n)]
+            if model.jnt_limited[_jid(model, n)]
+            else (-np.inf, np.inf)
+            for n in joint_names
+        ]
+    )
     stand_pose = _keyframe_stand_pose(model, joint_names)
 
     _replace_actuators(spec, joint_names, torque_limit)
@@ -300,9 +343,7 @@ def _jid(model: mujoco.MjModel, name: str) -> int:
 def _find_base(model: mujoco.MjModel) -> int:
     free = [j for j in range(model.njnt) if model.jnt_type[j] == _FREE]
     if len(free) != 1:
-        raise ValueError(
-            f"expected exactly one free joint (the floating base), found {len(free)}"
-        )
+        raise ValueError(f"expected exactly one free joint (the floating base), found {len(free)}")
     return int(model.jnt_bodyid[free[0]])
 
 
@@ -313,8 +354,8 @@ def _tokens(name: str) -> list[str]:
 
 def _leg_from_name(name: str) -> str | None:
     toks = _tokens(name)
-    candidates = set(toks) | {a + "_" + b for a, b in zip(toks, toks[1:])}
-    candidates |= {a + b for a, b in zip(toks, toks[1:])}
+    pairs = list(itertools.pairwise(toks))
+    candidates = set(toks) | {a + "_" + b for a, b in pairs} | {a + b for a, b in pairs}
     found = {leg for leg, aliases in _LEG_ALIASES.items() if candidates & set(aliases)}
     return found.pop() if len(found) == 1 else None
 
@@ -325,8 +366,7 @@ def _find_legs(
     mujoco_data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, mujoco_data)
     hinges = [j for j in range(model.njnt) if model.jnt_type[j] == _HINGE]
-    others = [j for j in range(model.njnt) if model.jnt_type[j] not in
-              (_HINGE, _FREE)]
+    others = [j for j in range(model.njnt) if model.jnt_type[j] not in (_HINGE, _FREE)]
     if others:
         raise ValueError(
             f"expected only hinge joints besides the free base joint, found {len(others)} "
@@ -359,16 +399,19 @@ def _find_legs(
     for top, joints in groups.items():
         joints.sort(key=lambda j: _depth(model, int(model.jnt_bodyid[j])))
         names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) or "" for j in joints]
-        bodies = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, int(model.jnt_bodyid[j]))
-                  or "" for j in joints]
+        bodies = [
+            mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, int(model.jnt_bodyid[j])) or ""
+            for j in joints
+        ]
         by_name = {_leg_from_name(n) for n in names + bodies} - {None}
         hip_b = w_R_base.T @ (mujoco_data.xpos[top] - mujoco_data.xpos[base])
         by_geom = ("F" if hip_b[0] > 0 else "R") + ("L" if hip_b[1] > 0 else "R")
         if len(by_name) == 1:
             leg = by_name.pop()
             if leg != by_geom:
-                log.warning("leg %s named %s sits where %s would: trusting the name",
-                            names, leg, by_geom)
+                log.warning(
+                    "leg %s named %s sits where %s would: trusting the name", names, leg, by_geom
+                )
         else:
             leg = by_geom
         if leg in legs:
@@ -416,15 +459,20 @@ def _find_foot(model: mujoco.MjModel, last_joint: int, name: str | None) -> int:
         return g
     link = int(model.jnt_bodyid[last_joint])
     jname = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, last_joint)
-    spheres = [g for g in range(model.ngeom)
-               if model.geom_type[g] == _SPHERE
-               and _is_descendant(model, int(model.geom_bodyid[g]), link)]
+    spheres = [
+        g
+        for g in range(model.ngeom)
+        if model.geom_type[g] == _SPHERE and _is_descendant(model, int(model.geom_bodyid[g]), link)
+    ]
     if not spheres:
         raise ValueError(
             f"expected a sphere foot geom below joint {jname!r}, found none (missing foot)"
         )
-    named = [g for g in spheres if "foot" in (mujoco.mj_id2name(
-        model, mujoco.mjtObj.mjOBJ_GEOM, g) or "").lower()]
+    named = [
+        g
+        for g in spheres
+        if "foot" in (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or "").lower()
+    ]
     pool = named or spheres
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)
@@ -500,7 +548,7 @@ def _replace_actuators(spec: mujoco.MjSpec, joint_names: list[str], limits: np.n
         log.info("replacing non-torque actuators by torque motors: %s", kinds)
     for a in list(spec.actuators):
         spec.delete(a)
-    for name, lim in zip(joint_names, limits):
+    for name, lim in zip(joint_names, limits, strict=True):
         spec.add_actuator(
             name=f"{MOTOR_PREFIX}_{name}",
             target=name,
@@ -511,8 +559,11 @@ def _replace_actuators(spec: mujoco.MjSpec, joint_names: list[str], limits: np.n
 
 
 def _spec_actuator_kind(a: mujoco.MjsActuator) -> str:
-    if (a.dyntype == mujoco.mjtDyn.mjDYN_NONE and a.gaintype == mujoco.mjtGain.mjGAIN_FIXED
-            and a.biastype == mujoco.mjtBias.mjBIAS_NONE):
+    if (
+        a.dyntype == mujoco.mjtDyn.mjDYN_NONE
+        and a.gaintype == mujoco.mjtGain.mjGAIN_FIXED
+        and a.biastype == mujoco.mjtBias.mjBIAS_NONE
+    ):
         return "motor"
     return "position/velocity/other"
 
@@ -521,13 +572,15 @@ def _keyframe_stand_pose(model: mujoco.MjModel, joint_names: list[str]) -> np.nd
     for k in range(model.nkey):
         kname = (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_KEY, k) or "").lower()
         if kname in ("home", "stand", "standing", "init", "default"):
-            return np.array([model.key_qpos[k, model.jnt_qposadr[_jid(model, n)]]
-                             for n in joint_names])
+            return np.array(
+                [model.key_qpos[k, model.jnt_qposadr[_jid(model, n)]] for n in joint_names]
+            )
     return None
 
 
-def _ensure_imu(spec: mujoco.MjSpec, model: mujoco.MjModel, base: int, base_name: str,
-                name: str | None) -> str:
+def _ensure_imu(
+    spec: mujoco.MjSpec, model: mujoco.MjModel, base: int, base_name: str, name: str | None
+) -> str:
     if name is not None:
         if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, name) < 0:
             raise ValueError(f"IMU site {name!r} not found in the model")
@@ -540,8 +593,9 @@ def _ensure_imu(spec: mujoco.MjSpec, model: mujoco.MjModel, base: int, base_name
     return IMU_SITE
 
 
-def _ensure_camera(spec: mujoco.MjSpec, model: mujoco.MjModel, base: int, base_name: str,
-                   name: str | None) -> str:
+def _ensure_camera(
+    spec: mujoco.MjSpec, model: mujoco.MjModel, base: int, base_name: str, name: str | None
+) -> str:
     if name is not None:
         if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name) < 0:
             raise ValueError(f"camera {name!r} not found in the model")
@@ -556,7 +610,9 @@ def _ensure_camera(spec: mujoco.MjSpec, model: mujoco.MjModel, base: int, base_n
             front = max(front, float(model.geom_pos[g][0] + model.geom_rbound[g]))
     s = float(np.sqrt(0.5))
     spec.body(base_name).add_camera(
-        name=DEPTH_CAMERA, pos=[front + 0.01, 0.0, 0.0], fovy=58.0,
+        name=DEPTH_CAMERA,
+        pos=[front + 0.01, 0.0, 0.0],
+        fovy=58.0,
         quat=_xyaxes_quat([0, -1, 0], [s, 0, s]),
     )
     return DEPTH_CAMERA
@@ -574,9 +630,12 @@ def _xyaxes_quat(x: list[float], y: list[float]) -> list[float]:
 
 def _add_imu_sensors(spec: mujoco.MjSpec, site: str) -> None:
     site_t = mujoco.mjtObj.mjOBJ_SITE
-    spec.add_sensor(name=SENSOR_GYRO, type=mujoco.mjtSensor.mjSENS_GYRO, objtype=site_t,
-                    objname=site)
-    spec.add_sensor(name=SENSOR_ACCEL, type=mujoco.mjtSensor.mjSENS_ACCELEROMETER,
-                    objtype=site_t, objname=site)
-    spec.add_sensor(name=SENSOR_QUAT, type=mujoco.mjtSensor.mjSENS_FRAMEQUAT, objtype=site_t,
-                    objname=site)
+    spec.add_sensor(
+        name=SENSOR_GYRO, type=mujoco.mjtSensor.mjSENS_GYRO, objtype=site_t, objname=site
+    )
+    spec.add_sensor(
+        name=SENSOR_ACCEL, type=mujoco.mjtSensor.mjSENS_ACCELEROMETER, objtype=site_t, objname=site
+    )
+    spec.add_sensor(
+        name=SENSOR_QUAT, type=mujoco.mjtSensor.mjSENS_FRAMEQUAT, objtype=site_t, objname=site
+    )

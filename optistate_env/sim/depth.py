@@ -46,21 +46,33 @@ class DepthConfig:
         for name in ("width", "height"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or not 1 <= v <= 2048:
-                raise ValueError(f"depth camera {name}: expected an integer in [1, 2048], got {v!r}")
-        checks = {"rate_hz": (0.1, 1000.0), "min_range": (0.0, 100.0), "max_range": (0.01, 100.0),
-                  "noise_base": (0.0, 1.0), "noise_coeff": (0.0, 1.0), "dropout": (0.0, 1.0),
-                  "dropout_far": (0.0, 1.0)}
+                raise ValueError(
+                    f"depth camera {name}: expected an integer in [1, 2048], got {v!r}"
+                )
+        checks = {
+            "rate_hz": (0.1, 1000.0),
+            "min_range": (0.0, 100.0),
+            "max_range": (0.01, 100.0),
+            "noise_base": (0.0, 1.0),
+            "noise_coeff": (0.0, 1.0),
+            "dropout": (0.0, 1.0),
+            "dropout_far": (0.0, 1.0),
+        }
         for name, (lo, hi) in checks.items():
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
-                raise ValueError(f"depth camera {name}: expected a number in [{lo}, {hi}], got {v!r}")
+                raise ValueError(
+                    f"depth camera {name}: expected a number in [{lo}, {hi}], got {v!r}"
+                )
         if self.min_range >= self.max_range:
             raise ValueError(
                 f"depth camera range: expected min_range < max_range, got {self.min_range} >= "
                 f"{self.max_range}"
             )
         if self.backend not in DEPTH_BACKENDS:
-            raise ValueError(f"depth backend: expected one of {DEPTH_BACKENDS}, got {self.backend!r}")
+            raise ValueError(
+                f"depth backend: expected one of {DEPTH_BACKENDS}, got {self.backend!r}"
+            )
 
 
 class DepthCamera:
@@ -72,8 +84,9 @@ class DepthCamera:
         config: settings; ``backend="auto"`` tries EGL and falls back to ray casting.
     """
 
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, camera: int,
-                 config: DepthConfig) -> None:
+    def __init__(
+        self, model: mujoco.MjModel, data: mujoco.MjData, camera: int, config: DepthConfig
+    ) -> None:
         self.model, self.data, self.camera, self.config = model, data, camera, config
         self._renderer: mujoco.Renderer | None = None
         self._egl_error: str | None = None
@@ -134,9 +147,20 @@ class DepthCamera:
         elif backend == "raycast":
             R = self.data.cam_xmat[self.camera].reshape(3, 3)
             vec = (self._rays_cam @ R.T).ravel()
-            mujoco.mj_multiRay(self.model, self.data, self.data.cam_xpos[self.camera].copy(), vec,
-                               self._geomgroup, 1, -1, self._geomid, self._dist, None,
-                               c.width * c.height, 1e6)
+            mujoco.mj_multiRay(
+                self.model,
+                self.data,
+                self.data.cam_xpos[self.camera].copy(),
+                vec,
+                self._geomgroup,
+                1,
+                -1,
+                self._geomid,
+                self._dist,
+                None,
+                c.width * c.height,
+                1e6,
+            )
             depth = self._dist.reshape(c.height, c.width).astype(np.float32)
             depth[depth < 0] = 0.0
         else:

@@ -60,8 +60,11 @@ class IMUConfig:
     yaw_drift_rate: float = 2e-3  # rad/s, std of the per-episode constant yaw drift
 
     def __post_init__(self) -> None:
-        _check_fields(self, {"rate_hz": (1.0, 1e5)} | {
-            f.name: (0.0, 10.0) for f in fields(self) if f.name != "rate_hz"})
+        _check_fields(
+            self,
+            {"rate_hz": (1.0, 1e5)}
+            | {f.name: (0.0, 10.0) for f in fields(self) if f.name != "rate_hz"},
+        )
 
 
 @dataclass(frozen=True)
@@ -74,8 +77,15 @@ class EncoderConfig:
     resolution: float = 2 * math.pi / 2**14  # rad per count (14-bit); 0 disables quantisation
 
     def __post_init__(self) -> None:
-        _check_fields(self, {"rate_hz": (1.0, 1e5), "position_noise": (0.0, 1.0),
-                             "velocity_noise": (0.0, 10.0), "resolution": (0.0, 0.1)})
+        _check_fields(
+            self,
+            {
+                "rate_hz": (1.0, 1e5),
+                "position_noise": (0.0, 1.0),
+                "velocity_noise": (0.0, 10.0),
+                "resolution": (0.0, 0.1),
+            },
+        )
 
 
 @dataclass(frozen=True)
@@ -109,8 +119,9 @@ class IMU:
         """Whether a new sample is taken at time ``t`` (s)."""
         return self._last is None or t >= self._last.time + 1.0 / self.config.rate_hz - 1e-9
 
-    def read(self, t: float, quat_wxyz: np.ndarray, gyro_b: np.ndarray,
-             accel_b: np.ndarray) -> IMUReading:
+    def read(
+        self, t: float, quat_wxyz: np.ndarray, gyro_b: np.ndarray, accel_b: np.ndarray
+    ) -> IMUReading:
         """Sample at time ``t`` from the true values, or hold the last sample if not due."""
         if not self.due(t):
             assert self._last is not None

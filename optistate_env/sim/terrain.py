@@ -106,8 +106,13 @@ class TerrainConfig:
         """The parameters of one episode, drawn around the nominal ones (spreads set to 0)."""
         mu = self.friction + rng.uniform(-1.0, 1.0) * self.friction_spread
         slope = self.slope_deg + rng.uniform(-1.0, 1.0) * self.slope_spread_deg
-        return replace(self, friction=float(mu), slope_deg=float(slope), friction_spread=0.0,
-                       slope_spread_deg=0.0)
+        return replace(
+            self,
+            friction=float(mu),
+            slope_deg=float(slope),
+            friction_spread=0.0,
+            slope_spread_deg=0.0,
+        )
 
 
 _DEFAULTS: dict[str, dict[str, float]] = {
@@ -150,7 +155,7 @@ class Terrain:
     # -- geometry -----------------------------------------------------------------------------
     def _make_bumps(self, rng: np.random.Generator) -> np.ndarray:
         c = self.config
-        n = int(round(2 * c.size / c.resolution)) + 1
+        n = round(2 * c.size / c.resolution) + 1
         xs = np.linspace(-c.size, c.size, n)
         # Smooth random field: white noise low-passed with a Gaussian of width bump_scale (FFT).
         noise = rng.standard_normal((n, n))
@@ -191,8 +196,12 @@ class Terrain:
             ix, iy = int(np.clip(np.floor(fx), 0, n - 2)), int(np.clip(np.floor(fy), 0, n - 2))
             tx, ty = float(np.clip(fx - ix, 0, 1)), float(np.clip(fy - iy, 0, 1))
             h = self._heights
-            return float((1 - tx) * (1 - ty) * h[ix, iy] + tx * (1 - ty) * h[ix + 1, iy]
-                         + (1 - tx) * ty * h[ix, iy + 1] + tx * ty * h[ix + 1, iy + 1])
+            return float(
+                (1 - tx) * (1 - ty) * h[ix, iy]
+                + tx * (1 - ty) * h[ix + 1, iy]
+                + (1 - tx) * ty * h[ix, iy + 1]
+                + tx * ty * h[ix + 1, iy + 1]
+            )
         return 0.0
 
     # -- MJCF -----------------------------------------------------------------------------------
@@ -206,11 +215,21 @@ class Terrain:
             "solref": [c.softness, c.damping_ratio],
             "condim": 3,
         }
-        spec.add_texture(name="optistate_grid", type=mujoco.mjtTexture.mjTEXTURE_2D,
-                         builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, width=256, height=256,
-                         rgb1=[0.35, 0.4, 0.45], rgb2=[0.25, 0.3, 0.35])
-        spec.add_material(name="optistate_ground", textures=["", "optistate_grid"],
-                          texrepeat=[8, 8], texuniform=True)
+        spec.add_texture(
+            name="optistate_grid",
+            type=mujoco.mjtTexture.mjTEXTURE_2D,
+            builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+            width=256,
+            height=256,
+            rgb1=[0.35, 0.4, 0.45],
+            rgb2=[0.25, 0.3, 0.35],
+        )
+        spec.add_material(
+            name="optistate_ground",
+            textures=["", "optistate_grid"],
+            texrepeat=[8, 8],
+            texuniform=True,
+        )
         if c.kind == "rough":
             assert self._heights is not None
             h = self._heights
@@ -219,14 +238,29 @@ class Terrain:
             n = h.shape[0]
             # MuJoCo height fields are row-major with rows along y: data[iy, ix].
             data = ((h - lo) / span).T.astype(np.float32).ravel()
-            spec.add_hfield(name="optistate_rough", size=[c.size, c.size, span, 0.1],
-                            nrow=n, ncol=n, userdata=data.tolist())
-            world.add_geom(name="optistate_terrain", type=mujoco.mjtGeom.mjGEOM_HFIELD,
-                           hfieldname="optistate_rough", pos=[0.0, 0.0, lo],
-                           material="optistate_ground", **common)
+            spec.add_hfield(
+                name="optistate_rough",
+                size=[c.size, c.size, span, 0.1],
+                nrow=n,
+                ncol=n,
+                userdata=data.tolist(),
+            )
+            world.add_geom(
+                name="optistate_terrain",
+                type=mujoco.mjtGeom.mjGEOM_HFIELD,
+                hfieldname="optistate_rough",
+                pos=[0.0, 0.0, lo],
+                material="optistate_ground",
+                **common,
+            )
             return
-        world.add_geom(name="optistate_terrain", type=mujoco.mjtGeom.mjGEOM_PLANE,
-                       size=[0.0, 0.0, 0.05], material="optistate_ground", **common)
+        world.add_geom(
+            name="optistate_terrain",
+            type=mujoco.mjtGeom.mjGEOM_PLANE,
+            size=[0.0, 0.0, 0.05],
+            material="optistate_ground",
+            **common,
+        )
         if c.kind == "incline":
             self._add_ramps(world, common)
 
@@ -244,10 +278,21 @@ class Terrain:
             normal = np.array([-sign * math.sin(a), 0.0, math.cos(a)])
             pos = mid - t * normal
             q = [math.cos(-sign * a / 2), 0.0, math.sin(-sign * a / 2), 0.0]
-            world.add_geom(name=f"optistate_ramp_{'up' if sign > 0 else 'down'}",
-                           type=mujoco.mjtGeom.mjGEOM_BOX, size=[slab, half_w, t], pos=pos,
-                           quat=q, material="optistate_ground", **common)
+            world.add_geom(
+                name=f"optistate_ramp_{'up' if sign > 0 else 'down'}",
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                size=[slab, half_w, t],
+                pos=pos,
+                quat=q,
+                material="optistate_ground",
+                **common,
+            )
         if P > 0:
-            world.add_geom(name="optistate_plateau", type=mujoco.mjtGeom.mjGEOM_BOX,
-                           size=[P / 2, half_w, top / 2], pos=[x0 + L + P / 2, 0.0, top / 2],
-                           material="optistate_ground", **common)
+            world.add_geom(
+                name="optistate_plateau",
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                size=[P / 2, half_w, top / 2],
+                pos=[x0 + L + P / 2, 0.0, top / 2],
+                material="optistate_ground",
+                **common,
+            )

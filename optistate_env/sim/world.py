@@ -81,8 +81,9 @@ class World:
         seed: int | None = None,
     ) -> None:
         self.robot = robot if isinstance(robot, Robot) else load_robot(robot)
-        self.terrain_config = terrain if isinstance(terrain, TerrainConfig) else terrain_config(
-            terrain)
+        self.terrain_config = (
+            terrain if isinstance(terrain, TerrainConfig) else terrain_config(terrain)
+        )
         self.config = config or WorldConfig()
         self.kinematics = self.robot.kinematics
         self.model: mujoco.MjModel | None = None
@@ -113,8 +114,11 @@ class World:
         """Start an episode: terrain (re)drawn from the generator, robot standing at the origin,
         sensor biases redrawn. Give either ``seed`` or ``rng`` (the env's ``np_random``)."""
         self.rng = rng if rng is not None else np.random.default_rng(seed)
-        cfg = self.terrain_config.sample(self.rng) if self.config.randomize_terrain else (
-            self.terrain_config)
+        cfg = (
+            self.terrain_config.sample(self.rng)
+            if self.config.randomize_terrain
+            else (self.terrain_config)
+        )
         # Rough ground is drawn from the generator every episode; other terrains rebuild only when
         # their parameters change.
         if self.model is None or cfg != self._terrain_key or cfg.kind == "rough":
@@ -123,10 +127,15 @@ class World:
         assert m is not None
         mujoco.mj_resetData(m, d)
         idx = self.index
-        ground = max(self.terrain.height(x, y) for x, y in self.kinematics.foot_positions(
-            self.robot.stand_pose)[:, :2])
-        d.qpos[idx.free_qpos : idx.free_qpos + 3] = [0.0, 0.0, ground + self.robot.stand_height
-                                                     + 0.002]
+        ground = max(
+            self.terrain.height(x, y)
+            for x, y in self.kinematics.foot_positions(self.robot.stand_pose)[:, :2]
+        )
+        d.qpos[idx.free_qpos : idx.free_qpos + 3] = [
+            0.0,
+            0.0,
+            ground + self.robot.stand_height + 0.002,
+        ]
         d.qpos[idx.free_qpos + 3 : idx.free_qpos + 7] = [1.0, 0.0, 0.0, 0.0]
         d.qpos[idx.joint_qpos] = self.robot.stand_pose
         mujoco.mj_forward(m, d)
@@ -171,12 +180,15 @@ class World:
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
         """True joint angles and rates (12,) each (rad, rad/s)."""
         return self.data.qpos[self.index.joint_qpos].copy(), self.data.qvel[
-            self.index.joint_dof].copy()
+            self.index.joint_dof
+        ].copy()
 
     def base_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """True base position (3,) world frame, m, and ``w_R_b`` (3, 3)."""
         a = self.index.free_qpos
-        return self.data.qpos[a : a + 3].copy(), matrix_from_quat_wxyz(self.data.qpos[a + 3 : a + 7])
+        return self.data.qpos[a : a + 3].copy(), matrix_from_quat_wxyz(
+            self.data.qpos[a + 3 : a + 7]
+        )
 
     def true_state(self) -> np.ndarray:
         """(12,) ground truth ``[θx, θy, θz, rx, ry, rz, ωx, ωy, ωz, vx, vy, vz]`` (DESIGN §3):
@@ -197,8 +209,11 @@ class World:
         roll, pitch, _ = euler_from_matrix(R)
         height = r[2] - self.terrain.height(r[0], r[1])
         c = self.config
-        return bool(height < c.fall_height_fraction * self.robot.stand_height
-                    or abs(roll) > c.fall_tilt or abs(pitch) > c.fall_tilt)
+        return bool(
+            height < c.fall_height_fraction * self.robot.stand_height
+            or abs(roll) > c.fall_tilt
+            or abs(pitch) > c.fall_tilt
+        )
 
     # -- sensors ------------------------------------------------------------------------------
     def read_sensors(self) -> SensorReading:
@@ -219,8 +234,7 @@ class World:
     def camera(self) -> DepthCamera:
         """The robot's depth camera (created on first use)."""
         if self._camera is None:
-            self._camera = DepthCamera(self.model, self.data, self.index.camera,
-                                       self.config.depth)
+            self._camera = DepthCamera(self.model, self.data, self.index.camera, self.config.depth)
         return self._camera
 
     def render_depth(self, noisy: bool = True, backend: str | None = None) -> np.ndarray:

@@ -49,8 +49,9 @@ def test_pinocchio_matches_mujoco(any_robot):
             expected_pdot = R.T @ (v_f - v_w - np.cross(w_w, x_f - r_w))
             np.testing.assert_allclose(pdot[i], expected_pdot, atol=1e-8)
             # leg Jacobian: the leg's columns of MuJoCo's world Jacobian, in the body frame
-            np.testing.assert_allclose(J[i], R.T @ jacp[:, idx.joint_dof[3 * i : 3 * i + 3]],
-                                       atol=1e-8)
+            np.testing.assert_allclose(
+                J[i], R.T @ jacp[:, idx.joint_dof[3 * i : 3 * i + 3]], atol=1e-8
+            )
         np.testing.assert_allclose(kin.foot_positions(q), p, atol=1e-12)
         np.testing.assert_allclose(kin.foot_velocities(q, dq), pdot, atol=1e-12)
 
@@ -65,8 +66,9 @@ def test_centroidal_matches_mujoco(any_robot):
     mass, com_b, _ = robot.kinematics.centroidal(robot.stand_pose)
     assert mass == np.sum(model.body_mass) or abs(mass - np.sum(model.body_mass)) < 1e-9
     R = data.xmat[idx.base_body].reshape(3, 3)
-    np.testing.assert_allclose(com_b, R.T @ (data.subtree_com[idx.base_body]
-                                             - data.xpos[idx.base_body]), atol=1e-9)
+    np.testing.assert_allclose(
+        com_b, R.T @ (data.subtree_com[idx.base_body] - data.xpos[idx.base_body]), atol=1e-9
+    )
 
 
 def test_stand_pose_ik_for_robot_without_keyframe(second_robot):

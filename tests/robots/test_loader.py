@@ -44,7 +44,8 @@ def _assert_torque_motors(robot):
         assert model.actuator_gaintype[a] == mujoco.mjtGain.mjGAIN_FIXED
         assert model.actuator_gainprm[a, 0] == 1.0
         assert model.actuator_trnid[a, 0] == mujoco.mj_name2id(
-            model, mujoco.mjtObj.mjOBJ_JOINT, joint)
+            model, mujoco.mjtObj.mjOBJ_JOINT, joint
+        )
 
 
 def test_second_robot_differs_and_maps_by_name(second_robot):
@@ -72,8 +73,12 @@ def test_legs_found_by_geometry_when_names_say_nothing(tmp_path):
     path = tmp_path / "anon.xml"
     path.write_text(xml)
     r = load_robot(path)
-    assert [leg.joints[0] for leg in r.legs] == ["alpha_HAA", "bravo_HAA", "charlie_HAA",
-                                                 "delta_HAA"]
+    assert [leg.joints[0] for leg in r.legs] == [
+        "alpha_HAA",
+        "bravo_HAA",
+        "charlie_HAA",
+        "delta_HAA",
+    ]
 
 
 def test_explicit_leg_map(tmp_path):
@@ -103,8 +108,9 @@ def _drop_leg(xml: str, leg: str) -> str:
     lines = xml.splitlines()
     start = next(i for i, line in enumerate(lines) if f'<body name="{leg}_HIP"' in line)
     indent = lines[start].index("<")
-    end = next(i for i in range(start + 1, len(lines))
-               if lines[i].startswith(" " * indent + "</body>"))
+    end = next(
+        i for i in range(start + 1, len(lines)) if lines[i].startswith(" " * indent + "</body>")
+    )
     kept = lines[:start] + lines[end + 1 :]
     return "\n".join(line for line in kept if f'joint="{leg}_' not in line)
 
@@ -118,15 +124,17 @@ def test_wrong_number_of_joints_per_leg(tmp_path):
     xml = SECOND_ROBOT.read_text()
     # move RF's knee joint into LF's shank: legs of 4 and 2 hinges
     xml = re.sub(r'<joint name="RF_KFE"[^>]*/>', "", xml)
-    xml = xml.replace('<joint name="LF_KFE"', '<joint name="RF_KFE" axis="1 0 0"/>\n'
-                      '            <joint name="LF_KFE"')
+    xml = xml.replace(
+        '<joint name="LF_KFE"',
+        '<joint name="RF_KFE" axis="1 0 0"/>\n            <joint name="LF_KFE"',
+    )
     with pytest.raises(ValueError, match=r"expected 4 legs of 3 hinge joints.*\[2, 3, 3, 4\]"):
         load_robot(_edited(tmp_path, xml))
 
 
 def test_no_free_joint(tmp_path):
     xml = SECOND_ROBOT.read_text().replace("<freejoint/>", "")
-    with pytest.raises(ValueError, match="expected exactly one free joint.*found 0"):
+    with pytest.raises(ValueError, match=r"expected exactly one free joint.*found 0"):
         load_robot(_edited(tmp_path, xml))
 
 
@@ -145,6 +153,7 @@ def test_missing_and_malformed_files(tmp_path):
 
 def test_slide_joints_rejected(tmp_path):
     xml = SECOND_ROBOT.read_text().replace(
-        '<joint name="LF_HAA" axis="1 0 0"', '<joint name="LF_HAA" type="slide" axis="1 0 0"')
+        '<joint name="LF_HAA" axis="1 0 0"', '<joint name="LF_HAA" type="slide" axis="1 0 0"'
+    )
     with pytest.raises(ValueError, match="expected only hinge joints"):
         load_robot(_edited(tmp_path, xml))

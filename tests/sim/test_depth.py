@@ -9,8 +9,12 @@ from optistate_env.sim import DepthConfig, World, WorldConfig
 
 
 def _scene(robot, backend="auto", **depth):
-    w = World(robot=robot, terrain="rough", seed=4,
-              config=WorldConfig(depth=DepthConfig(backend=backend, **depth)))
+    w = World(
+        robot=robot,
+        terrain="rough",
+        seed=4,
+        config=WorldConfig(depth=DepthConfig(backend=backend, **depth)),
+    )
     a = w.index.free_qpos
     w.data.qpos[a : a + 3] = [2.0, 1.5, 0.45]  # over the bumps, away from the levelled spawn
     yaw = 0.6

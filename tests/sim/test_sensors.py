@@ -71,13 +71,15 @@ def test_sample_and_hold_rates(builtin_robot):
 
 @pytest.mark.parametrize(
     ("factory", "kwargs", "match"),
-    [(DepthConfig, {"width": 0}, "width: expected an integer"),
-     (DepthConfig, {"height": 0}, "height: expected an integer"),
-     (DepthConfig, {"min_range": 3.0, "max_range": 2.0}, "min_range < max_range"),
-     (DepthConfig, {"backend": "vulkan"}, "depth backend"),
-     (IMUConfig, {"gyro_noise": -1.0}, "gyro_noise"),
-     (IMUConfig, {"rate_hz": 0.0}, "rate_hz"),
-     (EncoderConfig, {"position_noise": float("inf")}, "position_noise")],
+    [
+        (DepthConfig, {"width": 0}, "width: expected an integer"),
+        (DepthConfig, {"height": 0}, "height: expected an integer"),
+        (DepthConfig, {"min_range": 3.0, "max_range": 2.0}, "min_range < max_range"),
+        (DepthConfig, {"backend": "vulkan"}, "depth backend"),
+        (IMUConfig, {"gyro_noise": -1.0}, "gyro_noise"),
+        (IMUConfig, {"rate_hz": 0.0}, "rate_hz"),
+        (EncoderConfig, {"position_noise": float("inf")}, "position_noise"),
+    ],
 )
 def test_bad_sensor_config(factory, kwargs, match):
     with pytest.raises(ValueError, match=match):

@@ -13,8 +13,16 @@ def _ray_height(world: World, x: float, y: float) -> float:
     geomid = np.zeros(1, dtype=np.int32)
     top = 5.0
     # static geoms only (flg_static=1) and exclude the robot: cast from above onto the ground
-    dist = mujoco.mj_ray(world.model, world.data, np.array([x, y, top]), np.array([0, 0, -1.0]),
-                         None, 1, world.index.base_body, geomid)
+    dist = mujoco.mj_ray(
+        world.model,
+        world.data,
+        np.array([x, y, top]),
+        np.array([0, 0, -1.0]),
+        None,
+        1,
+        world.index.base_body,
+        geomid,
+    )
     assert dist >= 0
     return top - dist
 
@@ -28,9 +36,15 @@ def test_unknown_terrain_lists_valid_ones():
 
 @pytest.mark.parametrize(
     ("kind", "param", "value"),
-    [("flat", "friction", -0.1), ("slippery", "friction", 5.0), ("incline", "slope_deg", 45.0),
-     ("incline", "ramp_length", 0.0), ("rough", "bump_height", 0.5), ("rough", "softness", 0.0),
-     ("rough", "resolution", float("nan"))],
+    [
+        ("flat", "friction", -0.1),
+        ("slippery", "friction", 5.0),
+        ("incline", "slope_deg", 45.0),
+        ("incline", "ramp_length", 0.0),
+        ("rough", "bump_height", 0.5),
+        ("rough", "softness", 0.0),
+        ("rough", "resolution", float("nan")),
+    ],
 )
 def test_out_of_range_parameters(kind, param, value):
     with pytest.raises(ValueError, match=f"terrain parameter {param}: expected a number in"):

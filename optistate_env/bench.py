@@ -1,0 +1,122 @@
+"""Benchmarks behind ``optistate bench``: JSON-ready dicts of medians measured in one run.
+
+Sections (select with ``only=physics,depth``):
+
+- ``physics``: MuJoCo steps per second of the bare world (robot held by joint PD, no sensors,
+  no controller), per terrain, and the real-time factor at the physics rate.
+- ``depth``: wall time of one 224×224 depth frame for each rendering path (EGL, ray cast), noise
+  model included, on the rough terrain.
+
+Later sections (MPC, KF, env, learning) register themselves in :data:`SECTIONS`.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import platform
+import time
+from collections.abc import Callable
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from optistate_env.control.pd import JointPD
+from optistate_env.sim import DepthConfig, World, WorldConfig
+
+__all__ = ["SECTIONS", "bench_depth", "bench_physics", "machine_info", "run_bench"]
+
+log = logging.getLogger(__name__)
+
+
+def machine_info() -> dict[str, Any]:
+    """What the figures were measured on."""
+    import pinocchio
+
+    return {
+        "cpus": os.cpu_count(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "mujoco": mujoco.__version__,
+        "pinocchio": pinocchio.__version__,
+    }
+
+
+def bench_physics(steps: int = 2000, repeats: int = 5, terrains: tuple[str, ...] = (
+        "flat", "rough")) -> dict[str, Any]:
+    """Physics steps per second (median over ``repeats`` runs of ``steps`` steps) per terrain."""
+    out: dict[str, Any] = {}
+    for terrain in terrains:
+        world = World(terrain=terrain, seed=0)
+        robot, m, d = world.robot, world.model, world.data
+        pd = JointPD(60.0, 2.0, robot.torque_limit)
+        qa, va, act = world.index.joint_qpos, world.index.joint_dof, world.index.actuators
+        rates, pd_rates = [], []
+        for _ in range(repeats):
+            world.reset(seed=0)
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                mujoco.mj_step(m, d)
+            rates.append(steps / (time.perf_counter() - t0))
+            world.reset(seed=0)
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                d.ctrl[act] = pd(robot.stand_pose, d.qpos[qa], d.qvel[va])
+                mujoco.mj_step(m, d)
+            pd_rates.append(steps / (time.perf_counter() - t0))
+        med = float(np.median(rates))
+        out[terrain] = {
+            "mj_step_per_s": med,
+            "with_joint_pd_steps_per_s": float(np.median(pd_rates)),
+            "real_time_factor": med * world.dt,
+        }
+    return out
+
+
+def bench_depth(frames: int = 20, width: int = 224, height: int = 224) -> dict[str, Any]:
+    """Median milliseconds per depth frame for each rendering path (noise included)."""
+    out: dict[str, Any] = {"width": width, "height": height}
+    for backend in ("egl", "raycast"):
+        cfg = WorldConfig(depth=DepthConfig(width=width, height=height, backend=backend))
+        try:
+            world = World(terrain="rough", seed=0, config=cfg)
+            world.render_depth()  # warm-up: context creation, first upload
+        except RuntimeError as exc:
+            out[backend] = {"available": False, "reason": str(exc)}
+            continue
+        times = []
+        for k in range(frames):
+            world.step(np.zeros(12))
+            world.data.qpos[world.index.free_qpos] += 0.01 * k  # a different view each frame
+            t0 = time.perf_counter()
+            world.render_depth()
+            times.append(time.perf_counter() - t0)
+        out[backend] = {"available": True, "frame_ms_median": 1e3 * float(np.median(times)),
+                        "frame_ms_p90": 1e3 * float(np.percentile(times, 90))}
+        world.close()
+    if out.get("egl", {}).get("available") and out.get("raycast", {}).get("available"):
+        out["raycast_over_egl"] = out["raycast"]["frame_ms_median"] / out["egl"]["frame_ms_median"]
+    return out
+
+
+SECTIONS: dict[str, Callable[[], dict[str, Any]]] = {
+    "physics": bench_physics,
+    "depth": bench_depth,
+}
+
+
+def run_bench(only: list[str] | None = None) -> dict[str, Any]:
+    """Run the selected sections (default: all) and return one JSON-ready dict."""
+    names = list(SECTIONS) if not only else only
+    unknown = [n for n in names if n not in SECTIONS]
+    if unknown:
+        raise ValueError(f"unknown bench section(s) {unknown}: expected some of {list(SECTIONS)}")
+    result: dict[str, Any] = {"machine": machine_info()}
+    for name in names:
+        log.info("bench: %s", name)
+        t0 = time.perf_counter()
+        result[name] = SECTIONS[name]()
+        result[name]["bench_seconds"] = time.perf_counter() - t0
+    return result

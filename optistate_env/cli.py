@@ -1,0 +1,180 @@
+"""The ``optistate`` command line: sub-commands taking ``key=value`` overrides.
+
+``optistate simulate``   a short simulated run on each terrain, and what it did
+``optistate bench``      benchmarks, JSON on stdout
+``optistate collect`` / ``train-vit`` / ``train-gru`` / ``evaluate`` / ``closed-loop`` /
+``reproduce``            the study's stages (they arrive with the later milestones; until then
+                         they say so and exit with status 2)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from optistate_env.overrides import apply_overrides, parse_overrides
+
+__all__ = ["main"]
+
+log = logging.getLogger("optistate")
+
+# Sub-commands that belong to later milestones, and what each will do.
+_PLANNED = {
+    "collect": "run an env with an estimator policy and write a dataset (TorchRL collectors)",
+    "train-vit": "train the ViT depth autoencoder",
+    "train-gru": "train the GRU estimator from a dataset",
+    "evaluate": "evaluate estimators on held-out trajectories (report.md, metrics.json, plots)",
+    "closed-loop": "closed-loop trials: estimators feeding the MPC",
+    "reproduce": "the whole study in one command",
+}
+
+SIMULATE_DEFAULTS: dict[str, Any] = {
+    "terrain": "all",  # a terrain name, or "all"
+    "robot": "builtin",  # or a path to an MJCF quadruped
+    "seconds": 3.0,
+    "seed": 0,
+    "depth": True,
+    "out": None,  # folder for simulate.json (optional)
+}
+
+
+def _cmd_simulate(overrides: dict[str, Any]) -> int:
+    from tqdm import tqdm
+
+    from optistate_env.control.pd import JointPD
+    from optistate_env.robots import load_robot
+    from optistate_env.sim import TERRAINS, World
+
+    cfg = apply_overrides(SIMULATE_DEFAULTS, overrides)
+    terrains = list(TERRAINS) if cfg["terrain"] == "all" else [cfg["terrain"]]
+    seconds = float(cfg["seconds"])
+    if not 0 < seconds <= 3600:
+        raise ValueError(f"seconds: expected a number in (0, 3600], got {seconds}")
+    robot = load_robot(cfg["robot"])
+    rows = []
+    for terrain in tqdm(terrains, desc="simulate", unit="terrain", file=sys.stderr):
+        world = World(robot=robot, terrain=terrain, seed=int(cfg["seed"]))
+        pd = JointPD(60.0, 2.0, robot.torque_limit)
+        steps = round(seconds / world.dt)
+        tick = round(0.005 / world.dt)  # sensors at the estimator rate (200 Hz)
+        frame_every = 1.0 / world.config.depth.rate_hz
+        next_frame, frames, valid, reads, heights, tilts = 0.0, 0, [], 0, [], []
+        t0 = time.perf_counter()
+        fell = False
+        for k in range(steps):
+            q, dq = world.joint_state()
+            world.step(pd(robot.stand_pose, q, dq))
+            if k % tick == tick - 1:
+                world.read_sensors()
+                reads += 1
+                x = world.true_state()
+                heights.append(x[5] - world.terrain.height(x[3], x[4]))
+                tilts.append(float(np.max(np.abs(x[:2]))))
+                fell = fell or world.fallen()
+            if cfg["depth"] and world.time >= next_frame:
+                img = world.render_depth()
+                valid.append(float(np.mean(img > 0)))
+                frames += 1
+                next_frame += frame_every
+        wall = time.perf_counter() - t0
+        rows.append({
+            "terrain": terrain,
+            "friction": world.terrain.config.friction,
+            "sim_seconds": world.time,
+            "wall_seconds": wall,
+            "real_time_factor": world.time / wall,
+            "physics_steps": steps,
+            "sensor_reads": reads,
+            "depth_frames": frames,
+            "depth_backend": world.camera.backend if cfg["depth"] else None,
+            "depth_valid_fraction": float(np.mean(valid)) if valid else None,
+            "mean_height_m": float(np.mean(heights)),
+            "max_tilt_rad": float(np.max(tilts)),
+            "fell": bool(fell),
+        })
+        world.close()
+    lines = [
+        f"robot {robot.name} ({robot.mass:.2f} kg), standing under joint PD for {seconds:g} s "
+        "per terrain, sensors at 200 Hz, depth at 60 Hz:",
+        f"{'terrain':<9} {'mu':>5} {'steps':>6} {'RTF':>6} {'height':>7} {'tilt':>6} "
+        f"{'frames':>6} {'valid':>6} fell",
+    ]
+    for r in rows:
+        valid_s = f"{r['depth_valid_fraction']:.2f}" if r["depth_valid_fraction"] is not None else "-"
+        lines.append(
+            f"{r['terrain']:<9} {r['friction']:5.2f} {r['physics_steps']:6d} "
+            f"{r['real_time_factor']:6.1f} {r['mean_height_m']:7.3f} {r['max_tilt_rad']:6.3f} "
+            f"{r['depth_frames']:6d} {valid_s:>6} {r['fell']}"
+        )
+    sys.stdout.write("\n".join(lines) + "\n")
+    if cfg["out"]:
+        out = Path(cfg["out"])
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "simulate.json").write_text(json.dumps({"config": cfg, "runs": rows}, indent=2))
+        log.info("wrote %s", out / "simulate.json")
+    return 1 if any(r["fell"] for r in rows) else 0
+
+
+BENCH_DEFAULTS: dict[str, Any] = {"only": None}
+
+
+def _cmd_bench(overrides: dict[str, Any]) -> int:
+    from optistate_env.bench import run_bench
+
+    cfg = apply_overrides(BENCH_DEFAULTS, overrides)
+    only = cfg["only"]
+    if isinstance(only, str):
+        only = [s for s in only.split(",") if s]
+    sys.stdout.write(json.dumps(run_bench(only), indent=2) + "\n")
+    return 0
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="optistate",
+        description="optistate-env: legged-robot state estimation in simulation (OptiState).",
+    )
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    sub.add_parser("simulate", help="a short simulated run on each terrain, and what it did")
+    sub.add_parser("bench", help="benchmarks, JSON on stdout (only=physics,depth)")
+    for name, what in _PLANNED.items():
+        sub.add_parser(name, help=what)
+    for action in sub.choices.values():
+        action.add_argument("overrides", nargs="*", metavar="key=value")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = _build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    logging.getLogger("OpenGL").setLevel(logging.WARNING)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        overrides = parse_overrides(args.overrides)
+        if args.command == "simulate":
+            return _cmd_simulate(overrides)
+        if args.command == "bench":
+            return _cmd_bench(overrides)
+    except ValueError as exc:
+        log.error("%s", exc)
+        return 2
+    log.error("'optistate %s' (%s) is not available yet in this version: it arrives with a later "
+              "milestone (see README, 'Status').", args.command, _PLANNED[args.command])
+    return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,59 @@
+"""The command line: sub-commands listed, overrides checked, simulate and bench run."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from optistate_env.cli import main
+from optistate_env.overrides import apply_overrides, parse_overrides
+
+
+def test_help_lists_subcommands(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    for name in ("simulate", "collect", "train-vit", "train-gru", "evaluate", "closed-loop",
+                 "reproduce", "bench"):
+        assert name in out
+
+
+def test_overrides_parse_and_reject_unknown_keys():
+    o = parse_overrides(["seed=3", "terrain=rough", "depth=false", "x.y=0.5"])
+    assert o == {"seed": 3, "terrain": "rough", "depth": False, "x.y": 0.5}
+    merged = apply_overrides({"seed": 0, "x": {"y": 1.0, "z": 2}}, {"x.y": 0.5})
+    assert merged == {"seed": 0, "x": {"y": 0.5, "z": 2}}
+    with pytest.raises(ValueError, match=r"unknown setting 'x.w'.*x\.y.*x\.z"):
+        apply_overrides({"x": {"y": 1, "z": 2}}, {"x.w": 1})
+    with pytest.raises(ValueError, match="key=value"):
+        parse_overrides(["seed"])
+
+
+def test_simulate_runs_and_writes_json(tmp_path, capsys):
+    rc = main(["simulate", "terrain=slippery", "seconds=0.5", "depth=false", f"out={tmp_path}"])
+    assert rc == 0
+    assert "slippery" in capsys.readouterr().out
+    report = json.loads((tmp_path / "simulate.json").read_text())
+    (run,) = report["runs"]
+    assert run["physics_steps"] == 500 and run["sensor_reads"] == 100 and not run["fell"]
+
+
+def test_simulate_bad_values_exit_2(caplog):
+    assert main(["simulate", "terrain=lava", "seconds=0.1"]) == 2
+    assert "unknown terrain 'lava'" in caplog.text
+    assert main(["simulate", "speed=3"]) == 2
+    assert "unknown setting 'speed'" in caplog.text
+
+
+def test_planned_commands_say_so(caplog):
+    assert main(["train-gru"]) == 2
+    assert "not available yet" in caplog.text
+
+
+def test_bench_prints_json(capsys):
+    assert main(["bench", "only=physics"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["physics"]["flat"]["mj_step_per_s"] > 0
+    assert main(["bench", "only=nope"]) == 2

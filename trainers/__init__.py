@@ -1,0 +1,1 @@
+"""Training programs (importable): arrive with the learning milestone."""
