@@ -46,7 +46,7 @@ class TerrainConfig:
         bump_height: peak-to-peak height of the rough terrain's bumps, m, in [0, 0.15].
         bump_scale: horizontal size (std of each Gaussian bump) of the bumps, m, in [0.03, 2].
         softness: contact time constant (MuJoCo solref), s, in [0.002, 0.2]; 0.02 is
-            MuJoCo's stiff default, larger is softer (rough terrain default 0.05).
+            MuJoCo's stiff default, larger is softer (rough terrain default 0.03).
         damping_ratio: contact damping ratio (solref), in (0, 5].
         size: half-extent of the terrain patch, m (rough and incline), in [2, 100].
         resolution: height-field grid spacing, m (rough), in [0.01, 0.5].
@@ -119,7 +119,7 @@ _DEFAULTS: dict[str, dict[str, float]] = {
     "flat": {"friction": 0.8},
     "slippery": {"friction": 0.2, "friction_spread": 0.03},
     "incline": {"friction": 0.8},
-    "rough": {"friction": 0.8, "softness": 0.05},
+    "rough": {"friction": 0.8, "softness": 0.03},
 }
 
 

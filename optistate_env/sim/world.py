@@ -170,6 +170,26 @@ class World:
         for _ in range(n):
             mujoco.mj_step(self.model, self.data)
 
+    def step_motors(self, q_des: np.ndarray, dq_des: np.ndarray, kp: np.ndarray, kd: np.ndarray,
+                    tau_ff: np.ndarray, n: int = 1) -> None:
+        """Run the motor drivers for ``n`` physics steps: each step
+        ``τ = kp (q_des − q) + kd (q̇_des − q̇) + τ_ff`` on the true joint state (the motor's own
+        encoder), clipped to the torque limits. All arguments (12,).
+
+        Raises:
+            ValueError: wrong shape or non-finite values.
+        """
+        args = [np.asarray(a, dtype=float) for a in (q_des, dq_des, kp, kd, tau_ff)]
+        if any(a.shape != (12,) for a in args) or not all(np.all(np.isfinite(a)) for a in args):
+            raise ValueError("expected finite motor commands of shape (12,) each")
+        qd, dqd, kp_, kd_, ff = args
+        m, d, idx, lim = self.model, self.data, self.index, self.robot.torque_limit
+        qa, va, act = idx.joint_qpos, idx.joint_dof, idx.actuators
+        for _ in range(n):
+            tau = kp_ * (qd - d.qpos[qa]) + kd_ * (dqd - d.qvel[va]) + ff
+            d.ctrl[act] = np.clip(tau, -lim, lim)
+            mujoco.mj_step(m, d)
+
     def _sync(self) -> None:
         """Make derived quantities (sensors, kinematics) match the current qpos/qvel."""
         if self._forward_time != self.data.time:

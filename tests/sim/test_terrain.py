@@ -95,7 +95,7 @@ def test_rough_height_field_bumps_and_softness():
     assert np.max(np.abs(ray - ours)) < 0.1 * c.bump_height
     assert 0.02 < np.ptp(ray) <= c.bump_height + 1e-6  # bumps of a few cm
     g = mujoco.mj_name2id(w.model, mujoco.mjtObj.mjOBJ_GEOM, "optistate_terrain")
-    assert w.model.geom_solref[g, 0] == pytest.approx(0.05)  # softer than MuJoCo's 0.02
+    assert w.model.geom_solref[g, 0] == pytest.approx(0.03)  # softer than MuJoCo's 0.02
 
 
 def test_all_terrains_build(builtin_robot):
