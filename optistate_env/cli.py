@@ -1,6 +1,7 @@
 """The ``optistate`` command line: sub-commands taking ``key=value`` overrides.
 
 ``optistate simulate``   a short simulated run on each terrain, and what it did
+``optistate walk``       trot under the MPC on each terrain, velocity-tracking RMSE per terrain
 ``optistate bench``      benchmarks, JSON on stdout
 ``optistate collect`` / ``train-vit`` / ``train-gru`` / ``evaluate`` / ``closed-loop`` /
 ``reproduce``            the study's stages (they arrive with the later milestones; until then
@@ -123,6 +124,56 @@ def _cmd_simulate(overrides: dict[str, Any]) -> int:
     return 1 if any(r["fell"] for r in rows) else 0
 
 
+WALK_DEFAULTS: dict[str, Any] = {
+    "terrain": "all",  # a terrain name, or "all"
+    "robot": "builtin",
+    "seconds": 30.0,
+    "seed": 0,
+    "command": "random",  # random | straight | [vx, vy, yaw_rate]
+    "out": None,  # folder for walk.json (optional)
+}
+
+
+def _cmd_walk(overrides: dict[str, Any]) -> int:
+    from tqdm import tqdm
+
+    from optistate_env.control.trial import run_walk
+    from optistate_env.robots import load_robot
+    from optistate_env.sim import TERRAINS
+    from optistate_env.sim.commands import CommandConfig
+
+    cfg = apply_overrides(WALK_DEFAULTS, overrides)
+    terrains = list(TERRAINS) if cfg["terrain"] == "all" else [cfg["terrain"]]
+    if isinstance(cfg["command"], list):
+        command = CommandConfig(mode="fixed", fixed=tuple(float(v) for v in cfg["command"]))
+    else:
+        command = CommandConfig(mode=str(cfg["command"]))
+    robot = load_robot(cfg["robot"])
+    rows = []
+    for terrain in tqdm(terrains, desc="walk", unit="terrain", file=sys.stderr):
+        r = run_walk(robot, terrain, seconds=float(cfg["seconds"]), command=command,
+                     seed=int(cfg["seed"]))
+        rows.append(r.as_dict())
+    lines = [
+        f"robot {robot.name}, trot under convex MPC fed by ground truth, {command.mode} "
+        f"commands, seed {cfg['seed']}:",
+        f"{'terrain':<9} {'time':>6} {'fell':>5} {'vx_rmse':>8} {'vy_rmse':>8} {'wz_rmse':>8} "
+        f"{'tilt':>6} {'dist':>6} {'fallbk':>6} {'RTF':>5}",
+    ]
+    for r in rows:
+        lines.append(
+            f"{r['terrain']:<9} {r['seconds']:6.1f} {r['fell']!s:>5} {r['vel_rmse'][0]:8.3f} "
+            f"{r['vel_rmse'][1]:8.3f} {r['vel_rmse'][2]:8.3f} {r['max_tilt']:6.3f} "
+            f"{r['distance']:6.2f} {r['mpc_fallbacks']:6d} {r['seconds'] / r['wall_seconds']:5.2f}"
+        )
+    sys.stdout.write("\n".join(lines) + "\n")
+    if cfg["out"]:
+        out = Path(cfg["out"])
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "walk.json").write_text(json.dumps({"config": cfg, "runs": rows}, indent=2))
+    return 1 if any(r["fell"] for r in rows) else 0
+
+
 BENCH_DEFAULTS: dict[str, Any] = {"only": None}
 
 
@@ -145,7 +196,8 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     sub.add_parser("simulate", help="a short simulated run on each terrain, and what it did")
-    sub.add_parser("bench", help="benchmarks, JSON on stdout (only=physics,depth)")
+    sub.add_parser("walk", help="trot under MPC on each terrain; velocity-tracking RMSE")
+    sub.add_parser("bench", help="benchmarks, JSON on stdout (only=physics,depth,...)")
     for name, what in _PLANNED.items():
         sub.add_parser(name, help=what)
     for action in sub.choices.values():
@@ -168,6 +220,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_simulate(overrides)
         if args.command == "bench":
             return _cmd_bench(overrides)
+        if args.command == "walk":
+            return _cmd_walk(overrides)
     except ValueError as exc:
         log.error("%s", exc)
         return 2

@@ -57,3 +57,11 @@ def test_bench_prints_json(capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["physics"]["flat"]["mj_step_per_s"] > 0
     assert main(["bench", "only=nope"]) == 2
+
+
+def test_walk_runs_and_reports(tmp_path, capsys):
+    rc = main(["walk", "terrain=flat", "seconds=1.5", "command=[0.3, 0.0, 0.0]", f"out={tmp_path}"])
+    assert rc == 0
+    assert "vx_rmse" in capsys.readouterr().out
+    (run,) = json.loads((tmp_path / "walk.json").read_text())["runs"]
+    assert not run["fell"] and run["seconds"] == pytest.approx(1.5)
