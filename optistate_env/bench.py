@@ -7,7 +7,11 @@ Sections (select with ``only=physics,depth``):
 - ``depth``: wall time of one 224×224 depth frame for each rendering path (EGL, ray cast), noise
   model included, on the rough terrain.
 
-Later sections (MPC, KF, env, learning) register themselves in :data:`SECTIONS`.
+- ``mpc``: convex-MPC iteration time (median, p99), OSQP iterations, and the speed-up over the
+  reference research code's way of solving the same QP (CasADi ``Opti`` + qpOASES).
+- ``closed_loop``: real-time factor of the simulated robot trotting under the controller.
+
+Later sections (KF, env, learning) register themselves in :data:`SECTIONS`.
 """
 
 from __future__ import annotations
@@ -44,8 +48,9 @@ def machine_info() -> dict[str, Any]:
     }
 
 
-def bench_physics(steps: int = 2000, repeats: int = 5, terrains: tuple[str, ...] = (
-        "flat", "rough")) -> dict[str, Any]:
+def bench_physics(
+    steps: int = 2000, repeats: int = 5, terrains: tuple[str, ...] = ("flat", "rough")
+) -> dict[str, Any]:
     """Physics steps per second (median over ``repeats`` runs of ``steps`` steps) per terrain."""
     out: dict[str, Any] = {}
     for terrain in terrains:
@@ -93,17 +98,49 @@ def bench_depth(frames: int = 20, width: int = 224, height: int = 224) -> dict[s
             t0 = time.perf_counter()
             world.render_depth()
             times.append(time.perf_counter() - t0)
-        out[backend] = {"available": True, "frame_ms_median": 1e3 * float(np.median(times)),
-                        "frame_ms_p90": 1e3 * float(np.percentile(times, 90))}
+        out[backend] = {
+            "available": True,
+            "frame_ms_median": 1e3 * float(np.median(times)),
+            "frame_ms_p90": 1e3 * float(np.percentile(times, 90)),
+        }
         world.close()
     if out.get("egl", {}).get("available") and out.get("raycast", {}).get("available"):
         out["raycast_over_egl"] = out["raycast"]["frame_ms_median"] / out["egl"]["frame_ms_median"]
     return out
 
 
+def bench_mpc_section(n_iters: int = 200) -> dict[str, Any]:
+    """MPC iteration time (QP data + OSQP solve) at horizon 10, OSQP iterations, and the same QP
+    solved the reference research code's way (CasADi Opti + qpOASES, rebuilt each call)."""
+    from optistate_env.control.mpc import bench_mpc
+
+    return bench_mpc(n_iters=n_iters, seed=0)
+
+
+def bench_closed_loop(seconds: float = 5.0) -> dict[str, Any]:
+    """Real-time factor of sim + controller (trot, random commands, ground-truth feedback):
+    simulated seconds per wall second, per terrain."""
+    from optistate_env.control.trial import run_walk
+    from optistate_env.robots import load_robot
+
+    robot = load_robot()
+    out: dict[str, Any] = {"seconds_simulated": seconds}
+    for terrain in ("flat", "rough"):
+        r = run_walk(robot, terrain, seconds=seconds, seed=0)
+        out[terrain] = {
+            "real_time_factor": r.seconds / r.wall_seconds,
+            "fell": r.fell,
+            "mpc_solves": r.mpc_solves,
+            "mpc_fallbacks": r.mpc_fallbacks,
+        }
+    return out
+
+
 SECTIONS: dict[str, Callable[[], dict[str, Any]]] = {
     "physics": bench_physics,
     "depth": bench_depth,
+    "mpc": bench_mpc_section,
+    "closed_loop": bench_closed_loop,
 }
 
 

@@ -86,21 +86,23 @@ def _cmd_simulate(overrides: dict[str, Any]) -> int:
                 frames += 1
                 next_frame += frame_every
         wall = time.perf_counter() - t0
-        rows.append({
-            "terrain": terrain,
-            "friction": world.terrain.config.friction,
-            "sim_seconds": world.time,
-            "wall_seconds": wall,
-            "real_time_factor": world.time / wall,
-            "physics_steps": steps,
-            "sensor_reads": reads,
-            "depth_frames": frames,
-            "depth_backend": world.camera.backend if cfg["depth"] else None,
-            "depth_valid_fraction": float(np.mean(valid)) if valid else None,
-            "mean_height_m": float(np.mean(heights)),
-            "max_tilt_rad": float(np.max(tilts)),
-            "fell": bool(fell),
-        })
+        rows.append(
+            {
+                "terrain": terrain,
+                "friction": world.terrain.config.friction,
+                "sim_seconds": world.time,
+                "wall_seconds": wall,
+                "real_time_factor": world.time / wall,
+                "physics_steps": steps,
+                "sensor_reads": reads,
+                "depth_frames": frames,
+                "depth_backend": world.camera.backend if cfg["depth"] else None,
+                "depth_valid_fraction": float(np.mean(valid)) if valid else None,
+                "mean_height_m": float(np.mean(heights)),
+                "max_tilt_rad": float(np.max(tilts)),
+                "fell": bool(fell),
+            }
+        )
         world.close()
     lines = [
         f"robot {robot.name} ({robot.mass:.2f} kg), standing under joint PD for {seconds:g} s "
@@ -109,7 +111,9 @@ def _cmd_simulate(overrides: dict[str, Any]) -> int:
         f"{'frames':>6} {'valid':>6} fell",
     ]
     for r in rows:
-        valid_s = f"{r['depth_valid_fraction']:.2f}" if r["depth_valid_fraction"] is not None else "-"
+        valid_s = (
+            f"{r['depth_valid_fraction']:.2f}" if r["depth_valid_fraction"] is not None else "-"
+        )
         lines.append(
             f"{r['terrain']:<9} {r['friction']:5.2f} {r['physics_steps']:6d} "
             f"{r['real_time_factor']:6.1f} {r['mean_height_m']:7.3f} {r['max_tilt_rad']:6.3f} "
@@ -151,8 +155,9 @@ def _cmd_walk(overrides: dict[str, Any]) -> int:
     robot = load_robot(cfg["robot"])
     rows = []
     for terrain in tqdm(terrains, desc="walk", unit="terrain", file=sys.stderr):
-        r = run_walk(robot, terrain, seconds=float(cfg["seconds"]), command=command,
-                     seed=int(cfg["seed"]))
+        r = run_walk(
+            robot, terrain, seconds=float(cfg["seconds"]), command=command, seed=int(cfg["seed"])
+        )
         rows.append(r.as_dict())
     lines = [
         f"robot {robot.name}, trot under convex MPC fed by ground truth, {command.mode} "
@@ -208,8 +213,11 @@ def _build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = _build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
     logging.getLogger("OpenGL").setLevel(logging.WARNING)
     if args.command is None:
         parser.print_help()
@@ -225,8 +233,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         log.error("%s", exc)
         return 2
-    log.error("'optistate %s' (%s) is not available yet in this version: it arrives with a later "
-              "milestone (see README, 'Status').", args.command, _PLANNED[args.command])
+    log.error(
+        "'optistate %s' (%s) is not available yet in this version: it arrives with a later "
+        "milestone (see README, 'Status').",
+        args.command,
+        _PLANNED[args.command],
+    )
     return 2
 
 

@@ -15,8 +15,16 @@ def test_help_lists_subcommands(capsys):
         main(["--help"])
     assert exc.value.code == 0
     out = capsys.readouterr().out
-    for name in ("simulate", "collect", "train-vit", "train-gru", "evaluate", "closed-loop",
-                 "reproduce", "bench"):
+    for name in (
+        "simulate",
+        "collect",
+        "train-vit",
+        "train-gru",
+        "evaluate",
+        "closed-loop",
+        "reproduce",
+        "bench",
+    ):
         assert name in out
 
 

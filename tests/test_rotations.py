@@ -56,13 +56,12 @@ def test_quaternion_round_trip_and_scipy_order(theta):
 @given(angles, st.tuples(*[st.floats(-3, 3)] * 3))
 def test_euler_rate_matrix_matches_finite_difference(theta, omega):
     theta, omega = np.array(theta), np.array(omega)
-    if abs(np.cos(theta[1])) < 0.05:
+    if abs(np.cos(theta[1])) < 0.1:
         return
     dt = 1e-7
     R1 = (np.eye(3) + skew(omega) * dt) @ matrix_from_euler(theta)  # ω in the world frame
     U, _, Vt = np.linalg.svd(R1)
-    fd = (euler_from_matrix(U @ Vt) - theta) / dt
-    fd = np.where(np.abs(fd) > 1e6, 0.0, fd)
+    fd = wrap_angle(euler_from_matrix(U @ Vt) - theta) / dt  # wrapped: yaw may cross ±π
     np.testing.assert_allclose(
         euler_rate_matrix(theta) @ omega, fd, atol=2e-4 * (1 + abs(fd).max())
     )

@@ -64,8 +64,11 @@ class ControllerConfig:
     gait: str = "trot"
     control_dt: float = 0.005  # s, one tick (200 Hz)
     mpc_every: int = 4  # ticks between re-plans (50 Hz)
-    mpc: MPCConfig = field(default_factory=lambda: MPCConfig(
-        horizon=10, dt=0.03, mu=0.2, fz_max=250.0, state_weights=_WEIGHTS, force_weight=2e-5))
+    mpc: MPCConfig = field(
+        default_factory=lambda: MPCConfig(
+            horizon=10, dt=0.03, mu=0.15, fz_max=250.0, state_weights=_WEIGHTS, force_weight=2e-5
+        )
+    )
     swing_height: float = 0.07  # m
     raibert_gain: float = 0.03  # s
     kp_swing: float = 40.0  # N m/rad
@@ -77,9 +80,14 @@ class ControllerConfig:
 
     def __post_init__(self) -> None:
         checks = {
-            "control_dt": (1e-4, 0.05), "swing_height": (0.0, 0.3), "raibert_gain": (0.0, 1.0),
-            "kp_swing": (0.0, 1000.0), "kd_swing": (0.0, 100.0), "kd_stance": (0.0, 100.0),
-            "accel_limit": (0.01, 50.0), "yaw_accel_limit": (0.01, 50.0),
+            "control_dt": (1e-4, 0.05),
+            "swing_height": (0.0, 0.3),
+            "raibert_gain": (0.0, 1.0),
+            "kp_swing": (0.0, 1000.0),
+            "kd_swing": (0.0, 100.0),
+            "kd_stance": (0.0, 100.0),
+            "accel_limit": (0.01, 50.0),
+            "yaw_accel_limit": (0.01, 50.0),
             "foothold_max": (0.0, 1.0),
         }
         for name, (lo, hi) in checks.items():
@@ -87,8 +95,9 @@ class ControllerConfig:
             if not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
                 raise ValueError(f"controller {name}: expected a number in [{lo}, {hi}], got {v!r}")
         if not isinstance(self.mpc_every, int) or not 1 <= self.mpc_every <= 100:
-            raise ValueError(f"controller mpc_every: expected an int in [1, 100], got "
-                             f"{self.mpc_every!r}")
+            raise ValueError(
+                f"controller mpc_every: expected an int in [1, 100], got {self.mpc_every!r}"
+            )
 
 
 class LocomotionController:
@@ -140,13 +149,15 @@ class LocomotionController:
         return self._v_cmd.copy()
 
     # -- inputs -----------------------------------------------------------------------------
-    def _checked(self, x: np.ndarray, command: np.ndarray, strict: bool) -> tuple[
-            np.ndarray, np.ndarray]:
+    def _checked(
+        self, x: np.ndarray, command: np.ndarray, strict: bool
+    ) -> tuple[np.ndarray, np.ndarray]:
         x = np.asarray(x, dtype=float)
         command = np.asarray(command, dtype=float)
         if x.shape != (12,) or command.shape != (3,):
-            raise ValueError(f"expected a state (12,) and a command (3,), got {x.shape} and "
-                             f"{command.shape}")
+            raise ValueError(
+                f"expected a state (12,) and a command (3,), got {x.shape} and {command.shape}"
+            )
         ok = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(command)))
         if not ok:
             if strict:
@@ -158,8 +169,15 @@ class LocomotionController:
         return x, command
 
     # -- control ----------------------------------------------------------------------------
-    def act(self, t: float, x: np.ndarray, q: np.ndarray, dq: np.ndarray, command: np.ndarray,
-            strict: bool = True) -> MotorCommand:
+    def act(
+        self,
+        t: float,
+        x: np.ndarray,
+        q: np.ndarray,
+        dq: np.ndarray,
+        command: np.ndarray,
+        strict: bool = True,
+    ) -> MotorCommand:
         """One control tick at time ``t`` (s); see the module docstring."""
         c = self.config
         x, command = self._checked(x, command, strict)
@@ -170,15 +188,17 @@ class LocomotionController:
                 raise ValueError("expected finite joint readings")
             self.input_fallbacks += 1
             return MotorCommand.pd(self.robot.stand_pose, 20.0, 1.0)
-        p_b, pdot_b, J = self.kin.foot_state(q, dq)
+        p_b, _, J = self.kin.foot_state(q, dq)
         R = matrix_from_euler(x[:3])
         r, w, v = x[3:6], x[6:9], x[9:12]
         feet_w = r + p_b @ R.T
         contact = self.gait.contact(t)
         # Commanded velocity, ramped.
-        dv = np.clip(command - self._v_cmd,
-                     -np.array([c.accel_limit, c.accel_limit, c.yaw_accel_limit]) * c.control_dt,
-                     np.array([c.accel_limit, c.accel_limit, c.yaw_accel_limit]) * c.control_dt)
+        dv = np.clip(
+            command - self._v_cmd,
+            -np.array([c.accel_limit, c.accel_limit, c.yaw_accel_limit]) * c.control_dt,
+            np.array([c.accel_limit, c.accel_limit, c.yaw_accel_limit]) * c.control_dt,
+        )
         self._v_cmd = self._v_cmd + dv
         # Ground height under the stance feet (foot centres), low-pass filtered.
         stance = contact > 0.5
@@ -223,7 +243,7 @@ class LocomotionController:
         return MotorCommand(q_des, dq_des, kp, kd, tau)
 
     def _replan(self, t: float, x: np.ndarray, R: np.ndarray, p_b: np.ndarray) -> None:
-        c, H, dt = self.config, self.config.mpc.horizon, self.config.mpc.dt
+        H, dt = self.config.mpc.horizon, self.config.mpc.dt
         yaw = x[2]
         yaw_rate = self._v_cmd[2]
         x_ref = np.zeros((H, 12))
@@ -233,8 +253,20 @@ class LocomotionController:
             yk = yaw + yaw_rate * dt * (k + 1)
             vw = rot_z(yk) @ np.array([self._v_cmd[0], self._v_cmd[1], 0.0])
             pos = pos + vw[:2] * dt
-            x_ref[k] = [0.0, 0.0, yk, pos[0], pos[1], ground + self.height,
-                        0.0, 0.0, yaw_rate, vw[0], vw[1], 0.0]
+            x_ref[k] = [
+                0.0,
+                0.0,
+                yk,
+                pos[0],
+                pos[1],
+                ground + self.height,
+                0.0,
+                0.0,
+                yaw_rate,
+                vw[0],
+                vw[1],
+                0.0,
+            ]
         contact = self.gait.plan(t, H, dt)
         feet_rel_w = (p_b - self.com_b) @ R.T
         sol = self.mpc.solve_safe(x, x_ref, feet_rel_w, contact)
@@ -242,20 +274,27 @@ class LocomotionController:
         self._plan = sol.forces
         self._plan_tick = self._tick
 
-    def _swing_target(self, i: int, s: float, x: np.ndarray, R: np.ndarray,
-                      v_des_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _swing_target(
+        self, i: int, s: float, x: np.ndarray, R: np.ndarray, v_des_w: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Desired foot position and velocity (world) of swing leg ``i`` at swing progress s."""
         c = self.config
         Ts, Tsw = self.gait.stance_time, self.gait.swing_time
-        r, w, v = x[3:6], x[6:9], x[9:12]
+        r, v = x[3:6], x[9:12]
         yaw_rate = self._v_cmd[2]
         t_left = (1.0 - s) * Tsw
         # Hip (nominal foot) at touch-down, predicted with the commanded motion.
         R_td = rot_z(yaw_rate * t_left) @ rot_z(x[2])
-        hip_td = r + v_des_w * t_left + R_td @ np.array([self.p_stand_b[i, 0],
-                                                          self.p_stand_b[i, 1], 0.0])
-        offset = (v[:2] * Ts / 2 + c.raibert_gain * (v[:2] - v_des_w[:2])
-                  + 0.5 * self.height / 9.81 * np.cross(v, np.array([0, 0, yaw_rate]))[:2])
+        hip_td = (
+            r
+            + v_des_w * t_left
+            + R_td @ np.array([self.p_stand_b[i, 0], self.p_stand_b[i, 1], 0.0])
+        )
+        offset = (
+            v[:2] * Ts / 2
+            + c.raibert_gain * (v[:2] - v_des_w[:2])
+            + 0.5 * self.height / 9.81 * np.cross(v, np.array([0, 0, yaw_rate]))[:2]
+        )
         offset = np.clip(offset, -c.foothold_max, c.foothold_max)
         ground = self._ground_z if self._ground_z is not None else self._liftoff_w[i, 2]
         target = np.array([hip_td[0] + offset[0], hip_td[1] + offset[1], ground])

@@ -86,8 +86,7 @@ def run_walk(
         tilt = max(tilt, float(np.max(np.abs(truth[:2]))))
         if t >= commands.config.start_delay:
             c, s = np.cos(truth[2]), np.sin(truth[2])
-            v_b = np.array([c * truth[9] + s * truth[10], -s * truth[9] + c * truth[10],
-                            truth[8]])
+            v_b = np.array([c * truth[9] + s * truth[10], -s * truth[9] + c * truth[10], truth[8]])
             errs.append(v_b - ctl.commanded_velocity)
     e = np.asarray(errs) if errs else np.zeros((1, 3))
     rmse = np.sqrt(np.mean(e**2, axis=0))

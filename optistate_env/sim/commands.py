@@ -32,8 +32,15 @@ class CommandConfig:
     def __post_init__(self) -> None:
         if self.mode not in COMMAND_MODES:
             raise ValueError(f"command mode: expected one of {COMMAND_MODES}, got {self.mode!r}")
-        vals = [*self.vx_range, self.vy_max, self.yaw_rate_max, *self.hold_range,
-                self.straight_speed, *self.fixed, self.start_delay]
+        vals = [
+            *self.vx_range,
+            self.vy_max,
+            self.yaw_rate_max,
+            *self.hold_range,
+            self.straight_speed,
+            *self.fixed,
+            self.start_delay,
+        ]
         if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in vals):
             raise ValueError(f"command config: expected finite numbers, got {vals}")
         if self.vx_range[0] > self.vx_range[1] or self.hold_range[0] > self.hold_range[1]:
@@ -63,10 +70,12 @@ class CommandGenerator:
         if c.mode == "straight":
             return np.array([c.straight_speed, 0.0, 0.0])
         while t >= self._until:
-            self._current = np.array([
-                self.rng.uniform(*c.vx_range),
-                self.rng.uniform(-c.vy_max, c.vy_max),
-                self.rng.uniform(-c.yaw_rate_max, c.yaw_rate_max),
-            ])
+            self._current = np.array(
+                [
+                    self.rng.uniform(*c.vx_range),
+                    self.rng.uniform(-c.vy_max, c.vy_max),
+                    self.rng.uniform(-c.yaw_rate_max, c.yaw_rate_max),
+                ]
+            )
             self._until += self.rng.uniform(*c.hold_range)
         return self._current.copy()

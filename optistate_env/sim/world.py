@@ -170,8 +170,15 @@ class World:
         for _ in range(n):
             mujoco.mj_step(self.model, self.data)
 
-    def step_motors(self, q_des: np.ndarray, dq_des: np.ndarray, kp: np.ndarray, kd: np.ndarray,
-                    tau_ff: np.ndarray, n: int = 1) -> None:
+    def step_motors(
+        self,
+        q_des: np.ndarray,
+        dq_des: np.ndarray,
+        kp: np.ndarray,
+        kd: np.ndarray,
+        tau_ff: np.ndarray,
+        n: int = 1,
+    ) -> None:
         """Run the motor drivers for ``n`` physics steps: each step
         ``τ = kp (q_des − q) + kd (q̇_des − q̇) + τ_ff`` on the true joint state (the motor's own
         encoder), clipped to the torque limits. All arguments (12,).
