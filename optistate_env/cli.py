@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from optistate_env.overrides import apply_overrides, parse_overrides
 
@@ -47,6 +48,21 @@ SIMULATE_DEFAULTS: dict[str, Any] = {
 }
 
 
+def _with_config_file(defaults: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """Merge ``config=path.yaml`` (if given) over the defaults, then the other overrides."""
+    overrides = dict(overrides)
+    path = overrides.pop("config", None)
+    if path is None:
+        return apply_overrides(defaults, overrides)
+    p = Path(str(path))
+    if not p.is_file():
+        raise ValueError(f"config file not found: {str(p)!r}")
+    loaded = yaml.safe_load(p.read_text()) or {}
+    if not isinstance(loaded, dict):
+        raise ValueError(f"config file {str(p)!r}: expected a mapping of settings")
+    return apply_overrides(apply_overrides(defaults, loaded), overrides)
+
+
 def _cmd_simulate(overrides: dict[str, Any]) -> int:
     from tqdm import tqdm
 
@@ -54,7 +70,7 @@ def _cmd_simulate(overrides: dict[str, Any]) -> int:
     from optistate_env.robots import load_robot
     from optistate_env.sim import TERRAINS, World
 
-    cfg = apply_overrides(SIMULATE_DEFAULTS, overrides)
+    cfg = _with_config_file(SIMULATE_DEFAULTS, overrides)
     terrains = list(TERRAINS) if cfg["terrain"] == "all" else [cfg["terrain"]]
     seconds = float(cfg["seconds"])
     if not 0 < seconds <= 3600:
@@ -146,7 +162,7 @@ def _cmd_walk(overrides: dict[str, Any]) -> int:
     from optistate_env.sim import TERRAINS
     from optistate_env.sim.commands import CommandConfig
 
-    cfg = apply_overrides(WALK_DEFAULTS, overrides)
+    cfg = _with_config_file(WALK_DEFAULTS, overrides)
     terrains = list(TERRAINS) if cfg["terrain"] == "all" else [cfg["terrain"]]
     if isinstance(cfg["command"], list):
         command = CommandConfig(mode="fixed", fixed=tuple(float(v) for v in cfg["command"]))

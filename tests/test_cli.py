@@ -73,3 +73,12 @@ def test_walk_runs_and_reports(tmp_path, capsys):
     assert "vx_rmse" in capsys.readouterr().out
     (run,) = json.loads((tmp_path / "walk.json").read_text())["runs"]
     assert not run["fell"] and run["seconds"] == pytest.approx(1.5)
+
+
+def test_config_file_then_overrides(tmp_path, capsys):
+    cfg = tmp_path / "sim.yaml"
+    cfg.write_text("terrain: rough\nseconds: 0.3\ndepth: false\n")
+    assert main(["simulate", f"config={cfg}", "terrain=flat", f"out={tmp_path}"]) == 0
+    run = json.loads((tmp_path / "simulate.json").read_text())["runs"][0]
+    assert run["terrain"] == "flat" and run["physics_steps"] == 300
+    assert main(["simulate", f"config={tmp_path / 'missing.yaml'}"]) == 2
