@@ -84,8 +84,11 @@ def test_straight_runs_30_s(terrain, builtin_robot, second_robot):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known gap: the built-in robot falls on rough ground for "
-                   "some seeds (1 and 2 fell at 9 s and 23 s); see docs/control.md")
+@pytest.mark.xfail(
+    strict=True,
+    reason="known gap: the built-in robot falls on rough ground for "
+    "some seeds (1 and 2 fell at 9 s and 23 s); see docs/control.md",
+)
 def test_rough_robust_across_seeds(builtin_robot):
     falls = [run_walk(builtin_robot, "rough", seconds=30.0, seed=s).fell for s in (1, 2, 3)]
     assert not any(falls)
