@@ -63,6 +63,17 @@ def _with_config_file(defaults: dict[str, Any], overrides: dict[str, Any]) -> di
     return apply_overrides(apply_overrides(defaults, loaded), overrides)
 
 
+def _report(lines: list[str], cfg: dict[str, Any], rows: list[dict], name: str) -> int:
+    """Print the table, write ``{out}/{name}`` when ``out`` is set; exit 1 if any run fell."""
+    sys.stdout.write("\n".join(lines) + "\n")
+    if cfg["out"]:
+        out = Path(cfg["out"])
+        out.mkdir(parents=True, exist_ok=True)
+        (out / name).write_text(json.dumps({"config": cfg, "runs": rows}, indent=2))
+        log.info("wrote %s", out / name)
+    return 1 if any(r["fell"] for r in rows) else 0
+
+
 def _cmd_simulate(overrides: dict[str, Any]) -> int:
     from tqdm import tqdm
 
@@ -135,13 +146,7 @@ def _cmd_simulate(overrides: dict[str, Any]) -> int:
             f"{r['real_time_factor']:6.1f} {r['mean_height_m']:7.3f} {r['max_tilt_rad']:6.3f} "
             f"{r['depth_frames']:6d} {valid_s:>6} {r['fell']}"
         )
-    sys.stdout.write("\n".join(lines) + "\n")
-    if cfg["out"]:
-        out = Path(cfg["out"])
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "simulate.json").write_text(json.dumps({"config": cfg, "runs": rows}, indent=2))
-        log.info("wrote %s", out / "simulate.json")
-    return 1 if any(r["fell"] for r in rows) else 0
+    return _report(lines, cfg, rows, "simulate.json")
 
 
 WALK_DEFAULTS: dict[str, Any] = {
@@ -187,12 +192,7 @@ def _cmd_walk(overrides: dict[str, Any]) -> int:
             f"{r['vel_rmse'][1]:8.3f} {r['vel_rmse'][2]:8.3f} {r['max_tilt']:6.3f} "
             f"{r['distance']:6.2f} {r['mpc_fallbacks']:6d} {r['seconds'] / r['wall_seconds']:5.2f}"
         )
-    sys.stdout.write("\n".join(lines) + "\n")
-    if cfg["out"]:
-        out = Path(cfg["out"])
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "walk.json").write_text(json.dumps({"config": cfg, "runs": rows}, indent=2))
-    return 1 if any(r["fell"] for r in rows) else 0
+    return _report(lines, cfg, rows, "walk.json")
 
 
 BENCH_DEFAULTS: dict[str, Any] = {"only": None}

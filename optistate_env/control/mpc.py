@@ -51,6 +51,8 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from optistate_env.robots.robot import LEG_NAMES  # the one place the leg order is defined
+
 __all__ = [
     "LEG_NAMES",
     "ConvexMPC",
@@ -64,7 +66,6 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-LEG_NAMES: tuple[str, ...] = ("FL", "FR", "RL", "RR")
 NX, NU, N_LEGS, _ROWS_PER_LEG = 12, 12, 4, 5
 # Di Carlo-like weights; vz is weighted 10 so that standing carries m·g over the whole horizon
 # (with a weak vz weight the forces sag towards the end of the horizon, which has no terminal cost)
