@@ -10,6 +10,8 @@ Sections (select with ``only=physics,depth``):
 - ``mpc``: convex-MPC iteration time (median, p99), OSQP iterations, and the speed-up over the
   reference research code's way of solving the same QP (CasADi ``Opti`` + qpOASES).
 - ``closed_loop``: real-time factor of the simulated robot trotting under the controller.
+- ``kf``: the OptiState KF's predict+update time, its full tick with leg odometry, and batched
+  filter-steps per second.
 
 Later sections (KF, env, learning) register themselves in :data:`SECTIONS`.
 """
@@ -136,11 +138,20 @@ def bench_closed_loop(seconds: float = 5.0) -> dict[str, Any]:
     return out
 
 
+def bench_kf_section() -> dict[str, Any]:
+    """OptiState KF: predict+update time (one filter), the full per-tick step with leg odometry,
+    and filter-steps per second of a batch of filters."""
+    from optistate_env.estimation.bench import bench_kf
+
+    return bench_kf()
+
+
 SECTIONS: dict[str, Callable[[], dict[str, Any]]] = {
     "physics": bench_physics,
     "depth": bench_depth,
     "mpc": bench_mpc_section,
     "closed_loop": bench_closed_loop,
+    "kf": bench_kf_section,
 }
 
 

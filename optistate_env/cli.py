@@ -3,7 +3,9 @@
 ``optistate simulate``   a short simulated run on each terrain, and what it did
 ``optistate walk``       trot under the MPC on each terrain, velocity-tracking RMSE per terrain
 ``optistate bench``      benchmarks, JSON on stdout
-``optistate collect`` / ``train-vit`` / ``train-gru`` / ``evaluate`` / ``closed-loop`` /
+``optistate fit-noise``  fit the OptiState KF's Q and R from truth-fed logged runs
+``optistate evaluate``   every estimator on every terrain: RMSE tables (report.md, metrics.json)
+``optistate collect`` / ``train-vit`` / ``train-gru`` / ``closed-loop`` /
 ``reproduce``            the study's stages (they arrive with the later milestones; until then
                          they say so and exit with status 2)
 """
@@ -33,7 +35,6 @@ _PLANNED = {
     "collect": "run an env with an estimator policy and write a dataset (TorchRL collectors)",
     "train-vit": "train the ViT depth autoencoder",
     "train-gru": "train the GRU estimator from a dataset",
-    "evaluate": "evaluate estimators on held-out trajectories (report.md, metrics.json, plots)",
     "closed-loop": "closed-loop trials: estimators feeding the MPC",
     "reproduce": "the whole study in one command",
 }
@@ -195,6 +196,141 @@ def _cmd_walk(overrides: dict[str, Any]) -> int:
     return _report(lines, cfg, rows, "walk.json")
 
 
+FIT_NOISE_DEFAULTS: dict[str, Any] = {
+    "robot": "builtin",
+    "logs": None,  # comma-separated run-log files (.npz); None: record fresh truth-fed runs
+    "terrain": "all",
+    "seconds": 30.0,
+    "seed": 100,  # fitting seeds are kept apart from the evaluation seeds (0, 1, ...)
+    "out": "runs/noise",  # folder: noise_optistate_kf.json, fit.json, the logs recorded
+}
+
+
+def _terrain_list(value: Any) -> list[str]:
+    from optistate_env.sim import TERRAINS
+
+    names = list(TERRAINS) if value == "all" else [t for t in str(value).split(",") if t]
+    bad = [t for t in names if t not in TERRAINS]
+    if bad:
+        raise ValueError(f"unknown terrain(s) {bad}: expected some of {list(TERRAINS)} or 'all'")
+    return names
+
+
+def _cmd_fit_noise(overrides: dict[str, Any]) -> int:
+    from optistate_env.estimation.evaluate import record_runs
+    from optistate_env.estimation.fit import fit_noise, innovation_stats
+    from optistate_env.estimation.noise import STATE_NAMES
+    from optistate_env.estimation.runlog import RunLog
+    from optistate_env.robots import load_robot
+
+    cfg = _with_config_file(FIT_NOISE_DEFAULTS, overrides)
+    robot = load_robot(cfg["robot"])
+    out = Path(cfg["out"])
+    if cfg["logs"]:
+        logs = [RunLog.load(p) for p in str(cfg["logs"]).split(",") if p]
+    else:
+        runs = record_runs(
+            robot, _terrain_list(cfg["terrain"]), float(cfg["seconds"]), int(cfg["seed"])
+        )
+        for terrain, run in runs.items():
+            run.save(out / f"log_{terrain}_seed{cfg['seed']}.npz")
+        logs = list(runs.values())
+    noise = fit_noise(robot, logs)
+    path = noise.save(out / "noise_optistate_kf.json")
+    stats = []
+    for run in logs:
+        nis, rmse = innovation_stats(robot, run, noise)
+        rmse_named = dict(zip(STATE_NAMES, rmse.tolist(), strict=True))
+        stats.append({"run": run.meta, "mean_nis": nis, "rmse": rmse_named})
+    (out / "fit.json").write_text(json.dumps({"config": cfg, "innovations": stats}, indent=1))
+    lines = [
+        f"fitted Q, R from {len(logs)} run(s) -> {path}",
+        "mean NIS per block (consistent filter: orientation 3, height 1, gyro 3, velocity 3):",
+    ]
+    for s in stats:
+        nis = ", ".join(f"{k} {v:.2f}" for k, v in s["mean_nis"].items())
+        lines.append(f"  {s['run'].get('terrain')}: {nis}")
+    lines.append(
+        f"use it with KFConfig(noise={str(path)!r}); the shipped default is "
+        "optistate_env/data/noise_optistate_kf.json"
+    )
+    sys.stdout.write("\n".join(lines) + "\n")
+    return 0
+
+
+EVALUATE_DEFAULTS: dict[str, Any] = {
+    "robot": "builtin",
+    "terrain": "all",
+    "estimators": "optistate_kf,linear_kf",
+    "seconds": 30.0,
+    "seed": 0,
+    "closed_loop": True,  # also run each estimator feeding the MPC
+    "plots": True,
+    "out": "runs/evaluate",
+}
+
+
+def _cmd_evaluate(overrides: dict[str, Any]) -> int:
+    from tqdm import tqdm
+
+    from optistate_env.control.trial import run_walk
+    from optistate_env.estimation.evaluate import (
+        ESTIMATORS,
+        offline_metrics,
+        paper_command,
+        plot_estimates,
+        record_runs,
+        write_report,
+    )
+    from optistate_env.estimation.noise import STATE_NAMES
+    from optistate_env.robots import load_robot
+
+    cfg = _with_config_file(EVALUATE_DEFAULTS, overrides)
+    terrains = _terrain_list(cfg["terrain"])
+    names = [e for e in str(cfg["estimators"]).split(",") if e]
+    unknown = [e for e in names if e not in ESTIMATORS]
+    if unknown:
+        raise ValueError(f"unknown estimator(s) {unknown}: expected some of {list(ESTIMATORS)}")
+    robot = load_robot(cfg["robot"])
+    out = Path(cfg["out"])
+    seconds, seed = float(cfg["seconds"]), int(cfg["seed"])
+    logs = record_runs(robot, terrains, seconds, seed)
+    offline, estimates = offline_metrics(robot, logs, names)
+    metrics: dict[str, Any] = {"offline": offline}
+    if cfg["closed_loop"]:
+        cl: dict[str, Any] = {}
+        jobs = [(e, t) for e in names for t in terrains]
+        for est_name, terrain in tqdm(jobs, desc="closed loop", unit="run", file=sys.stderr):
+            r = run_walk(
+                robot,
+                terrain,
+                seconds=seconds,
+                command=paper_command(terrain),
+                seed=seed,
+                estimator=ESTIMATORS[est_name](robot),
+            )
+            est = dict(zip(STATE_NAMES, r.est_rmse or [float("nan")] * 12, strict=False))
+            est["mean"] = float(np.mean(list(est.values())))
+            cl.setdefault(est_name, {})[terrain] = {
+                "fell": r.fell,
+                "seconds": r.seconds,
+                "vel_rmse": list(r.vel_rmse),
+                "est_rmse": est,
+                "rejected": r.rejected,
+                "mpc_fallbacks": r.mpc_fallbacks,
+            }
+        metrics["closed_loop"] = cl
+    plots = []
+    if cfg["plots"]:
+        out.mkdir(parents=True, exist_ok=True)
+        plots = [plot_estimates(out, logs, estimates, t) for t in terrains]
+    write_report(out, metrics, cfg, plots)
+    sys.stdout.write((out / "report.md").read_text() + "\n")
+    log.info("wrote %s and %s", out / "report.md", out / "metrics.json")
+    fell = any(m["fell"] for d in metrics.get("closed_loop", {}).values() for m in d.values())
+    return 1 if fell else 0
+
+
 BENCH_DEFAULTS: dict[str, Any] = {"only": None}
 
 
@@ -219,6 +355,8 @@ def _build_parser() -> argparse.ArgumentParser:
     sub.add_parser("simulate", help="a short simulated run on each terrain, and what it did")
     sub.add_parser("walk", help="trot under MPC on each terrain; velocity-tracking RMSE")
     sub.add_parser("bench", help="benchmarks, JSON on stdout (only=physics,depth,...)")
+    sub.add_parser("fit-noise", help="fit the OptiState KF's Q and R from truth-fed runs")
+    sub.add_parser("evaluate", help="estimators vs truth on each terrain: report.md, metrics.json")
     for name, what in _PLANNED.items():
         sub.add_parser(name, help=what)
     for action in sub.choices.values():
@@ -246,6 +384,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_bench(overrides)
         if args.command == "walk":
             return _cmd_walk(overrides)
+        if args.command == "fit-noise":
+            return _cmd_fit_noise(overrides)
+        if args.command == "evaluate":
+            return _cmd_evaluate(overrides)
     except ValueError as exc:
         log.error("%s", exc)
         return 2

@@ -2,7 +2,10 @@
 source, with falls and velocity-tracking error measured.
 
 A *state source* is any callable ``source(world) -> (12,) state`` called once per control tick;
-:func:`truth_source` returns the ground truth. Estimators plug in here in later milestones.
+:func:`truth_source` returns the ground truth. An *estimator*
+(:class:`~optistate_env.estimation.base.Estimator`) instead sees only the sensor readings, the
+MPC's last forces and the gait's reference contact, and its estimate feeds the controller.
+With ``record=True`` every tick is logged (:class:`~optistate_env.estimation.runlog.RunLog`).
 """
 
 from __future__ import annotations
@@ -14,7 +17,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from optistate_env.control.locomotion import ControllerConfig, LocomotionController
+from optistate_env.estimation.runlog import RunLog, RunLogBuilder
 from optistate_env.robots.robot import Robot
+from optistate_env.rotations import wrap_angle
 from optistate_env.sim.commands import CommandConfig, CommandGenerator
 from optistate_env.sim.terrain import TerrainConfig
 from optistate_env.sim.world import World
@@ -44,9 +49,13 @@ class WalkResult:
     input_fallbacks: int
     mpc_solves: int
     wall_seconds: float
+    estimator: str = "truth"
+    est_rmse: tuple[float, ...] | None = None  # (12,) estimate vs truth, angles wrapped
+    rejected: int = 0  # measurements the estimator rejected
+    log: RunLog | None = None
 
     def as_dict(self) -> dict:
-        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+        return {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "log"}
 
 
 def run_walk(
@@ -58,8 +67,15 @@ def run_walk(
     source: StateSource = truth_source,
     controller: ControllerConfig | None = None,
     world: World | None = None,
+    estimator=None,
+    record: bool = False,
 ) -> WalkResult:
-    """Trot for ``seconds`` under the command; stop early if the robot falls."""
+    """Trot for ``seconds`` under the command; stop early if the robot falls.
+
+    ``estimator``: an :class:`~optistate_env.estimation.base.Estimator` whose estimate feeds the
+    controller instead of ``source`` (it starts at the true initial state, the motion-capture
+    alignment). ``record``: keep a per-tick :class:`RunLog` in the result.
+    """
     world = world or World(robot=robot, terrain=terrain, seed=seed)
     ctl = LocomotionController(world.robot, controller)
     commands = CommandGenerator(command or CommandConfig(), np.random.default_rng(seed + 10_000))
@@ -68,13 +84,30 @@ def run_walk(
     errs, tilt, fell = [], 0.0, False
     start = world.true_state()[3:5].copy()
     solves = 0
+    builder = RunLogBuilder(
+        {"robot": world.robot.name, "terrain": world.terrain.config.kind, "seed": seed, "dt": dt}
+    )
+    if estimator is not None:
+        estimator.reset(world.true_state())
+    est_err = []
     t0 = time.perf_counter()
     for _ in range(round(seconds / dt)):
         t = world.time
-        x = source(world)
         reading = world.read_sensors()  # the controller sees encoders, not joint truth
         q, dq = reading.q, reading.dq
         cmd = commands(t)
+        contact = ctl.gait.contact(t)
+        if estimator is not None or record:
+            x_true = world.true_state()
+        if estimator is not None:
+            x = estimator.step(reading, ctl.last_forces, contact)
+            e = x - x_true
+            e[:3] = wrap_angle(e[:3])
+            est_err.append(e)
+        else:
+            x = source(world)
+        if record:
+            builder.add(reading, ctl.last_forces, contact, x_true, cmd)
         before = ctl.last_solve
         mc = ctl.act(t, x, q, dq, cmd, strict=False)
         solves += ctl.last_solve is not before
@@ -102,4 +135,12 @@ def run_walk(
         input_fallbacks=ctl.input_fallbacks,
         mpc_solves=solves,
         wall_seconds=time.perf_counter() - t0,
+        estimator="truth" if estimator is None else estimator.name,
+        est_rmse=(
+            tuple(float(v) for v in np.sqrt(np.mean(np.square(est_err), axis=0)))
+            if est_err
+            else None
+        ),
+        rejected=0 if estimator is None else estimator.rejected_total,
+        log=builder.build() if record else None,
     )

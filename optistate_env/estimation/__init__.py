@@ -1,0 +1,26 @@
+"""State estimation: leg odometry, the OptiState Kalman filter, baselines, noise fitting.
+
+Every estimator consumes sensor readings, the MPC's forces, the gait's reference contact and the
+robot model, never simulator internals (DESIGN §2, §6).
+"""
+
+from optistate_env.estimation.base import Estimator, ScreeningConfig
+from optistate_env.estimation.noise import STATE_NAMES, NoiseModel, load_noise
+from optistate_env.estimation.odometry import LegOdometry, OdometryReading
+from optistate_env.estimation.optistate_kf import MEAS_NAMES, KFConfig, OptiStateKF
+from optistate_env.estimation.runlog import RunLog, replay
+
+__all__ = [
+    "MEAS_NAMES",
+    "STATE_NAMES",
+    "Estimator",
+    "KFConfig",
+    "LegOdometry",
+    "NoiseModel",
+    "OdometryReading",
+    "OptiStateKF",
+    "RunLog",
+    "ScreeningConfig",
+    "load_noise",
+    "replay",
+]

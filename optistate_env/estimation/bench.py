@@ -1,0 +1,90 @@
+"""KF timings for ``optistate bench``: one filter's predict+update, the whole per-tick step
+(leg odometry included), and batched filter-steps per second."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numba
+import numpy as np
+
+from optistate_env.estimation import kf_core
+from optistate_env.rotations import matrix_from_euler
+
+__all__ = ["bench_kf"]
+
+
+def _inputs(rng: np.random.Generator, B: int | None = None):
+    shape = () if B is None else (B,)
+    n = 1 if B is None else B
+    x = np.zeros((n, 12))
+    x[:, 5] = 0.3
+    P = np.tile(np.eye(12) * 1e-3, (n, 1, 1))
+    R_wb = np.array([matrix_from_euler(rng.normal(size=3) * 0.1) for _ in range(n)])
+    Iinv = np.tile(np.linalg.inv(np.diag([0.05, 0.2, 0.25])), (n, 1, 1))
+    lever = np.tile(
+        np.array(
+            [[0.19, 0.12, -0.3], [0.19, -0.12, -0.3], [-0.19, 0.12, -0.3], [-0.19, -0.12, -0.3]]
+        ),
+        (n, 1, 1),
+    )
+    f = np.tile(np.array([0, 0, 62.5, 0, 0, 0, 0, 0, 0, 0, 0, 62.5]), (n, 1))
+    z = x[:, kf_core.MEAS_TO_STATE] + rng.normal(size=(n, 10)) * 1e-3
+    mask = np.ones((n, 10), dtype=bool)
+    if B is None:
+        return x[0], P[0], R_wb[0], Iinv[0], lever[0], f[0], z[0], mask[0]
+    assert shape == (B,)
+    return x, P, R_wb, Iinv, lever, f, z, mask
+
+
+def bench_kf(n_single: int = 20000, batch: int = 8192, batch_steps: int = 20) -> dict[str, Any]:
+    """Median wall time of one predict+update (µs), of a full OptiStateKF.step on a logged trot,
+    and filter-steps per second of ``batch`` filters stepped together (numba threads)."""
+    from optistate_env.control.trial import run_walk
+    from optistate_env.estimation.optistate_kf import OptiStateKF
+    from optistate_env.robots import load_robot
+
+    rng = np.random.default_rng(0)
+    Q, R = np.eye(12) * 1e-5, np.eye(10) * 1e-4
+    x, P, R_wb, Iinv, lever, f, z, mask = _inputs(rng)
+    kf_core.predict(x, P, R_wb, Iinv, lever, f, 12.7, 0.005, Q)  # compile / load the cache
+    kf_core.update(x, P, z, mask, R)
+    blocks = []
+    per_block = 1000
+    for _ in range(n_single // per_block):
+        t0 = time.perf_counter()
+        for _ in range(per_block):
+            kf_core.predict(x, P, R_wb, Iinv, lever, f, 12.7, 0.005, Q)
+            kf_core.update(x, P, z, mask, R)
+        blocks.append((time.perf_counter() - t0) / per_block)
+    single_us = float(np.median(blocks) * 1e6)
+
+    robot = load_robot()
+    run = run_walk(robot, "flat", seconds=2.0, seed=0, record=True).log
+    kf = OptiStateKF(robot)
+    kf.reset(run["truth"][0])
+    times = []
+    for k in range(len(run)):
+        r = run.reading(k)
+        t0 = time.perf_counter()
+        kf.step(r, run["forces_w"][k], run["contact"][k])
+        times.append(time.perf_counter() - t0)
+    step_us = float(np.median(times[10:]) * 1e6)
+
+    xb, Pb, Rb, Ib, lb, fb, zb, mb = _inputs(rng, batch)
+    kf_core.step_batch(xb, Pb, Rb, Ib, lb, fb, 12.7, 0.005, Q, zb, mb, R)
+    rates = []
+    for _ in range(batch_steps):
+        t0 = time.perf_counter()
+        kf_core.step_batch(xb, Pb, Rb, Ib, lb, fb, 12.7, 0.005, Q, zb, mb, R)
+        rates.append(batch / (time.perf_counter() - t0))
+    return {
+        "single_predict_update_us_median": single_us,
+        "single_target_us": 15.0,
+        "filter_step_with_odometry_us_median": step_us,
+        "batched_filters": batch,
+        "batched_filter_steps_per_s_median": float(np.median(rates)),
+        "batched_target_steps_per_s": 1e6,
+        "numba_threads": numba.get_num_threads(),
+    }

@@ -1,0 +1,200 @@
+"""Comparing estimators against ground truth on logged runs and in the loop.
+
+Offline (like with like): one truth-fed run per terrain is logged, and every estimator replays
+the same log, starting at the first true state. In the loop: each estimator feeds the MPC and the
+trial reports falls and tracking error beside the estimation error.
+
+Metrics (``metrics.json``, stable keys)::
+
+    {"offline": {estimator: {terrain: {component: rmse, ..., "mean": ...}}},
+     "closed_loop": {estimator: {terrain: {"fell": bool, "seconds": s, "vel_rmse": [3],
+                                           "est_rmse": {component: rmse}}}},
+     "config": {...}}
+
+Angles are compared wrapped to (−π, π]; components are named as in :data:`STATE_NAMES`.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from optistate_env.estimation.base import Estimator
+from optistate_env.estimation.noise import STATE_NAMES
+from optistate_env.estimation.runlog import RunLog, replay
+from optistate_env.robots.robot import Robot
+from optistate_env.rotations import wrap_angle
+from optistate_env.sim.commands import CommandConfig
+
+__all__ = [
+    "ESTIMATORS",
+    "offline_metrics",
+    "paper_command",
+    "record_runs",
+    "rmse_per_component",
+    "write_report",
+]
+
+log = logging.getLogger(__name__)
+
+
+def _optistate_kf(robot: Robot) -> Estimator:
+    from optistate_env.estimation.optistate_kf import OptiStateKF
+
+    return OptiStateKF(robot)
+
+
+def _linear_kf(robot: Robot) -> Estimator:
+    from optistate_env.estimation.linear_kf import LinearKF
+
+    return LinearKF(robot)
+
+
+# Estimator factories by name: robot -> Estimator. Learned estimators add theirs later.
+ESTIMATORS: dict[str, Callable[[Robot], Estimator]] = {
+    "optistate_kf": _optistate_kf,
+    "linear_kf": _linear_kf,
+}
+
+
+def paper_command(terrain: str) -> CommandConfig:
+    """The paper's data collection: straight runs on slippery and incline, random elsewhere."""
+    return CommandConfig(mode="straight" if terrain in ("slippery", "incline") else "random")
+
+
+def rmse_per_component(estimate: np.ndarray, truth: np.ndarray) -> dict[str, float]:
+    """RMSE (N, 12) → {component: value, "mean": mean over components}; angles wrapped."""
+    e = np.asarray(estimate) - np.asarray(truth)
+    e[:, :3] = wrap_angle(e[:, :3])
+    r = np.sqrt(np.mean(e**2, axis=0))
+    out = {name: float(v) for name, v in zip(STATE_NAMES, r, strict=True)}
+    out["mean"] = float(r.mean())
+    return out
+
+
+def record_runs(
+    robot: Robot,
+    terrains: list[str],
+    seconds: float,
+    seed: int,
+    progress: bool = True,
+) -> dict[str, RunLog]:
+    """One truth-fed, logged run per terrain (paper commands); a fallen run is kept up to the
+    fall and flagged in its meta."""
+    from tqdm import tqdm
+
+    from optistate_env.control.trial import run_walk
+
+    logs = {}
+    for terrain in tqdm(terrains, desc="record", unit="run", disable=not progress):
+        res = run_walk(
+            robot, terrain, seconds=seconds, command=paper_command(terrain), seed=seed, record=True
+        )
+        assert res.log is not None
+        res.log.meta["fell"] = res.fell
+        if res.fell:
+            log.warning(
+                "truth-fed run on %s fell at %.1f s (kept up to the fall)", terrain, res.seconds
+            )
+        logs[terrain] = res.log
+    return logs
+
+
+def offline_metrics(
+    robot: Robot, logs: dict[str, RunLog], estimators: list[str], skip_seconds: float = 0.5
+) -> tuple[dict, dict[str, dict[str, np.ndarray]]]:
+    """Replay every log through every estimator; returns (metrics, estimates)."""
+    unknown = [e for e in estimators if e not in ESTIMATORS]
+    if unknown:
+        raise ValueError(f"unknown estimator(s) {unknown}: expected some of {list(ESTIMATORS)}")
+    metrics: dict = {}
+    estimates: dict[str, dict[str, np.ndarray]] = {}
+    for name in estimators:
+        metrics[name], estimates[name] = {}, {}
+        for terrain, run in logs.items():
+            est = ESTIMATORS[name](robot)
+            x = replay(run, est)
+            k0 = int(skip_seconds / run.meta.get("dt", 0.005))
+            m = rmse_per_component(x[k0:], run["truth"][k0:])
+            m["rejected"] = est.rejected_total
+            metrics[name][terrain] = m
+            estimates[name][terrain] = x
+    return metrics, estimates
+
+
+def _table(metrics: dict, title: str) -> list[str]:
+    cols = [*list(STATE_NAMES), "mean"]
+    lines = [f"### {title}", "", "| estimator | terrain | " + " | ".join(cols) + " |"]
+    lines.append("|" + "---|" * (len(cols) + 2))
+    for est, by_terrain in metrics.items():
+        for terrain, m in by_terrain.items():
+            vals = " | ".join(f"{m[c]:.4f}" for c in cols)
+            lines.append(f"| {est} | {terrain} | {vals} |")
+    return lines
+
+
+def write_report(out: Path, metrics: dict, config: dict, plots: list[str] | None = None) -> None:
+    """``metrics.json`` and ``report.md`` (tables of RMSE per component, units SI / rad)."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").write_text(json.dumps(metrics | {"config": config}, indent=1))
+    lines = ["# Estimator evaluation", "", f"Config: `{json.dumps(config)}`", ""]
+    lines += [
+        "RMSE against ground truth per state component (rad, m, rad/s, m/s; angles wrapped),",
+        "after the first 0.5 s. Offline: every estimator replays the same truth-fed run.",
+        "",
+    ]
+    if metrics.get("offline"):
+        lines += [*_table(metrics["offline"], "Offline, same logged inputs"), ""]
+    if metrics.get("closed_loop"):
+        cl = metrics["closed_loop"]
+        lines += ["### In the loop (the estimate feeds the MPC)", ""]
+        lines += ["| estimator | terrain | fell | seconds | vx | vy | wz | est. mean RMSE |"]
+        lines += ["|---|---|---|---|---|---|---|---|"]
+        for est, by_terrain in cl.items():
+            for terrain, m in by_terrain.items():
+                v = m["vel_rmse"]
+                lines.append(
+                    f"| {est} | {terrain} | {m['fell']} | {m['seconds']:.1f} | {v[0]:.3f} | "
+                    f"{v[1]:.3f} | {v[2]:.3f} | {m['est_rmse']['mean']:.4f} |"
+                )
+        lines += [""]
+        lines += _table(
+            {e: {t: m["est_rmse"] for t, m in d.items()} for e, d in cl.items()},
+            "In the loop: estimation RMSE",
+        )
+        lines += [""]
+    for p in plots or []:
+        lines += [f"![{p}]({p})", ""]
+    (out / "report.md").write_text("\n".join(lines))
+
+
+def plot_estimates(
+    out: Path, logs: dict[str, RunLog], estimates: dict[str, dict[str, np.ndarray]], terrain: str
+) -> str:
+    """Estimate vs truth over time for the 12 components on one terrain; returns the file name."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run = logs[terrain]
+    t = run["time"]
+    fig, axes = plt.subplots(4, 3, figsize=(13, 10), sharex=True)
+    for j, ax in enumerate(axes.ravel()):
+        ax.plot(t, run["truth"][:, j], "k", lw=1.2, label="truth")
+        for name, by_t in estimates.items():
+            ax.plot(t, by_t[terrain][:, j], lw=0.8, label=name)
+        ax.set_title(STATE_NAMES[j], fontsize=9)
+    axes[0, 0].legend(fontsize=7)
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    fig.suptitle(f"estimates vs truth, {terrain}")
+    fig.tight_layout()
+    name = f"estimates_{terrain}.png"
+    fig.savefig(out / name, dpi=90)
+    plt.close(fig)
+    return name
