@@ -13,3 +13,18 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 __version__ = "0.1.0"
 
 __all__ = ["__version__"]
+
+
+def _register() -> None:
+    # Entry points are strings: registering does not import MuJoCo or the env modules.
+    import gymnasium as gym
+
+    for env_id, entry in (
+        ("OptiState/Estimation-v0", "optistate_env.envs.estimation:EstimationEnv"),
+        ("OptiState/ClosedLoop-v0", "optistate_env.envs.estimation:ClosedLoopEnv"),
+    ):
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry)
+
+
+_register()

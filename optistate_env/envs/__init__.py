@@ -1,0 +1,26 @@
+"""Gymnasium environments (DESIGN §10), registered on ``import optistate_env``:
+
+- ``OptiState/Estimation-v0``: :class:`EstimationEnv`, estimator evaluation;
+- ``OptiState/ClosedLoop-v0``: :class:`ClosedLoopEnv`, the action feeds the MPC.
+"""
+
+from __future__ import annotations
+
+from optistate_env.envs.base import ENV_KWARGS, FEEDBACKS, REWARD_TERMS, OptiStateBaseEnv
+from optistate_env.envs.estimation import ClosedLoopEnv, EstimationEnv
+from optistate_env.envs.features import FEATURE_NAMES, FEATURE_SLICES, N_FEATURES
+
+__all__ = [
+    "ENV_IDS",
+    "ENV_KWARGS",
+    "FEATURE_NAMES",
+    "FEATURE_SLICES",
+    "FEEDBACKS",
+    "N_FEATURES",
+    "REWARD_TERMS",
+    "ClosedLoopEnv",
+    "EstimationEnv",
+    "OptiStateBaseEnv",
+]
+
+ENV_IDS = ("OptiState/Estimation-v0", "OptiState/ClosedLoop-v0")  # registered by optistate_env

@@ -1,0 +1,59 @@
+"""The environments as TorchRL envs: ``GymEnv`` with an info reader that knows every ``info`` key.
+
+    >>> from optistate_env.envs.torchrl import make_torchrl_env
+    >>> env = make_torchrl_env("OptiState/Estimation-v0", terrain="flat")
+    >>> td = env.rollout(10)      # td["true_state"], td["next", "true_state"], ...
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+__all__ = ["INFO_SPECS", "info_reader", "make_torchrl_env"]
+
+# info key -> (shape, dtype). Reward terms are added from REWARD_TERMS.
+INFO_SPECS: dict[str, tuple[tuple[int, ...], torch.dtype]] = {
+    "true_state": ((12,), torch.float64),
+    "kf_state": ((12,), torch.float64),
+    "command": ((3,), torch.float64),
+    "time": ((), torch.float64),
+    "rejected_measurements": ((), torch.int64),
+    "mpc_fallbacks": ((), torch.int64),
+    "action_fallbacks": ((), torch.int64),
+    "depth_frame": ((), torch.int64),
+    "depth_new": ((), torch.bool),
+    "fell": ((), torch.bool),
+}
+
+
+def _all_specs() -> dict[str, tuple[tuple[int, ...], torch.dtype]]:
+    from optistate_env.envs.base import REWARD_TERMS
+
+    return INFO_SPECS | {name: ((), torch.float64) for name in REWARD_TERMS}
+
+
+def info_reader(keys: list[str] | None = None):
+    """A TorchRL info-dict reader for ``keys`` (default: all) with exact specs."""
+    from torchrl.data import Unbounded
+    from torchrl.envs.gym_like import default_info_dict_reader
+
+    specs = _all_specs()
+    keys = list(specs) if keys is None else list(keys)
+    unknown = [k for k in keys if k not in specs]
+    if unknown:
+        raise ValueError(f"unknown info key(s) {unknown}: expected some of {list(specs)}")
+    spec = {k: Unbounded(shape=specs[k][0], dtype=specs[k][1]) for k in keys}
+    return default_info_dict_reader(keys, spec=spec)
+
+
+def make_torchrl_env(
+    env_id: str = "OptiState/Estimation-v0", info_keys: list[str] | None = None, **kwargs: Any
+):
+    """``torchrl.envs.GymEnv(env_id, **kwargs)`` with :func:`info_reader` attached."""
+    import optistate_env  # noqa: F401  (registers the ids)
+    from torchrl.envs import GymEnv
+
+    env = GymEnv(env_id, **kwargs)
+    return env.set_info_dict_reader(info_reader(info_keys))
