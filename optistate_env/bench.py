@@ -10,6 +10,8 @@ Sections (select with ``only=physics,depth``):
 - ``mpc``: convex-MPC iteration time (median, p99), OSQP iterations, and the speed-up over the
   reference research code's way of solving the same QP (CasADi ``Opti`` + qpOASES).
 - ``closed_loop``: real-time factor of the simulated robot trotting under the controller.
+- ``env`` / ``pipeline``: env steps per second (with and without depth); collector frames per
+  second with 1 and 2 workers against the bare env; window-sample latency.
 - ``kf``: the OptiState KF's predict+update time, its full tick with leg odometry, and batched
   filter-steps per second.
 
@@ -146,12 +148,28 @@ def bench_kf_section() -> dict[str, Any]:
     return bench_kf()
 
 
+def bench_env_section() -> dict[str, Any]:
+    """Env steps per second, with and without depth."""
+    from optistate_env.data.bench import bench_env
+
+    return bench_env()
+
+
+def bench_pipeline_section() -> dict[str, Any]:
+    """Collector frames per second (1 and 2 workers) against the bare env; window sampling."""
+    from optistate_env.data.bench import bench_pipeline
+
+    return bench_pipeline()
+
+
 SECTIONS: dict[str, Callable[[], dict[str, Any]]] = {
     "physics": bench_physics,
     "depth": bench_depth,
     "mpc": bench_mpc_section,
     "closed_loop": bench_closed_loop,
     "kf": bench_kf_section,
+    "env": bench_env_section,
+    "pipeline": bench_pipeline_section,
 }
 
 

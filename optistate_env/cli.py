@@ -5,7 +5,8 @@
 ``optistate bench``      benchmarks, JSON on stdout
 ``optistate fit-noise``  fit the OptiState KF's Q and R from truth-fed logged runs
 ``optistate evaluate``   every estimator on every terrain: RMSE tables (report.md, metrics.json)
-``optistate collect`` / ``train-vit`` / ``train-gru`` / ``closed-loop`` /
+``optistate collect``    TorchRL collectors run an env with a policy into a dataset on disk
+``optistate train-vit`` / ``train-gru`` / ``closed-loop`` /
 ``reproduce``            the study's stages (they arrive with the later milestones; until then
                          they say so and exit with status 2)
 """
@@ -32,7 +33,6 @@ log = logging.getLogger("optistate")
 
 # Sub-commands that belong to later milestones, and what each will do.
 _PLANNED = {
-    "collect": "run an env with an estimator policy and write a dataset (TorchRL collectors)",
     "train-vit": "train the ViT depth autoencoder",
     "train-gru": "train the GRU estimator from a dataset",
     "closed-loop": "closed-loop trials: estimators feeding the MPC",
@@ -331,6 +331,15 @@ def _cmd_evaluate(overrides: dict[str, Any]) -> int:
     return 1 if fell else 0
 
 
+def _cmd_collect(overrides: dict[str, Any]) -> int:
+    from optistate_env.data.collect import COLLECT_DEFAULTS, collect
+
+    cfg = _with_config_file(COLLECT_DEFAULTS, overrides)
+    written = collect(cfg)
+    sys.stdout.write(json.dumps({"out": str(cfg["out"]), **written}) + "\n")
+    return 0
+
+
 BENCH_DEFAULTS: dict[str, Any] = {"only": None}
 
 
@@ -355,6 +364,7 @@ def _build_parser() -> argparse.ArgumentParser:
     sub.add_parser("simulate", help="a short simulated run on each terrain, and what it did")
     sub.add_parser("walk", help="trot under MPC on each terrain; velocity-tracking RMSE")
     sub.add_parser("bench", help="benchmarks, JSON on stdout (only=physics,depth,...)")
+    sub.add_parser("collect", help="run an env with an estimator policy into a dataset on disk")
     sub.add_parser("fit-noise", help="fit the OptiState KF's Q and R from truth-fed runs")
     sub.add_parser("evaluate", help="estimators vs truth on each terrain: report.md, metrics.json")
     for name, what in _PLANNED.items():
@@ -384,6 +394,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_bench(overrides)
         if args.command == "walk":
             return _cmd_walk(overrides)
+        if args.command == "collect":
+            return _cmd_collect(overrides)
         if args.command == "fit-noise":
             return _cmd_fit_noise(overrides)
         if args.command == "evaluate":

@@ -1,8 +1,8 @@
 """The environments as TorchRL envs: ``GymEnv`` with an info reader that knows every ``info`` key.
 
-    >>> from optistate_env.envs.torchrl import make_torchrl_env
-    >>> env = make_torchrl_env("OptiState/Estimation-v0", terrain="flat")
-    >>> td = env.rollout(10)      # td["true_state"], td["next", "true_state"], ...
+>>> from optistate_env.envs.torchrl import make_torchrl_env
+>>> env = make_torchrl_env("OptiState/Estimation-v0", terrain="flat")
+>>> td = env.rollout(10)      # td["true_state"], td["next", "true_state"], ...
 """
 
 from __future__ import annotations
@@ -52,8 +52,9 @@ def make_torchrl_env(
     env_id: str = "OptiState/Estimation-v0", info_keys: list[str] | None = None, **kwargs: Any
 ):
     """``torchrl.envs.GymEnv(env_id, **kwargs)`` with :func:`info_reader` attached."""
-    import optistate_env  # noqa: F401  (registers the ids)
     from torchrl.envs import GymEnv
+
+    import optistate_env  # noqa: F401  (registers the ids)
 
     env = GymEnv(env_id, **kwargs)
     return env.set_info_dict_reader(info_reader(info_keys))

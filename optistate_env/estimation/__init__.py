@@ -5,6 +5,7 @@ robot model, never simulator internals (DESIGN §2, §6).
 """
 
 from optistate_env.estimation.base import Estimator, ScreeningConfig
+from optistate_env.estimation.linear_kf import LinearKF, LinearKFConfig
 from optistate_env.estimation.noise import STATE_NAMES, NoiseModel, load_noise
 from optistate_env.estimation.odometry import LegOdometry, OdometryReading
 from optistate_env.estimation.optistate_kf import MEAS_NAMES, KFConfig, OptiStateKF
@@ -16,6 +17,8 @@ __all__ = [
     "Estimator",
     "KFConfig",
     "LegOdometry",
+    "LinearKF",
+    "LinearKFConfig",
     "NoiseModel",
     "OdometryReading",
     "OptiStateKF",

@@ -1,0 +1,75 @@
+"""Env and data-pipeline timings for ``optistate bench``: env steps per second (with and without
+depth), collector frames per second with 1 and 2 workers against the bare env, and the latency
+of sampling a batch of windows from a dataset on disk."""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from typing import Any
+
+import numpy as np
+
+__all__ = ["bench_env", "bench_pipeline"]
+
+
+def _env_rate(steps: int, **kwargs: Any) -> float:
+    import gymnasium as gym
+
+    import optistate_env  # noqa: F401
+
+    env = gym.make("OptiState/Estimation-v0", **kwargs)
+    obs, _ = env.reset(seed=0)
+    for _ in range(20):
+        obs, *_ = env.step(obs["kf_state"])
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        obs, _, term, trunc, _ = env.step(obs["kf_state"])
+        if term or trunc:
+            obs, _ = env.reset()
+    rate = steps / (time.perf_counter() - t0)
+    env.close()
+    return rate
+
+
+def bench_env(steps: int = 1000) -> dict[str, Any]:
+    """Env steps per second on flat ground, one process, KF pass-through actions."""
+    plain = _env_rate(steps, terrain="flat", episode_seconds=60.0)
+    depth = _env_rate(max(steps // 4, 50), terrain="flat", episode_seconds=60.0, depth=True)
+    return {
+        "steps_per_s": plain,
+        "steps_per_s_with_depth": depth,
+        "real_time_factor": plain * 0.005,
+        "target_steps_per_s": 2000.0,
+    }
+
+
+def bench_pipeline(seconds: float = 4.0) -> dict[str, Any]:
+    """Collector frames per second (1 and 2 workers, no depth, KF policy; process start-up
+    excluded by timing from the first batch) and window-sample latency."""
+    from optistate_env.data.collect import collect
+    from optistate_env.data.loaders import window_batches
+
+    out: dict[str, Any] = {}
+    bare = _env_rate(round(seconds / 0.005), terrain="flat", episode_seconds=60.0)
+    out["bare_env_steps_per_s"] = bare
+    with tempfile.TemporaryDirectory() as tmp:
+        for workers in (1, 2):
+            timing: dict[str, float] = {}
+            collect(
+                {"out": f"{tmp}/w{workers}", "terrains": "flat", "seconds": seconds,
+                 "trajectories": workers, "workers": workers, "depth": False,
+                 "frames_per_batch": 100, "progress": False, "_timing": timing}
+            )  # fmt: skip
+            out[f"collector_{workers}w_frames_per_s"] = timing["frames_per_s"]
+            out[f"collector_{workers}w_over_bare_env"] = timing["frames_per_s"] / bare
+        lat = []
+        it = window_batches(f"{tmp}/w2", batch_size=64, window=10, split="all", num_batches=60)
+        next(it)
+        for _ in range(50):
+            t0 = time.perf_counter()
+            next(it)
+            lat.append(time.perf_counter() - t0)
+        out["window_batch64_sample_ms_median"] = float(np.median(lat) * 1e3)
+    out["target_collector_over_bare_env"] = 0.9
+    return out

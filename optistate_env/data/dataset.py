@@ -1,0 +1,288 @@
+"""On-disk datasets: per-tick features and raw depth frames in TorchRL ``LazyMemmapStorage``.
+
+Layout of a dataset folder::
+
+    meta.json                 schema, version, column names/shapes/dtypes, shards (config, counts)
+    shard_000/ticks/          one row per estimator tick (memory-mapped, LazyMemmapStorage)
+    shard_000/frames/         one row per depth frame, at camera rate (int16 millimetres)
+    shard_001/...             each collection run appends a shard
+
+Per-tick rows are stored once, not as N-fold windows; windows are rebuilt by ``SliceSampler``
+(:mod:`optistate_env.data.loaders`). Every trajectory is written contiguously once it ends (or
+when the run finishes), and ``meta.json`` is rewritten atomically after each one: a collection
+killed midway leaves every finished trajectory readable, and nothing half-written is counted.
+
+Tick columns (:data:`TICK_COLUMNS`): ``features`` (58,) = the last row of the env's
+``sensor_window`` (names in ``meta.json``), ``kf_cov`` (12,), ``true_state`` (12,), ``action``
+(12,) (the policy's estimate), ``command`` (3,), ``reward``, ``time`` (s), ``traj_id`` (unique in
+the dataset), ``step`` (tick index within its trajectory), ``terrain`` (index into
+``meta["terrains"]``), ``depth_frame`` (row in the frame storage of the latest frame, −1 without
+depth), ``fell``, ``done`` (last stored tick of its trajectory). Frame columns
+(:data:`FRAME_COLUMNS`): ``depth_mm`` (H, W) int16 millimetres (0 = missing), ``traj_id``,
+``time``, ``tick`` (dataset row of the tick when it arrived).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict
+
+from optistate_env.envs.features import FEATURE_NAMES, N_FEATURES
+from optistate_env.sim.terrain import TERRAINS
+
+__all__ = [
+    "DATASET_SCHEMA",
+    "FRAME_COLUMNS",
+    "SCHEMA_VERSION",
+    "TICK_COLUMNS",
+    "Dataset",
+    "DatasetWriter",
+    "open_dataset",
+]
+
+DATASET_SCHEMA = "optistate-dataset"
+SCHEMA_VERSION = 1
+TICK_COLUMNS: dict[str, tuple[tuple[int, ...], torch.dtype]] = {
+    "features": ((N_FEATURES,), torch.float32),
+    "kf_cov": ((12,), torch.float32),
+    "true_state": ((12,), torch.float64),
+    "action": ((12,), torch.float32),
+    "command": ((3,), torch.float32),
+    "reward": ((), torch.float32),
+    "time": ((), torch.float64),
+    "traj_id": ((), torch.int64),
+    "step": ((), torch.int64),
+    "terrain": ((), torch.int64),
+    "depth_frame": ((), torch.int64),
+    "fell": ((), torch.bool),
+    "done": ((), torch.bool),
+}
+FRAME_COLUMNS: dict[str, tuple[tuple[int, ...], torch.dtype]] = {
+    "depth_mm": ((224, 224), torch.int16),
+    "traj_id": ((), torch.int64),
+    "time": ((), torch.float64),
+    "tick": ((), torch.int64),
+}
+
+
+def _columns_doc(cols: dict[str, tuple[tuple[int, ...], torch.dtype]]) -> dict[str, Any]:
+    return {
+        k: {"shape": list(s), "dtype": str(d).replace("torch.", "")} for k, (s, d) in cols.items()
+    }
+
+
+def _write_json_atomic(path: Path, doc: dict[str, Any]) -> None:
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(doc, indent=1))
+    os.replace(tmp, path)
+
+
+def _empty(cols: dict[str, tuple[tuple[int, ...], torch.dtype]], n: int) -> TensorDict:
+    return TensorDict({k: torch.zeros((n, *s), dtype=d) for k, (s, d) in cols.items()}, [n])
+
+
+class _Table:
+    """One LazyMemmapStorage of fixed capacity, written sequentially."""
+
+    def __init__(self, path: Path, capacity: int) -> None:
+        from torchrl.data import LazyMemmapStorage
+
+        self.storage = LazyMemmapStorage(max(capacity, 1), scratch_dir=str(path), existsok=True)
+        self.capacity = max(capacity, 1)
+        self.count = 0
+
+    def append(self, rows: TensorDict) -> int:
+        """Write ``rows``; returns the index of the first one."""
+        n = rows.shape[0]
+        if self.count + n > self.capacity:
+            raise ValueError(
+                f"dataset shard full: {self.count} + {n} rows > capacity {self.capacity}"
+            )
+        first = self.count
+        self.storage.set(torch.arange(first, first + n), rows)
+        self.count += n
+        return first
+
+
+class DatasetWriter:
+    """Appends a new shard to the dataset at ``root`` (created if missing).
+
+    Args:
+        root: dataset folder.
+        config: the collection's settings, recorded in the shard.
+        tick_capacity / frame_capacity: rows reserved for this shard (memory-mapped files are
+            sparse on disk until written).
+        frame_shape: (H, W) of the depth frames.
+    """
+
+    def __init__(
+        self,
+        root: str | Path,
+        config: dict[str, Any],
+        tick_capacity: int,
+        frame_capacity: int,
+        frame_shape: tuple[int, int] = (224, 224),
+    ) -> None:
+        self.root = Path(root)
+        self.frame_columns = dict(FRAME_COLUMNS)
+        self.frame_columns["depth_mm"] = (tuple(frame_shape), torch.int16)
+        if (self.root / "meta.json").exists():
+            self.meta = _read_meta(self.root)  # refuses other schemas and layouts
+            if self.meta["frame_columns"]["depth_mm"]["shape"] != list(frame_shape):
+                raise ValueError(
+                    f"dataset {self.root}: frames are {self.meta['frame_columns']['depth_mm']}"
+                    f" but this collection renders {list(frame_shape)}"
+                )
+        else:
+            self.root.mkdir(parents=True, exist_ok=True)
+            self.meta = {
+                "schema": DATASET_SCHEMA,
+                "schema_version": SCHEMA_VERSION,
+                "tick_columns": _columns_doc(TICK_COLUMNS),
+                "frame_columns": _columns_doc(self.frame_columns),
+                "feature_names": list(FEATURE_NAMES),
+                "terrains": list(TERRAINS),
+                "shards": [],
+            }
+        self.traj_offset = sum(s["n_traj"] for s in self.meta["shards"])
+        self.frame_offset = sum(s["n_frames"] for s in self.meta["shards"])
+        self.tick_offset = sum(s["n_ticks"] for s in self.meta["shards"])
+        name = f"shard_{len(self.meta['shards']):03d}"
+        self.shard = {"name": name, "config": config, "n_ticks": 0, "n_frames": 0, "n_traj": 0,
+                      "complete": False}  # fmt: skip
+        self.meta["shards"].append(self.shard)
+        self.ticks = _Table(self.root / name / "ticks", tick_capacity)
+        self.frames = _Table(self.root / name / "frames", frame_capacity)
+        self._save()
+
+    def _save(self) -> None:
+        self.shard["n_ticks"] = self.ticks.count
+        self.shard["n_frames"] = self.frames.count
+        _write_json_atomic(self.root / "meta.json", self.meta)
+
+    def add_trajectory(self, ticks: TensorDict, frames: TensorDict | None) -> int:
+        """Write one trajectory: ``ticks`` (T,) with the tick columns except ``traj_id``,
+        ``step`` and ``depth_frame``'s offset; ``frames`` (M,) with ``depth_mm``, ``time`` and
+        ``local_tick`` (index into ``ticks``). ``ticks["depth_frame"]`` indexes ``frames``
+        (−1: none yet). Returns the trajectory's id."""
+        T = ticks.shape[0]
+        traj_id = self.traj_offset + self.shard["n_traj"]
+        rows = _empty(TICK_COLUMNS, T)
+        for k in TICK_COLUMNS:
+            if k in ticks.keys():
+                rows[k] = ticks[k].to(TICK_COLUMNS[k][1]).reshape(rows[k].shape)
+        rows["traj_id"] = torch.full((T,), traj_id, dtype=torch.int64)
+        rows["step"] = torch.arange(T)
+        first_tick = self.tick_offset + self.ticks.count
+        first_frame = self.frame_offset + self.frames.count
+        local = rows["depth_frame"]
+        rows["depth_frame"] = torch.where(local >= 0, local + first_frame, local)
+        if frames is not None and frames.shape[0]:
+            M = frames.shape[0]
+            fr = _empty(self.frame_columns, M)
+            fr["depth_mm"] = frames["depth_mm"].to(torch.int16)
+            fr["time"] = frames["time"].to(torch.float64)
+            fr["traj_id"] = torch.full((M,), traj_id, dtype=torch.int64)
+            fr["tick"] = frames["local_tick"].to(torch.int64) + first_tick
+            self.frames.append(fr)
+        self.ticks.append(rows)
+        self.shard["n_traj"] += 1
+        self._save()
+        return traj_id
+
+    def close(self) -> None:
+        """Mark the shard complete (a shard left incomplete was interrupted; its finished
+        trajectories are still readable)."""
+        self.shard["complete"] = True
+        self._save()
+
+
+def _read_meta(root: Path) -> dict[str, Any]:
+    path = root / "meta.json"
+    if not path.exists():
+        raise ValueError(f"{root} is not a dataset: no meta.json")
+    try:
+        meta = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"dataset {root}: meta.json is not valid JSON ({e})") from None
+    if meta.get("schema") != DATASET_SCHEMA:
+        raise ValueError(f"{root}: expected schema {DATASET_SCHEMA!r}, got {meta.get('schema')!r}")
+    if meta.get("schema_version") != SCHEMA_VERSION:
+        raise ValueError(
+            f"dataset {root} has schema version {meta.get('schema_version')}, this version reads "
+            f"{SCHEMA_VERSION}: re-collect it with this version"
+        )
+    expected = _columns_doc(TICK_COLUMNS)
+    got = meta.get("tick_columns", {})
+    missing = [k for k in expected if k not in got]
+    if missing:
+        raise ValueError(f"dataset {root}: missing tick columns {missing}")
+    wrong = [k for k in expected if got[k] != expected[k]]
+    if wrong:
+        raise ValueError(
+            f"dataset {root}: tick columns {wrong} have another shape or dtype than expected "
+            f"({[expected[k] for k in wrong]})"
+        )
+    if meta.get("feature_names") != list(FEATURE_NAMES):
+        raise ValueError(f"dataset {root}: its feature columns differ from this version's")
+    return meta
+
+
+@dataclass
+class Dataset:
+    """An opened dataset: ``ticks`` (n,) and ``frames`` (m,) TensorDicts, and ``meta``."""
+
+    root: Path
+    meta: dict[str, Any]
+    ticks: TensorDict
+    frames: TensorDict
+
+    @property
+    def n_trajectories(self) -> int:
+        return sum(s["n_traj"] for s in self.meta["shards"])
+
+    def trajectory_ids(self) -> torch.Tensor:
+        return torch.unique(self.ticks["traj_id"])
+
+    def trajectory_terrains(self) -> dict[int, str]:
+        """traj_id → terrain name."""
+        ids, first = torch.unique_consecutive(self.ticks["traj_id"], return_counts=True)
+        starts = torch.cumsum(first, 0) - first
+        names = self.meta["terrains"]
+        return {
+            int(i): names[int(self.ticks["terrain"][s])] for i, s in zip(ids, starts, strict=True)
+        }
+
+
+def open_dataset(root: str | Path) -> Dataset:
+    """Open a dataset folder (all shards, only the rows their ``meta.json`` counts)."""
+    root = Path(root)
+    meta = _read_meta(root)
+    ticks, frames = [], []
+    for shard in meta["shards"]:
+        for name, dest, n in (
+            ("ticks", ticks, shard["n_ticks"]),
+            ("frames", frames, shard["n_frames"]),
+        ):
+            if n == 0:
+                continue
+            path = root / shard["name"] / name
+            if not (path / "meta.json").exists():
+                raise ValueError(f"dataset {root}: shard {shard['name']} has no {name} storage")
+            dest.append(TensorDict.load_memmap(path)[:n])
+    frame_cols = {
+        k: (tuple(v["shape"]), getattr(torch, v["dtype"])) for k, v in meta["frame_columns"].items()
+    }
+    tick_td = (
+        torch.cat(ticks) if len(ticks) > 1 else (ticks[0] if ticks else _empty(TICK_COLUMNS, 0))
+    )
+    frame_td = (
+        torch.cat(frames) if len(frames) > 1 else (frames[0] if frames else _empty(frame_cols, 0))
+    )
+    return Dataset(root, meta, tick_td, frame_td)
