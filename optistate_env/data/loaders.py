@@ -54,12 +54,13 @@ def split_trajectories(
 def _select(ds: Dataset, split: str, test_per_terrain: int, seed: int) -> TensorDict:
     if split not in SPLITS:
         raise ValueError(f"split: expected one of {SPLITS}, got {split!r}")
+    # Copied into memory: random indexing of memory-mapped tensors costs milliseconds per key.
     if split == "all":
-        return ds.ticks
+        return ds.ticks.to_tensordict()
     train, test = split_trajectories(ds, test_per_terrain, seed)
     ids = torch.tensor(train if split == "train" else test, dtype=torch.int64)
     mask = torch.isin(ds.ticks["traj_id"], ids)
-    return ds.ticks[mask]
+    return ds.ticks[mask].to_tensordict()
 
 
 def window_starts(traj_id: torch.Tensor, window: int) -> torch.Tensor:
@@ -98,7 +99,9 @@ def window_batches(
         raise ValueError(f"split {split!r} has no trajectory of at least {window} ticks")
     rb = ReplayBuffer(
         storage=TensorStorage(ticks),
-        sampler=SliceSampler(slice_len=window, traj_key="traj_id", strict_length=True),
+        sampler=SliceSampler(
+            slice_len=window, traj_key="traj_id", strict_length=True, cache_values=True
+        ),
         batch_size=batch_size * window,
     )
     n = 0

@@ -62,6 +62,14 @@ class SensorReading:
     dq: np.ndarray  # (12,) joint encoder rates, rad/s
 
 
+def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
+    """A contiguous ascending index array as a slice (views instead of fancy-index copies)."""
+    idx = np.asarray(idx)
+    if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+        return slice(int(idx[0]), int(idx[0]) + len(idx))
+    return idx
+
+
 class World:
     """A quadruped on a terrain in MuJoCo.
 
@@ -109,6 +117,10 @@ class World:
         self.data = mujoco.MjData(model)
         self.index = self.robot.index(model)
         self._terrain_key = terrain_cfg
+        self._motor_slices = tuple(
+            _as_slice(a)
+            for a in (self.index.joint_qpos, self.index.joint_dof, self.index.actuators)
+        )
 
     def reset(self, seed: int | None = None, rng: np.random.Generator | None = None) -> None:
         """Start an episode: terrain (re)drawn from the generator, robot standing at the origin,
@@ -190,11 +202,20 @@ class World:
         if any(a.shape != (12,) for a in args) or not all(np.all(np.isfinite(a)) for a in args):
             raise ValueError("expected finite motor commands of shape (12,) each")
         qd, dqd, kp_, kd_, ff = args
-        m, d, idx, lim = self.model, self.data, self.index, self.robot.torque_limit
-        qa, va, act = idx.joint_qpos, idx.joint_dof, idx.actuators
+        m, d, lim = self.model, self.data, self.robot.torque_limit
+        qa, va, act = self._motor_slices
+        tau, tmp = np.empty(12), np.empty(12)
         for _ in range(n):
-            tau = kp_ * (qd - d.qpos[qa]) + kd_ * (dqd - d.qvel[va]) + ff
-            d.ctrl[act] = np.clip(tau, -lim, lim)
+            # τ = kp (q_des − q) + kd (q̇_des − q̇) + τ_ff, clipped (same arithmetic as written)
+            np.subtract(qd, d.qpos[qa], out=tau)
+            tau *= kp_
+            np.subtract(dqd, d.qvel[va], out=tmp)
+            tmp *= kd_
+            tau += tmp
+            tau += ff
+            np.minimum(tau, lim, out=tau)
+            np.maximum(tau, -lim, out=tau)
+            d.ctrl[act] = tau
             mujoco.mj_step(m, d)
 
     def _sync(self) -> None:
