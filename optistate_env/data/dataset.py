@@ -25,6 +25,7 @@ depth), ``fell``, ``done`` (last stored tick of its trajectory). Frame columns
 from __future__ import annotations
 
 import json
+import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,7 +45,10 @@ __all__ = [
     "Dataset",
     "DatasetWriter",
     "open_dataset",
+    "write_latents",
 ]
+
+log = logging.getLogger(__name__)
 
 DATASET_SCHEMA = "optistate-dataset"
 SCHEMA_VERSION = 1
@@ -236,12 +240,31 @@ def _read_meta(root: Path) -> dict[str, Any]:
 
 @dataclass
 class Dataset:
-    """An opened dataset: ``ticks`` (n,) and ``frames`` (m,) TensorDicts, and ``meta``."""
+    """An opened dataset: ``ticks`` (n,) and ``frames`` (m,) TensorDicts, and ``meta``;
+    ``latents`` (m, D) float32 when an encoder has been run over the frames (else None)."""
 
     root: Path
     meta: dict[str, Any]
     ticks: TensorDict
     frames: TensorDict
+    latents: torch.Tensor | None = None
+
+    def tick_latents(self) -> torch.Tensor:
+        """(n, D): each tick's latest frame latent (zeros before the first frame).
+
+        Raises:
+            ValueError: no latents attached (run ``optistate encode`` first).
+        """
+        if self.latents is None:
+            raise ValueError(
+                f"dataset {self.root} has no depth latents: encode it first "
+                "(optistate encode dataset=... checkpoint=...)"
+            )
+        idx = self.ticks["depth_frame"]
+        out = torch.zeros((idx.shape[0], self.latents.shape[1]), dtype=self.latents.dtype)
+        ok = idx >= 0
+        out[ok] = self.latents[idx[ok]]
+        return out
 
     @property
     def n_trajectories(self) -> int:
@@ -258,6 +281,35 @@ class Dataset:
         return {
             int(i): names[int(self.ticks["terrain"][s])] for i, s in zip(ids, starts, strict=True)
         }
+
+
+LATENTS_DIR = "latents"
+
+
+def write_latents(root: str | Path, latents: torch.Tensor, encoder_meta: dict[str, Any]) -> None:
+    """Attach per-frame latents (m, D) to the dataset at ``root`` (replacing earlier ones);
+    ``encoder_meta`` (checkpoint path, config, hash) is recorded in ``meta.json``."""
+    from torchrl.data import LazyMemmapStorage
+
+    root = Path(root)
+    meta = _read_meta(root)
+    n_frames = sum(s["n_frames"] for s in meta["shards"])
+    latents = torch.as_tensor(latents, dtype=torch.float32)
+    if latents.ndim != 2 or latents.shape[0] != n_frames:
+        raise ValueError(
+            f"latents: expected shape ({n_frames}, D) for the dataset's {n_frames} frames, "
+            f"got {tuple(latents.shape)}"
+        )
+    path = root / LATENTS_DIR
+    if path.exists():
+        import shutil
+
+        shutil.rmtree(path)
+    if n_frames:
+        st = LazyMemmapStorage(n_frames, scratch_dir=str(path), existsok=True)
+        st.set(torch.arange(n_frames), TensorDict({"latent": latents}, [n_frames]))
+    meta["latents"] = {"dim": int(latents.shape[1]), "n_frames": n_frames, "encoder": encoder_meta}
+    _write_json_atomic(root / "meta.json", meta)
 
 
 def open_dataset(root: str | Path) -> Dataset:
@@ -285,4 +337,18 @@ def open_dataset(root: str | Path) -> Dataset:
     frame_td = (
         torch.cat(frames) if len(frames) > 1 else (frames[0] if frames else _empty(frame_cols, 0))
     )
-    return Dataset(root, meta, tick_td, frame_td)
+    latents = None
+    lat = meta.get("latents")
+    if lat is not None:
+        if lat["n_frames"] != frame_td.shape[0]:
+            log.warning(
+                "dataset %s: latents cover %d frames but the dataset has %d (frames were "
+                "appended after encoding); ignoring them: encode it again",
+                root, lat["n_frames"], frame_td.shape[0],
+            )  # fmt: skip
+        elif lat["n_frames"]:
+            latents = TensorDict.load_memmap(root / LATENTS_DIR)["latent"][: lat["n_frames"]]
+            latents = latents.clone()
+        else:
+            latents = torch.zeros((0, lat["dim"]))
+    return Dataset(root, meta, tick_td, frame_td, latents)
