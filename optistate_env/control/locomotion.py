@@ -13,7 +13,8 @@ drivers execute at the physics rate, like a real quadruped's low-level interface
 - stance legs: ``τ_ff = Jᵀ (−w_R_bᵀ f)`` with ``f`` the MPC's world-frame ground reaction force
   (the foot pushes the ground with ``−f``), no position gain;
 - swing legs: joint-space PD to the joint targets of a swing trajectory in the world frame from
-  the lift-off point to a Raibert-heuristic foothold, with a smooth lift of ``swing_height``.
+  the lift-off point to a Raibert-heuristic foothold, with a lift of ``swing_height`` that
+  leaves and reaches the ground at zero vertical speed (:func:`swing_lift`).
 
 The MPC re-plans every ``mpc_every`` ticks (50 Hz by default); between re-plans the stance legs
 follow the plan's step for the elapsed time. Solver failures never raise here: the MPC returns a
@@ -33,10 +34,25 @@ from optistate_env.control.mpc import ConvexMPC, MPCConfig
 from optistate_env.robots.robot import Robot
 from optistate_env.rotations import matrix_from_euler, rot_z
 
-__all__ = ["ControllerConfig", "LocomotionController", "MotorCommand"]
+__all__ = ["ControllerConfig", "LocomotionController", "MotorCommand", "swing_lift"]
 
 # Mini-Cheetah-style weights for [θ, r, ω, v].
 _WEIGHTS = (20.0, 20.0, 10.0, 0.0, 0.0, 50.0, 0.5, 0.5, 0.5, 2.0, 2.0, 0.5)
+
+
+def swing_lift(s: float, height: float, swing_time: float) -> tuple[float, float]:
+    """Height (m) and vertical velocity (m/s) of the lift added to a swing foot at swing
+    progress ``s`` in [0, 1]: ``16 h s² (1 − s)²``, peak ``h`` at mid-swing.
+
+    Its velocity is zero at lift-off and at touch-down. A half sine (``h sin(π s)``) reaches
+    the ground at ``π h / T_swing`` (1.2 m/s for 7 cm in 0.18 s); on the soft rough terrain
+    such a foot sank 2-3 cm, wedged in the height field and could not lift off at the next
+    swing, which tipped the robot over.
+    """
+    return (
+        height * 16.0 * s * s * (1.0 - s) ** 2,
+        height * 32.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / swing_time,
+    )
 
 
 @dataclass(frozen=True)
@@ -115,8 +131,7 @@ class LocomotionController:
         self.kin = robot.kinematics
         self.gait = GaitScheduler(c.gait)
         mass, com_b, inertia_b = self.kin.centroidal(robot.stand_pose)
-        self.mass, self.com_b = mass, com_b
-        self.mpc = ConvexMPC(mass, inertia_b, c.mpc)
+        self.mass, self.com_b, self.inertia_b = mass, com_b, inertia_b
         p_stand = self.kin.foot_positions(robot.stand_pose)
         self.p_stand_b = p_stand  # (4, 3) nominal feet, body frame
         self.height = float(-np.mean(p_stand[:, 2]))  # base above the foot centres
@@ -124,6 +139,10 @@ class LocomotionController:
         self.reset()
 
     def reset(self) -> None:
+        """Start a new episode: gait, filters and the MPC's warm start from scratch, so that a
+        reset controller acts exactly like a new one on the same inputs."""
+        # A new MPC (~25 ms): OSQP would otherwise warm start from the last episode's iterate.
+        self.mpc = ConvexMPC(self.mass, self.inertia_b, self.config.mpc)
         self._tick = 0
         self._plan: np.ndarray | None = None
         self._plan_tick = 0
@@ -140,7 +159,7 @@ class LocomotionController:
 
     @property
     def mpc_fallbacks(self) -> int:
-        """MPC solves that returned a fallback plan (counted by the MPC)."""
+        """MPC solves since the last reset that returned a fallback plan (counted by the MPC)."""
         return self.mpc.fallback_count
 
     @property
@@ -299,11 +318,12 @@ class LocomotionController:
         ground = self._ground_z if self._ground_z is not None else self._liftoff_w[i, 2]
         target = np.array([hip_td[0] + offset[0], hip_td[1] + offset[1], ground])
         start = self._liftoff_w[i]
-        # Smooth blend in xy and z; a sine-shaped lift on top.
+        # Smooth blend in xy and z; the lift on top.
         b = 3 * s * s - 2 * s**3
         db = (6 * s - 6 * s * s) / Tsw
         p = start + (target - start) * b
         dp = (target - start) * db
-        p[2] += c.swing_height * math.sin(math.pi * s)
-        dp[2] += c.swing_height * math.pi * math.cos(math.pi * s) / Tsw
+        lift, dlift = swing_lift(s, c.swing_height, Tsw)
+        p[2] += lift
+        dp[2] += dlift
         return p, dp

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from optistate_env.control.locomotion import ControllerConfig, LocomotionController
+from optistate_env.control.locomotion import ControllerConfig, LocomotionController, swing_lift
 from optistate_env.control.trial import run_walk
 from optistate_env.sim import TERRAINS, World
 from optistate_env.sim.commands import CommandConfig
@@ -58,6 +58,17 @@ def test_non_finite_inputs(builtin_robot):
         assert np.all(np.isfinite(a))
 
 
+def test_swing_lift_leaves_and_lands_at_rest():
+    h, T = 0.07, 0.18
+    assert swing_lift(0.0, h, T) == (0.0, 0.0) and swing_lift(1.0, h, T) == (0.0, 0.0)
+    z, dz = swing_lift(0.5, h, T)
+    assert z == pytest.approx(h) and dz == pytest.approx(0.0)
+    # The velocity is the time derivative of the height (s = t / T).
+    s, ds = 0.3, 1e-6
+    fd = (swing_lift(s + ds, h, T)[0] - swing_lift(s - ds, h, T)[0]) / (2 * ds * T)
+    assert swing_lift(s, h, T)[1] == pytest.approx(fd, rel=1e-6)
+
+
 def test_bad_controller_config():
     with pytest.raises(ValueError, match="swing_height"):
         ControllerConfig(swing_height=-1.0)
@@ -84,11 +95,6 @@ def test_straight_runs_30_s(terrain, builtin_robot, second_robot):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="known gap: the built-in robot falls on rough ground for "
-    "some seeds (1 and 2 fell at 9 s and 23 s); see docs/control.md",
-)
 def test_rough_robust_across_seeds(builtin_robot):
     falls = [run_walk(builtin_robot, "rough", seconds=30.0, seed=s).fell for s in (1, 2, 3)]
     assert not any(falls)
