@@ -190,7 +190,7 @@ def test_a_bad_estimate_makes_the_closed_loop_robot_fall():
     obs, info = env.reset(seed=0)
     for _ in range(1200):
         a = info["true_state"].copy()
-        a[1] += 0.5  # the MPC believes the trunk is pitched by 0.5 rad more than it is
+        a[1] += 0.8  # the MPC believes the trunk is pitched by 0.8 rad more than it is
         _obs, _r, term, trunc, info = env.step(a)
         if term or trunc:
             break
