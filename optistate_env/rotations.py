@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
+    "cross3",
     "euler_from_matrix",
     "euler_rate_matrix",
     "matrix_from_euler",
@@ -173,3 +174,16 @@ def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
 def unwrap_angle(previous: float, current_wrapped: float) -> float:
     """The continuous angle closest to ``previous`` that equals ``current_wrapped`` mod 2π."""
     return float(previous + wrap_angle(current_wrapped - previous))
+
+
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a × b`` for 3-vectors, or row-wise for (n, 3) arrays (a faster ``np.cross``)."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    out[..., 0] = ay * bz - az * by
+    out[..., 1] = az * bx - ax * bz
+    out[..., 2] = ax * by - ay * bx
+    return out

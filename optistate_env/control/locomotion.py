@@ -32,7 +32,7 @@ import numpy as np
 from optistate_env.control.gait import GaitScheduler
 from optistate_env.control.mpc import ConvexMPC, MPCConfig
 from optistate_env.robots.robot import Robot
-from optistate_env.rotations import matrix_from_euler, rot_z
+from optistate_env.rotations import cross3, matrix_from_euler, rot_z
 
 __all__ = ["ControllerConfig", "LocomotionController", "MotorCommand", "swing_lift"]
 
@@ -248,7 +248,7 @@ class LocomotionController:
             p_des_w, v_des_foot_w = self._swing_target(i, s_prog[i], x, R, v_des_w)
             rel = p_des_w - r
             p_des_b = R.T @ rel
-            pdot_des_b = R.T @ (v_des_foot_w - v - np.cross(w, rel))
+            pdot_des_b = R.T @ (v_des_foot_w - v - cross3(w, rel))
             Ji = J[i]
             Jinv = np.linalg.solve(Ji.T @ Ji + 1e-4 * np.eye(3), Ji.T)
             q_des[sl] = q[sl] + Jinv @ (p_des_b - p_b[i])
@@ -312,7 +312,7 @@ class LocomotionController:
         offset = (
             v[:2] * Ts / 2
             + c.raibert_gain * (v[:2] - v_des_w[:2])
-            + 0.5 * self.height / 9.81 * np.cross(v, np.array([0, 0, yaw_rate]))[:2]
+            + 0.5 * self.height / 9.81 * cross3(v, np.array([0, 0, yaw_rate]))[:2]
         )
         offset = np.clip(offset, -c.foothold_max, c.foothold_max)
         ground = self._ground_z if self._ground_z is not None else self._liftoff_w[i, 2]

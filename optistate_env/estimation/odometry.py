@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from optistate_env.robots.robot import Robot
+from optistate_env.rotations import cross3
 
 __all__ = ["HEIGHT_FRAMES", "LegOdometry", "OdometryReading"]
 
@@ -68,7 +69,7 @@ class LegOdometry:
         n_c = int(stance.sum())
         if n_c == 0:
             return OdometryReading(np.full(3, np.nan), float("nan"), p_b, pdot_b, 0)
-        rel_b = pdot_b[stance] + np.cross(np.asarray(gyro_b, dtype=float), p_b[stance])
+        rel_b = pdot_b[stance] + cross3(np.asarray(gyro_b, dtype=float), p_b[stance])
         v_w = -(w_R_b @ rel_b.mean(axis=0))
         if self.height_frame == "body":
             r_z = -float(p_b[stance, 2].mean())

@@ -42,6 +42,8 @@ class Kinematics:
                 raise ValueError(f"pinocchio could not parse the robot MJCF: {exc}") from exc
         self.data = self.model.createData()
         self._q = pin.neutral(self.model)
+        self._cache_key: bytes | None = None
+        self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
         self._idx_q = np.empty(12, dtype=int)
         self._idx_v = np.empty(12, dtype=int)
@@ -112,13 +114,24 @@ class Kinematics:
     def foot_state(
         self, q: np.ndarray, dq: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One pass for all three: (p_b (4, 3), ṗ_b (4, 3), J (4, 3, 3))."""
+        """One pass for all three: (p_b (4, 3), ṗ_b (4, 3), J (4, 3, 3)), read-only arrays.
+
+        The last result is cached: the controller and the estimator of one tick evaluate the
+        same encoder reading, and pay for it once."""
+        q = np.asarray(q, dtype=float)
+        dq = np.asarray(dq, dtype=float)
+        key = q.tobytes() + dq.tobytes()
+        if key == self._cache_key:
+            return self._cache
         J = self.jacobians(q)  # also leaves frame placements up to date
         p = np.empty((4, 3))
         for i, f in enumerate(self.foot_frames):
             p[i] = self._base_R_T @ (self.data.oMf[f].translation - self._base_p)
-        dq = np.asarray(dq, dtype=float).reshape(4, 3)
-        return p, np.einsum("lij,lj->li", J, dq), J
+        pdot = np.einsum("lij,lj->li", J, dq.reshape(4, 3))
+        for a in (p, pdot, J):
+            a.flags.writeable = False
+        self._cache_key, self._cache = key, (p, pdot, J)
+        return self._cache
 
     def centroidal(self, q: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         """Whole-robot mass (kg), CoM (3,) in the base frame and (3, 3) rotational inertia about
