@@ -46,6 +46,7 @@ ENV_KWARGS: dict[str, Any] = {
     "depth": False,
     "window": 10,
     "dt": 0.005,
+    "estimator": "optistate_kf",
     "reward_weights": (1.0, 1.0, 1.0, 1.0),
     "render_mode": None,
 }
@@ -53,6 +54,17 @@ OBS_BOUND = 1e6  # observations are finite and clipped to ±OBS_BOUND
 _ACTION_BOUND = np.array(
     [10.0, 10.0, 1e4, 1e4, 1e4, 100.0, 100.0, 100.0, 100.0, 50.0, 50.0, 50.0], dtype=np.float32
 )
+
+
+FILTERS = ("optistate_kf", "linear_kf")
+
+
+def _make_filter(name: str, robot: Robot):
+    if name == "optistate_kf":
+        return OptiStateKF(robot)
+    from optistate_env.estimation.linear_kf import LinearKF
+
+    return LinearKF(robot)
 
 
 def _command_config(command: Any) -> CommandConfig:
@@ -110,7 +122,7 @@ class OptiStateBaseEnv(gym.Env):
             raise ValueError(
                 f"dt: the controller runs at {self.controller.config.control_dt} s; got {self.dt}"
             )
-        self.kf = OptiStateKF(self.robot)
+        self.kf = _make_filter(cfg["estimator"], self.robot)
         self.command_config = _command_config(cfg["command"])
         self.window = FeatureWindow(int(cfg["window"]))
         self.encoder = None
@@ -141,6 +153,8 @@ class OptiStateBaseEnv(gym.Env):
     def _validate(cfg: dict[str, Any]) -> None:
         if cfg["terrain"] not in TERRAINS:
             raise ValueError(f"terrain: expected one of {list(TERRAINS)}, got {cfg['terrain']!r}")
+        if cfg["estimator"] not in FILTERS:
+            raise ValueError(f"estimator: expected one of {FILTERS}, got {cfg['estimator']!r}")
         if cfg["feedback"] not in FEEDBACKS:
             raise ValueError(f"feedback: expected one of {FEEDBACKS}, got {cfg['feedback']!r}")
         es = cfg["episode_seconds"]
@@ -214,9 +228,9 @@ class OptiStateBaseEnv(gym.Env):
         self._contact = self.controller.gait.contact(t)
         self._forces = np.asarray(forces_w, dtype=float)
         self.kf.step(reading, self._forces, self._contact)
-        odo = self.kf.last_odometry
-        if odo is not None:
-            self._p, self._pdot = odo.p_b, odo.pdot_b
+        q, dq = np.asarray(reading.q, dtype=float), np.asarray(reading.dq, dtype=float)
+        if np.isfinite(q).all() and np.isfinite(dq).all():  # else: keep the last feet
+            self._p, self._pdot, _ = self.robot.kinematics.foot_state(q, dq)
         gyro = np.asarray(reading.imu.gyro_b, dtype=float)
         alpha = np.zeros(3) if self._prev_gyro is None else (gyro - self._prev_gyro) / self.dt
         if not np.all(np.isfinite(alpha)):

@@ -63,6 +63,8 @@ _MANUAL = """
      depth               include the raw depth image (default False)
      window              N, ticks in the sensor window (default 10)
      dt                  estimator tick, s (default 0.005; must match the controller)
+     estimator           the model-based filter behind ``kf_state``: "optistate_kf" (the
+                         paper's, default) or "linear_kf" (the Cheetah-style baseline)
      reward_weights      4 weights (orientation, position, angular, linear velocity)
     ==================  ===================================================================
 

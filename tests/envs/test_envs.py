@@ -195,3 +195,15 @@ def test_a_bad_estimate_makes_the_closed_loop_robot_fall():
         if term or trunc:
             break
     assert term and info["fell"]
+
+
+def test_the_baseline_filter_can_feed_the_observation():
+    env = _make("OptiState/ClosedLoop-v0", terrain="flat", estimator="linear_kf", feedback="kf")
+    obs, info = env.reset(seed=0)
+    for _ in range(100):
+        obs, _, term, _, info = env.step(obs["kf_state"])
+        assert not term
+    err = np.abs(obs["kf_state"][9:12] - info["true_state"][9:12])
+    assert np.all(err < 0.3)
+    with pytest.raises(ValueError, match="estimator"):
+        _make("OptiState/ClosedLoop-v0", estimator="ekf")
