@@ -6,7 +6,10 @@
 ``optistate fit-noise``  fit the OptiState KF's Q and R from truth-fed logged runs
 ``optistate evaluate``   every estimator on every terrain: RMSE tables (report.md, metrics.json)
 ``optistate collect``    TorchRL collectors run an env with a policy into a dataset on disk
-``optistate train-vit`` / ``train-gru`` / ``closed-loop`` /
+``optistate train-gru``  train the GRU estimator (trainers/train_gru.py, configs/train_gru.yaml)
+``optistate train-vit``  train the ViT depth autoencoder on a dataset's depth frames
+``optistate encode``     attach a trained encoder's latents to every frame of a dataset
+``optistate closed-loop`` /
 ``reproduce``            the study's stages (they arrive with the later milestones; until then
                          they say so and exit with status 2)
 """
@@ -33,9 +36,6 @@ log = logging.getLogger("optistate")
 
 # Sub-commands that belong to later milestones, and what each will do.
 _PLANNED = {
-    "train-vit": "train the ViT depth autoencoder",
-    "train-gru": "train the GRU estimator from a dataset",
-    "closed-loop": "closed-loop trials: estimators feeding the MPC",
     "reproduce": "the whole study in one command",
 }
 
@@ -340,6 +340,60 @@ def _cmd_collect(overrides: dict[str, Any]) -> int:
     return 0
 
 
+def _cmd_train_gru(overrides: dict[str, Any]) -> int:
+    from trainers.train_gru import DEFAULTS, train
+
+    cfg = _with_config_file(DEFAULTS, overrides)
+    result = train(cfg)
+    summary = {k: result[k] for k in ("steps", "wall_seconds", "train_loss_final", "best_val_loss")}
+    sys.stdout.write(json.dumps({**summary, "heldout": result["heldout_last"]}) + "\n")
+    return 0
+
+
+def _cmd_train_vit(overrides: dict[str, Any]) -> int:
+    from trainers.train_vit import make_config, train
+
+    summary = train(make_config(overrides))
+    sys.stdout.write(json.dumps(summary) + "\n")
+    return 0
+
+
+def _cmd_encode(overrides: dict[str, Any]) -> int:
+    from optistate_env.perception.encode import ENCODE_DEFAULTS, encode_dataset
+
+    summary = encode_dataset(_with_config_file(ENCODE_DEFAULTS, overrides))
+    sys.stdout.write(json.dumps(summary) + "\n")
+    return 0
+
+
+CLOSED_LOOP_DEFAULTS: dict[str, Any] = {
+    "estimators": "truth,optistate_kf,linear_kf",  # add "learned" with checkpoint=
+    "terrain": "all",
+    "seeds": "0,1",
+    "seconds": 30.0,
+    "checkpoint": None,  # GRU checkpoint for the learned estimator
+    "encoder": None,  # ViT checkpoint, for a vision GRU
+    "robot": None,
+    "out": "runs/closed_loop",
+}
+
+
+def _cmd_closed_loop(overrides: dict[str, Any]) -> int:
+    from optistate_env.study.closed_loop import run_trials, write_trials
+
+    cfg = _with_config_file(CLOSED_LOOP_DEFAULTS, overrides)
+    seeds = [int(s) for s in str(cfg["seeds"]).split(",") if s != ""]
+    estimators = [e for e in str(cfg["estimators"]).split(",") if e]
+    metrics, rows = run_trials(
+        estimators, _terrain_list(cfg["terrain"]), seeds, float(cfg["seconds"]),
+        cfg["checkpoint"], cfg["encoder"], cfg["robot"],
+    )  # fmt: skip
+    lines = write_trials(Path(cfg["out"]), metrics, rows)
+    sys.stdout.write("\n".join(lines) + "\n")
+    log.info("wrote %s", Path(cfg["out"]) / "closed_loop.json")
+    return 0
+
+
 BENCH_DEFAULTS: dict[str, Any] = {"only": None}
 
 
@@ -365,8 +419,14 @@ def _build_parser() -> argparse.ArgumentParser:
     sub.add_parser("walk", help="trot under MPC on each terrain; velocity-tracking RMSE")
     sub.add_parser("bench", help="benchmarks, JSON on stdout (only=physics,depth,...)")
     sub.add_parser("collect", help="run an env with an estimator policy into a dataset on disk")
+    sub.add_parser("closed-loop", help="estimators feeding the MPC: falls, tracking and errors")
     sub.add_parser("fit-noise", help="fit the OptiState KF's Q and R from truth-fed runs")
     sub.add_parser("evaluate", help="estimators vs truth on each terrain: report.md, metrics.json")
+    sub.add_parser("train-vit", help="train the ViT depth autoencoder (dataset=... out=...)")
+    sub.add_parser("encode", help="attach depth latents to a dataset (dataset=... checkpoint=...)")
+    sub.add_parser(
+        "train-gru", help="train the GRU estimator from a dataset (config=..., key=value)"
+    )
     for name, what in _PLANNED.items():
         sub.add_parser(name, help=what)
     for action in sub.choices.values():
@@ -396,10 +456,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_walk(overrides)
         if args.command == "collect":
             return _cmd_collect(overrides)
+        if args.command == "closed-loop":
+            return _cmd_closed_loop(overrides)
         if args.command == "fit-noise":
             return _cmd_fit_noise(overrides)
         if args.command == "evaluate":
             return _cmd_evaluate(overrides)
+        if args.command == "train-vit":
+            return _cmd_train_vit(overrides)
+        if args.command == "encode":
+            return _cmd_encode(overrides)
+        if args.command == "train-gru":
+            return _cmd_train_gru(overrides)
     except ValueError as exc:
         log.error("%s", exc)
         return 2

@@ -1,0 +1,224 @@
+"""Closed-loop trials: each estimator feeds the MPC (``OptiState/ClosedLoop-v0``), per terrain and
+seed; falls, velocity-tracking RMSE and estimation RMSE.
+
+Estimators: ``truth`` (the oracle, a reference), ``optistate_kf`` (the paper's filter),
+``linear_kf`` (the Cheetah-style baseline), ``learned`` (a GRU checkpoint; with a vision variant
+the env also runs the ViT ``encoder``). Every trial uses the paper's commands (straight runs on
+slippery and incline, random elsewhere) and the same seeds for every estimator.
+
+Metrics (``closed_loop.json``)::
+
+    {estimator: {terrain: {"falls": int, "trials": int, "seconds": [..], "vel_rmse": [vx, vy, wz],
+                           "est_rmse": {component: rmse, "mean": ...}}}}
+
+Velocity RMSE compares the true body-frame (vx, vy) and yaw rate with the controller's ramped
+command after the first command starts; estimation RMSE compares the action with the true state
+of the observation it estimates (angles wrapped), over the ticks before a fall.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from optistate_env.estimation.noise import STATE_NAMES
+from optistate_env.rotations import wrap_angle
+from optistate_env.sim.terrain import TERRAINS
+
+__all__ = ["TRIAL_ESTIMATORS", "plot_trials", "run_trial", "run_trials", "write_trials"]
+
+log = logging.getLogger(__name__)
+
+TRIAL_ESTIMATORS = ("truth", "optistate_kf", "linear_kf", "learned")
+
+
+def _paper_command(terrain: str) -> str:
+    return "straight" if terrain in ("slippery", "incline") else "random"
+
+
+def _policy(estimator: str, checkpoint: str | None):
+    """A function (obs, info) -> action (12,)."""
+    if estimator == "truth":
+        return lambda obs, info: np.asarray(info["true_state"], dtype=np.float32)
+    if estimator in ("optistate_kf", "linear_kf"):
+        return lambda obs, info: obs["kf_state"]
+    if estimator != "learned":
+        raise ValueError(f"estimator: expected one of {TRIAL_ESTIMATORS}, got {estimator!r}")
+    if not checkpoint:
+        raise ValueError("estimator 'learned': expected a GRU checkpoint")
+    import torch
+    from tensordict import TensorDict
+
+    from optistate_env.data.policies import learned_policy
+
+    module = learned_policy(checkpoint)
+    keys = [k for k in module.in_keys if isinstance(k, str)]
+
+    def act(obs, info):
+        td = TensorDict({k: torch.from_numpy(np.asarray(obs[k])) for k in keys}, [])
+        with torch.no_grad():
+            return module(td)["action"].numpy()
+
+    return act
+
+
+def run_trial(
+    estimator: str,
+    terrain: str,
+    seed: int,
+    seconds: float = 30.0,
+    checkpoint: str | None = None,
+    encoder: str | None = None,
+    robot: str | None = None,
+) -> dict[str, Any]:
+    """One trial; see the module docstring for what is measured."""
+    import gymnasium as gym
+
+    import optistate_env  # noqa: F401
+
+    kwargs: dict[str, Any] = {
+        "terrain": terrain,
+        "robot": robot,
+        "episode_seconds": seconds,
+        "command": _paper_command(terrain),
+        "feedback": "action",
+        "estimator": "linear_kf" if estimator == "linear_kf" else "optistate_kf",
+    }
+    if estimator == "learned" and encoder:
+        kwargs["encoder"] = encoder
+    policy = _policy(estimator, checkpoint)
+    env = gym.make("OptiState/ClosedLoop-v0", **kwargs)
+    core = env.unwrapped
+    obs, info = env.reset(seed=seed)
+    est_err, vel_err = [], []
+    start = core.command_config.start_delay
+    fell = False
+    while True:
+        a = policy(obs, info)
+        e = np.asarray(a, dtype=float) - info["true_state"]
+        e[:3] = wrap_angle(e[:3])
+        est_err.append(e)
+        obs, _, term, trunc, info = env.step(a)
+        x = info["true_state"]
+        if info["time"] >= start:
+            c, s = np.cos(x[2]), np.sin(x[2])
+            v_b = np.array([c * x[9] + s * x[10], -s * x[9] + c * x[10], x[8]])
+            vel_err.append(v_b - core.controller.commanded_velocity)
+        if term or trunc:
+            fell = bool(info["fell"])
+            break
+    env.close()
+    est = np.sqrt(np.mean(np.square(est_err), axis=0))
+    vel = np.sqrt(np.mean(np.square(vel_err), axis=0)) if vel_err else np.full(3, np.nan)
+    return {
+        "estimator": estimator,
+        "terrain": terrain,
+        "seed": seed,
+        "fell": fell,
+        "seconds": float(info["time"]),
+        "vel_rmse": vel.tolist(),
+        "est_rmse": dict(zip(STATE_NAMES, est.tolist(), strict=True)) | {"mean": float(est.mean())},
+        "action_fallbacks": int(info["action_fallbacks"]),
+        "mpc_fallbacks": int(info["mpc_fallbacks"]),
+    }
+
+
+def run_trials(
+    estimators: list[str],
+    terrains: list[str],
+    seeds: list[int],
+    seconds: float = 30.0,
+    checkpoint: str | None = None,
+    encoder: str | None = None,
+    robot: str | None = None,
+    progress: bool = True,
+) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """Every estimator × terrain × seed; returns (aggregated metrics, per-trial rows)."""
+    from tqdm import tqdm
+
+    bad = [e for e in estimators if e not in TRIAL_ESTIMATORS]
+    if bad:
+        raise ValueError(f"unknown estimator(s) {bad}: expected some of {TRIAL_ESTIMATORS}")
+    bad = [t for t in terrains if t not in TERRAINS]
+    if bad:
+        raise ValueError(f"unknown terrain(s) {bad}: expected some of {TERRAINS}")
+    jobs = [(e, t, s) for e in estimators for t in terrains for s in seeds]
+    rows = [
+        run_trial(e, t, s, seconds, checkpoint, encoder, robot)
+        for e, t, s in tqdm(jobs, desc="closed loop", unit="trial", disable=not progress)
+    ]
+    metrics: dict[str, Any] = {}
+    for e in estimators:
+        metrics[e] = {}
+        for t in terrains:
+            rs = [r for r in rows if r["estimator"] == e and r["terrain"] == t]
+            est = {k: float(np.mean([r["est_rmse"][k] for r in rs])) for k in rs[0]["est_rmse"]}
+            metrics[e][t] = {
+                "falls": sum(r["fell"] for r in rs),
+                "trials": len(rs),
+                "seconds": [r["seconds"] for r in rs],
+                "vel_rmse": np.mean([r["vel_rmse"] for r in rs], axis=0).tolist(),
+                "est_rmse": est,
+            }
+    return metrics, rows
+
+
+def write_trials(out: Path, metrics: dict[str, Any], rows: list[dict[str, Any]]) -> list[str]:
+    """``closed_loop.json``, ``closed_loop.md`` (the table) and ``closed_loop.png``; returns the
+    Markdown lines."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "closed_loop.json").write_text(
+        json.dumps({"metrics": metrics, "trials": rows}, indent=1)
+    )
+    lines = [
+        "| estimator | terrain | falls / trials | vx RMSE | vy RMSE | wz RMSE | est. mean RMSE |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for e, by_t in metrics.items():
+        for t, m in by_t.items():
+            v = m["vel_rmse"]
+            lines.append(
+                f"| {e} | {t} | {m['falls']} / {m['trials']} | {v[0]:.3f} | {v[1]:.3f} | "
+                f"{v[2]:.3f} | {m['est_rmse']['mean']:.4f} |"
+            )
+    (out / "closed_loop.md").write_text("\n".join(lines) + "\n")
+    plot_trials(out / "closed_loop.png", metrics)
+    return lines
+
+
+def plot_trials(path: Path, metrics: dict[str, Any]) -> None:
+    """Bars: velocity-tracking RMSE (vx) and estimation mean RMSE per estimator and terrain,
+    falls written above the bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    estimators = list(metrics)
+    terrains = list(next(iter(metrics.values())))
+    width = 0.8 / max(len(estimators), 1)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
+    for j, (ax, what) in enumerate(zip(axes, ("vel", "est"), strict=True)):
+        for i, e in enumerate(estimators):
+            xs = np.arange(len(terrains)) + i * width
+            if what == "vel":
+                ys = [metrics[e][t]["vel_rmse"][0] for t in terrains]
+            else:
+                ys = [metrics[e][t]["est_rmse"]["mean"] for t in terrains]
+            ax.bar(xs, ys, width, label=e)
+            if j == 0:
+                for x, t in zip(xs, terrains, strict=True):
+                    f = metrics[e][t]["falls"]
+                    if f:
+                        ax.text(x, ax.get_ylim()[1] * 0.02, f"{f} fell", rotation=90, fontsize=7)
+        ax.set_xticks(np.arange(len(terrains)) + 0.4 - width / 2, terrains)
+        ax.set_title("velocity tracking RMSE, vx (m/s)" if what == "vel"
+                     else "estimation RMSE, mean over 12 components")  # fmt: skip
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
