@@ -37,6 +37,7 @@ COLLECT_DEFAULTS: dict[str, Any] = {
     # paper (straight on slippery/incline, random elsewhere) | random | straight
     "command": "paper",
     "depth": True,  # store depth frames (60 Hz)
+    "baseline": True,  # also run the baseline filter and store its estimate (baseline_state)
     "workers": 2,
     "frames_per_batch": 400,  # per worker
     "seed": 0,
@@ -79,7 +80,7 @@ class _TrajectoryBuffer:
         self.n = 0
 
 
-def _rows_of(batch: TensorDict, depth: bool) -> TensorDict:
+def _rows_of(batch: TensorDict, depth: bool, baseline: bool) -> TensorDict:
     """Per-tick columns of a (T,) collector batch (root = the observation and its info)."""
     nxt = batch["next"]
     rows = TensorDict(
@@ -99,6 +100,8 @@ def _rows_of(batch: TensorDict, depth: bool) -> TensorDict:
         },
         batch.batch_size,
     )
+    if baseline:
+        rows["baseline_state"] = batch["baseline_state"]
     return rows
 
 
@@ -133,11 +136,19 @@ def collect(cfg: dict[str, Any]) -> dict[str, Any]:
     depth = bool(cfg["depth"])
     n_frames_cap = int(total_per_terrain * len(terrains) * dt * 60.0) + 16 * len(terrains) * workers
     writer = DatasetWriter(
-        out, dict(cfg), total_per_terrain * len(terrains), n_frames_cap if depth else 0
+        out,
+        {k: v for k, v in cfg.items() if not k.startswith("_")},
+        total_per_terrain * len(terrains),
+        n_frames_cap if depth else 0,
+        optional=("baseline_state",) if cfg["baseline"] else (),
     )
     policy = make_policy(cfg["policy"], cfg["checkpoint"])
-    bar = tqdm(total=total_per_terrain * len(terrains), unit="tick", desc="collect",
-               disable=not cfg["progress"])  # fmt: skip
+    bar = tqdm(
+        total=total_per_terrain * len(terrains),
+        unit="tick",
+        desc="collect",
+        disable=not cfg["progress"],
+    )
     written = {"trajectories": 0, "ticks": 0, "frames": 0, "falls": 0}
     for terrain in terrains:
         command = paper_command(terrain) if cfg["command"] == "paper" else cfg["command"]
@@ -150,8 +161,9 @@ def collect(cfg: dict[str, Any]) -> dict[str, Any]:
         if cfg["feedback"]:
             kwargs["feedback"] = cfg["feedback"]
         base_seed = int(cfg["seed"]) + 1000 * list(TERRAINS).index(terrain)
-        fns = [functools.partial(_env_fn, cfg["env"], base_seed + w, **kwargs)
-               for w in range(workers)]  # fmt: skip
+        fns = [
+            functools.partial(_env_fn, cfg["env"], base_seed + w, **kwargs) for w in range(workers)
+        ]
         common = dict(
             frames_per_batch=fpb,
             total_frames=total_per_terrain,
@@ -197,7 +209,7 @@ def collect(cfg: dict[str, Any]) -> dict[str, Any]:
                 for tid in torch.unique_consecutive(tids).tolist():
                     sel = part[tids == tid]
                     buf = buffers.setdefault(int(tid), _TrajectoryBuffer())
-                    rows = _rows_of(sel, depth)
+                    rows = _rows_of(sel, depth, bool(cfg["baseline"]))
                     if depth:
                         # info["depth_frame"] counts frames from the episode's reset, which is
                         # the trajectory's start: it indexes this trajectory's frame list.

@@ -40,6 +40,7 @@ from optistate_env.sim.terrain import TERRAINS
 __all__ = [
     "DATASET_SCHEMA",
     "FRAME_COLUMNS",
+    "OPTIONAL_TICK_COLUMNS",
     "SCHEMA_VERSION",
     "TICK_COLUMNS",
     "Dataset",
@@ -66,6 +67,10 @@ TICK_COLUMNS: dict[str, tuple[tuple[int, ...], torch.dtype]] = {
     "depth_frame": ((), torch.int64),
     "fell": ((), torch.bool),
     "done": ((), torch.bool),
+}
+# Columns a collection may add (recorded in meta["tick_columns"] when present).
+OPTIONAL_TICK_COLUMNS: dict[str, tuple[tuple[int, ...], torch.dtype]] = {
+    "baseline_state": ((12,), torch.float64),  # the baseline filter's estimate (baseline=true)
 }
 FRAME_COLUMNS: dict[str, tuple[tuple[int, ...], torch.dtype]] = {
     "depth_mm": ((224, 224), torch.int16),
@@ -132,12 +137,24 @@ class DatasetWriter:
         tick_capacity: int,
         frame_capacity: int,
         frame_shape: tuple[int, int] = (224, 224),
+        optional: tuple[str, ...] = (),
     ) -> None:
         self.root = Path(root)
+        bad = [k for k in optional if k not in OPTIONAL_TICK_COLUMNS]
+        if bad:
+            raise ValueError(
+                f"optional columns {bad}: expected some of {list(OPTIONAL_TICK_COLUMNS)}"
+            )
+        self.columns = TICK_COLUMNS | {k: OPTIONAL_TICK_COLUMNS[k] for k in optional}
         self.frame_columns = dict(FRAME_COLUMNS)
         self.frame_columns["depth_mm"] = (tuple(frame_shape), torch.int16)
         if (self.root / "meta.json").exists():
             self.meta = _read_meta(self.root)  # refuses other schemas and layouts
+            if set(self.meta["tick_columns"]) != set(self.columns):
+                raise ValueError(
+                    f"dataset {self.root} has tick columns {sorted(self.meta['tick_columns'])}; "
+                    f"this collection writes {sorted(self.columns)} (e.g. baseline= differs)"
+                )
             if self.meta["frame_columns"]["depth_mm"]["shape"] != list(frame_shape):
                 raise ValueError(
                     f"dataset {self.root}: frames are {self.meta['frame_columns']['depth_mm']}"
@@ -148,7 +165,7 @@ class DatasetWriter:
             self.meta = {
                 "schema": DATASET_SCHEMA,
                 "schema_version": SCHEMA_VERSION,
-                "tick_columns": _columns_doc(TICK_COLUMNS),
+                "tick_columns": _columns_doc(self.columns),
                 "frame_columns": _columns_doc(self.frame_columns),
                 "feature_names": list(FEATURE_NAMES),
                 "terrains": list(TERRAINS),
@@ -177,10 +194,10 @@ class DatasetWriter:
         (−1: none yet). Returns the trajectory's id."""
         T = ticks.shape[0]
         traj_id = self.traj_offset + self.shard["n_traj"]
-        rows = _empty(TICK_COLUMNS, T)
-        for k in TICK_COLUMNS:
+        rows = _empty(self.columns, T)
+        for k, (_, dtype) in self.columns.items():
             if k in ticks.keys():
-                rows[k] = ticks[k].to(TICK_COLUMNS[k][1]).reshape(rows[k].shape)
+                rows[k] = ticks[k].to(dtype).reshape(rows[k].shape)
         rows["traj_id"] = torch.full((T,), traj_id, dtype=torch.int64)
         rows["step"] = torch.arange(T)
         first_tick = self.tick_offset + self.ticks.count
@@ -227,6 +244,10 @@ def _read_meta(root: Path) -> dict[str, Any]:
     missing = [k for k in expected if k not in got]
     if missing:
         raise ValueError(f"dataset {root}: missing tick columns {missing}")
+    expected |= {k: v for k, v in _columns_doc(OPTIONAL_TICK_COLUMNS).items() if k in got}
+    unknown = [k for k in got if k not in expected]
+    if unknown:
+        raise ValueError(f"dataset {root}: unknown tick columns {unknown}")
     wrong = [k for k in expected if got[k] != expected[k]]
     if wrong:
         raise ValueError(

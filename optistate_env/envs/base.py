@@ -47,6 +47,7 @@ ENV_KWARGS: dict[str, Any] = {
     "window": 10,
     "dt": 0.005,
     "estimator": "optistate_kf",
+    "baseline": False,
     "reward_weights": (1.0, 1.0, 1.0, 1.0),
     "render_mode": None,
 }
@@ -123,6 +124,11 @@ class OptiStateBaseEnv(gym.Env):
                 f"dt: the controller runs at {self.controller.config.control_dt} s; got {self.dt}"
             )
         self.kf = _make_filter(cfg["estimator"], self.robot)
+        # optionally the other filter too, on the same inputs, reported in info["baseline_state"]
+        self.baseline = None
+        if cfg["baseline"]:
+            other = "linear_kf" if cfg["estimator"] == "optistate_kf" else "optistate_kf"
+            self.baseline = _make_filter(other, self.robot)
         self.command_config = _command_config(cfg["command"])
         self.window = FeatureWindow(int(cfg["window"]))
         self.encoder = None
@@ -160,6 +166,8 @@ class OptiStateBaseEnv(gym.Env):
         es = cfg["episode_seconds"]
         if not (isinstance(es, (int, float)) and math.isfinite(es) and 0 < es <= 3600):
             raise ValueError(f"episode_seconds: expected a number in (0, 3600], got {es!r}")
+        if not isinstance(cfg["baseline"], bool):
+            raise ValueError(f"baseline: expected True or False, got {cfg['baseline']!r}")
         if not isinstance(cfg["depth"], bool):
             raise ValueError(f"depth: expected True or False, got {cfg['depth']!r}")
         w = cfg["window"]
@@ -214,6 +222,8 @@ class OptiStateBaseEnv(gym.Env):
         self._truth = self.world.true_state()
         self._command = np.zeros(3)
         self.kf.reset(self._truth)  # aligned with the motion-capture frame at t = 0
+        if self.baseline is not None:
+            self.baseline.reset(self._truth)
         self._prev_gyro: np.ndarray | None = None
         self._p = self.robot.kinematics.foot_positions(self.robot.stand_pose)
         self._pdot = np.zeros((4, 3))
@@ -228,6 +238,8 @@ class OptiStateBaseEnv(gym.Env):
         self._contact = self.controller.gait.contact(t)
         self._forces = np.asarray(forces_w, dtype=float)
         self.kf.step(reading, self._forces, self._contact)
+        if self.baseline is not None:
+            self.baseline.step(reading, self._forces, self._contact)
         q, dq = np.asarray(reading.q, dtype=float), np.asarray(reading.dq, dtype=float)
         if np.isfinite(q).all() and np.isfinite(dq).all():  # else: keep the last feet
             self._p, self._pdot, _ = self.robot.kinematics.foot_state(q, dq)
@@ -270,6 +282,9 @@ class OptiStateBaseEnv(gym.Env):
         info: dict[str, Any] = {
             "true_state": self._truth.copy(),
             "kf_state": self.kf.state.copy(),
+            "baseline_state": (
+                np.zeros(12) if self.baseline is None else self.baseline.state.copy()
+            ),
             "command": self._command.copy(),
             "time": np.float64(self.world.time),
             "rejected_measurements": np.int64(self.kf.rejected_total),

@@ -42,7 +42,8 @@ _MANUAL = """
     ``reward_linear_velocity`` and sum to the reward. Weights: ``reward_weights``.
 
     **Info** (every step, and from ``reset``): ``true_state`` (12,) and ``kf_state`` (12,) at the
-    new observation's time, ``command`` (3,) (vx, vy, yaw rate in force), ``time`` (s),
+    new observation's time, ``baseline_state`` (12,) (see ``baseline``), ``command`` (3,)
+    (vx, vy, yaw rate in force), ``time`` (s),
     ``rejected_measurements`` (KF), ``mpc_fallbacks``, ``action_fallbacks``, ``depth_frame``
     (index of the latest frame, −1 before any), ``depth_new`` (a frame arrived this step),
     ``fell``, and the reward terms.
@@ -65,6 +66,8 @@ _MANUAL = """
      dt                  estimator tick, s (default 0.005; must match the controller)
      estimator           the model-based filter behind ``kf_state``: "optistate_kf" (the
                          paper's, default) or "linear_kf" (the Cheetah-style baseline)
+     baseline            also run the other filter on the same inputs; its estimate is
+                         ``info["baseline_state"]`` (zeros when off)
      reward_weights      4 weights (orientation, position, angular, linear velocity)
     ==================  ===================================================================
 

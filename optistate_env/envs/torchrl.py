@@ -17,6 +17,7 @@ __all__ = ["INFO_SPECS", "info_reader", "make_torchrl_env"]
 INFO_SPECS: dict[str, tuple[tuple[int, ...], torch.dtype]] = {
     "true_state": ((12,), torch.float64),
     "kf_state": ((12,), torch.float64),
+    "baseline_state": ((12,), torch.float64),
     "command": ((3,), torch.float64),
     "time": ((), torch.float64),
     "rejected_measurements": ((), torch.int64),

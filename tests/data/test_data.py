@@ -187,3 +187,15 @@ def test_bad_collect_settings_are_refused(tmp_path):
         collect({"out": str(tmp_path / "x"), "terrains": "lava"})
     with pytest.raises(ValueError, match="policy"):
         collect({"out": str(tmp_path / "y"), "policy": "psychic", "terrains": "flat"})
+
+
+def test_the_baseline_filter_estimate_is_stored_beside_the_kf(dataset_dir, tmp_path):
+    ds = open_dataset(dataset_dir)
+    base, truth = ds.ticks["baseline_state"], ds.ticks["true_state"]
+    v_err = (base[:, 9:12] - truth[:, 9:12]).abs().mean()
+    assert 0 < v_err < 0.2
+    out = tmp_path / "d"
+    cfg = {**SMALL, "terrains": "flat", "trajectories": 1, "depth": False, "out": str(out)}
+    collect(cfg)
+    with pytest.raises(ValueError, match="tick columns"):
+        collect({**cfg, "append": True, "baseline": False})
