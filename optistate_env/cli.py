@@ -35,9 +35,7 @@ __all__ = ["main"]
 log = logging.getLogger("optistate")
 
 # Sub-commands that belong to later milestones, and what each will do.
-_PLANNED = {
-    "reproduce": "the whole study in one command",
-}
+_PLANNED: dict[str, str] = {}
 
 SIMULATE_DEFAULTS: dict[str, Any] = {
     "terrain": "all",  # a terrain name, or "all"
@@ -394,6 +392,17 @@ def _cmd_closed_loop(overrides: dict[str, Any]) -> int:
     return 0
 
 
+def _cmd_reproduce(overrides: dict[str, Any]) -> int:
+    from optistate_env.study.reproduce import REPRODUCE_DEFAULTS, reproduce
+
+    cfg = _with_config_file(REPRODUCE_DEFAULTS, overrides)
+    doc = reproduce(cfg)
+    out = Path(cfg["out"])
+    sys.stdout.write((out / "report.md").read_text() + "\n")
+    log.info("study %s (profile %s): %s", out, doc["profile"], ", ".join(doc["stages"]))
+    return 0
+
+
 BENCH_DEFAULTS: dict[str, Any] = {"only": None}
 
 
@@ -419,6 +428,7 @@ def _build_parser() -> argparse.ArgumentParser:
     sub.add_parser("walk", help="trot under MPC on each terrain; velocity-tracking RMSE")
     sub.add_parser("bench", help="benchmarks, JSON on stdout (only=physics,depth,...)")
     sub.add_parser("collect", help="run an env with an estimator policy into a dataset on disk")
+    sub.add_parser("reproduce", help="the whole study in one command (profile=tiny|quick|paper)")
     sub.add_parser("closed-loop", help="estimators feeding the MPC: falls, tracking and errors")
     sub.add_parser("fit-noise", help="fit the OptiState KF's Q and R from truth-fed runs")
     sub.add_parser("evaluate", help="estimators vs truth on each terrain: report.md, metrics.json")
@@ -456,6 +466,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_walk(overrides)
         if args.command == "collect":
             return _cmd_collect(overrides)
+        if args.command == "reproduce":
+            return _cmd_reproduce(overrides)
         if args.command == "closed-loop":
             return _cmd_closed_loop(overrides)
         if args.command == "fit-noise":

@@ -1,0 +1,108 @@
+"""The study's ``report.md`` and ``metrics.json``.
+
+``metrics.json`` keys (stable, documented in ``docs/study.md``)::
+
+    {"profile": str, "seed": int,
+     "heldout": <heldout.json: rmse / improvement_over_kf_pct / improvement_over_baseline_pct /
+                 mu / ticks>,
+     "closed_loop": {estimator: {terrain: {falls, trials, seconds, vel_rmse, est_rmse}}},
+     "dataset": {trajectories, ticks, frames, falls},
+     "stage_seconds": {stage: s}}
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from optistate_env.estimation.noise import STATE_NAMES
+
+__all__ = ["write_report"]
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.4f}" if abs(v) < 100 else f"{v:.1f}"
+
+
+def _rmse_table(rmse: dict[str, Any], where: str = "all") -> list[str]:
+    cols = [*STATE_NAMES, "mean"]
+    lines = ["| estimator | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    for name, by in rmse.items():
+        lines.append(f"| {name} | " + " | ".join(_fmt(by[where][c]) for c in cols) + " |")
+    return lines
+
+
+def _pct_table(pct: dict[str, Any]) -> list[str]:
+    cols = [*STATE_NAMES, "mean"]
+    lines = ["| estimator | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    for name, d in pct.items():
+        lines.append(f"| {name} | " + " | ".join(f"{d[c]:.0f}" for c in cols) + " |")
+    return lines
+
+
+def write_report(study) -> dict[str, Any]:
+    """Gather the stages' results into ``metrics.json`` and ``report.md`` in the study folder."""
+    out = study.out
+    st = study.doc["stages"]
+    heldout = st.get("evaluate", {}).get("result", {})
+    closed = st.get("closed_loop", {}).get("result", {})
+    metrics = {
+        "profile": study.doc["profile"],
+        "seed": study.doc["settings"]["seed"],
+        "heldout": {k: v for k, v in heldout.items() if k != "plots"},
+        "closed_loop": closed,
+        "dataset": st.get("collect", {}).get("result", {}),
+        "stage_seconds": {k: v["seconds"] for k, v in st.items()},
+    }
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
+    total = sum(metrics["stage_seconds"].values())
+    L = [f"# OptiState study in simulation — profile `{metrics['profile']}`", ""]
+    d = metrics["dataset"]
+    L += [
+        f"Dataset: {d.get('trajectories')} trajectories, {d.get('ticks')} ticks (5 ms), "
+        f"{d.get('frames')} depth frames; {d.get('falls')} trajectories ended in a fall. "
+        f"Stages took {total / 60:.1f} min on this machine: "
+        + ", ".join(f"{k} {v:.0f} s" for k, v in metrics["stage_seconds"].items())
+        + ".",
+        "",
+    ]
+    if heldout:
+        ticks = heldout.get("ticks", {})
+        L += [
+            "## Held-out trajectories (one per terrain)",
+            "",
+            "Ticks per terrain: " + ", ".join(f"{k} {v}" for k, v in ticks.items()) + ".",
+            "",
+            "### RMSE per state component (Fig. 4B)",
+            "",
+        ]
+        L += [*_rmse_table(heldout["rmse"]), ""]
+        for key, title in (
+            ("improvement_over_kf_pct", "over the OptiState KF alone"),
+            ("improvement_over_baseline_pct", "over the baseline (linear) KF"),
+        ):
+            if heldout.get(key):
+                L += [f"### Percent RMSE improvement {title} (Fig. 4C)", ""]
+                L += [*_pct_table(heldout[key]), ""]
+        if heldout.get("mu"):
+            L += [
+                "### Predicted error μ (Fig. 5)",
+                "",
+                "| estimator | Spearman(μ, abs error), mean | fraction of errors within μ |",
+                "|---|---|---|",
+            ]
+            for name, m in heldout["mu"].items():
+                L.append(f"| {name} | {m['spearman']['mean']:.3f} | {m['within_mu']['mean']:.3f} |")
+            L += [""]
+        for p in heldout.get("plots", []):
+            L += [f"![{p}]({p})", ""]
+        for terrain in ticks:
+            L += [f"#### {terrain}", "", *_rmse_table(heldout["rmse"], terrain), ""]
+    if closed:
+        L += ["## Closed loop: each estimator feeding the MPC", ""]
+        L += [*(out / "closed_loop.md").read_text().splitlines(), "", "![](closed_loop.png)", ""]
+    gifs = st.get("video", {}).get("result", [])
+    if gifs:
+        L += ["## The robot", ""] + [f"![{g}]({g})" for g in gifs] + [""]
+    (out / "report.md").write_text("\n".join(L))
+    return {"report": "report.md", "metrics": "metrics.json"}

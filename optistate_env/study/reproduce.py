@@ -1,0 +1,315 @@
+"""``optistate reproduce``: the paper's study in simulation, in one resumable folder.
+
+Stages, in order (each records itself in ``study.json`` when done; a rerun skips done stages):
+
+1. ``collect``     TorchRL collectors write the dataset (depth frames, KF and baseline estimates)
+2. ``train_vit``   the ViT depth autoencoder
+3. ``encode``      latents for every depth frame
+4. ``train_gru``   the GRU variants: full, no_kf, no_vision (the paper's ablation)
+5. ``evaluate``    held-out trajectories (one per terrain): RMSE per component for every
+                   estimator, % improvement over the KF and the baseline KF, μ calibration, plots
+6. ``closed_loop`` each estimator feeding the MPC on each terrain and seed
+7. ``video``       a GIF per terrain
+8. ``report``      ``report.md`` (tables and figures inline) and ``metrics.json``
+
+Profiles: ``tiny`` (CI smoke test, about two minutes), ``quick`` (minutes on 2 cores), ``paper``
+(16 training trajectories of 90 s across the four terrains plus 4 held-out, one per terrain;
+random commands except straight runs on slippery and incline).
+
+A folder given to resume must be a study folder of the same profile and settings; anything else
+is refused with the reason and nothing is overwritten.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import logging
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+__all__ = ["PROFILES", "STAGES", "STUDY_SCHEMA", "reproduce"]
+
+log = logging.getLogger(__name__)
+
+STUDY_SCHEMA = "optistate-study/1"
+VARIANTS = ("full", "no_kf", "no_vision")
+
+PROFILES: dict[str, dict[str, Any]] = {
+    "tiny": {
+        "collect": {
+            "terrains": "flat,rough",
+            "trajectories": 2,
+            "seconds": 1.0,
+            "workers": 1,
+            "frames_per_batch": 100,
+        },
+        "train_vit": {"epochs": 1, "max_steps": 2, "batch_size": 8},
+        "train_gru": {"steps": 30, "batch_size": 16, "eval_every": 30, "lr": 1e-3},
+        "closed_loop": {"seconds": 1.0, "seeds": [0]},
+        "video": {"terrains": ["flat"], "seconds": 0.5},
+    },
+    "quick": {
+        "collect": {
+            "terrains": "all",
+            "trajectories": 2,
+            "seconds": 8.0,
+            "workers": 2,
+            "frames_per_batch": 400,
+        },
+        "train_vit": {"epochs": 1, "max_steps": 60, "batch_size": 16},
+        "train_gru": {"steps": 1500, "batch_size": 64, "eval_every": 500, "lr": 1e-3},
+        "closed_loop": {"seconds": 10.0, "seeds": [0]},
+        "video": {"terrains": ["flat", "slippery", "incline", "rough"], "seconds": 2.0},
+    },
+    "paper": {
+        "collect": {
+            "terrains": "all",
+            "trajectories": 5,
+            "seconds": 90.0,
+            "workers": 2,
+            "frames_per_batch": 1000,
+        },
+        "train_vit": {"epochs": 10, "max_steps": None, "batch_size": 32},
+        "train_gru": {"steps": 20000, "batch_size": 64, "eval_every": 2000, "lr": 1e-3},
+        "closed_loop": {"seconds": 30.0, "seeds": [0, 1, 2]},
+        "video": {"terrains": ["flat", "slippery", "incline", "rough"], "seconds": 4.0},
+    },
+}
+
+REPRODUCE_DEFAULTS: dict[str, Any] = {"profile": "quick", "out": "runs/study", "seed": 0}
+
+
+def _hash(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+class Study:
+    """The study folder: ``study.json`` records the profile, the settings and done stages."""
+
+    def __init__(self, out: Path, profile: str, settings: dict[str, Any]) -> None:
+        self.out = out
+        self.path = out / "study.json"
+        key = _hash(settings)
+        if self.path.exists():
+            try:
+                doc = json.loads(self.path.read_text())
+            except json.JSONDecodeError as e:
+                raise ValueError(
+                    f"{out}: study.json is not valid JSON ({e}); refusing to resume"
+                ) from None
+            if doc.get("schema") != STUDY_SCHEMA:
+                raise ValueError(
+                    f"{out}: study.json has schema {doc.get('schema')!r}, expected "
+                    f"{STUDY_SCHEMA!r}; refusing to resume"
+                )
+            if doc.get("profile") != profile or doc.get("settings_hash") != key:
+                raise ValueError(
+                    f"{out} holds a study of profile {doc.get('profile')!r} with other settings "
+                    f"(hash {doc.get('settings_hash')}, this run {key}); use another out= "
+                    "or the same settings"
+                )
+            self.doc = doc
+        else:
+            if out.exists() and any(out.iterdir()):
+                raise ValueError(
+                    f"{out} is not empty and is not a study folder (no study.json); refusing "
+                    "to write into it"
+                )
+            out.mkdir(parents=True, exist_ok=True)
+            self.doc = {
+                "schema": STUDY_SCHEMA,
+                "profile": profile,
+                "settings_hash": key,
+                "settings": settings,
+                "stages": {},
+            }
+            self._save()
+
+    def _save(self) -> None:
+        tmp = self.path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(self.doc, indent=1, default=str))
+        os.replace(tmp, self.path)
+
+    def done(self, stage: str) -> bool:
+        return stage in self.doc["stages"]
+
+    def result(self, stage: str) -> Any:
+        return self.doc["stages"][stage]["result"]
+
+    def record(self, stage: str, result: Any, seconds: float) -> None:
+        self.doc["stages"][stage] = {"result": result, "seconds": seconds}
+        self._save()
+
+
+# -- stages -----------------------------------------------------------------------------------
+def _stage_collect(study: Study, s: dict[str, Any]) -> Any:
+    from optistate_env.data.collect import collect
+
+    cfg = {
+        **s["collect"],
+        "out": str(study.out / "dataset"),
+        "seed": s["seed"],
+        "depth": True,
+        "baseline": True,
+        "progress": True,
+    }
+    ds = study.out / "dataset"
+    if (ds / "meta.json").exists():  # an interrupted collection: start it again, cleanly
+        import shutil
+
+        shutil.rmtree(ds)
+    return collect(cfg)
+
+
+def _stage_train_vit(study: Study, s: dict[str, Any]) -> Any:
+    from trainers.train_vit import make_config, train
+
+    v = s["train_vit"]
+    over = {
+        "data.dataset": str(study.out / "dataset"),
+        "out": str(study.out / "vit"),
+        "seed": s["seed"],
+        "data.epochs": v["epochs"],
+        "data.batch_size": v["batch_size"],
+    }
+    if v.get("max_steps") is not None:
+        over["data.max_steps"] = v["max_steps"]
+    return train(make_config(over))
+
+
+def _vit_checkpoint(study: Study) -> str:
+    return str(study.out / "vit" / "best.pt")
+
+
+def _stage_encode(study: Study, s: dict[str, Any]) -> Any:
+    from optistate_env.perception.encode import encode_dataset
+
+    return encode_dataset(
+        {
+            "dataset": str(study.out / "dataset"),
+            "checkpoint": _vit_checkpoint(study),
+            "batch_size": 32,
+        }
+    )
+
+
+def _gru_cfg(study: Study, s: dict[str, Any], variant: str) -> dict[str, Any]:
+    from trainers.train_gru import DEFAULTS
+
+    g = s["train_gru"]
+    cfg = copy.deepcopy(DEFAULTS)
+    cfg["seed"] = s["seed"]
+    cfg["data"]["dataset"] = str(study.out / "dataset")
+    cfg["model"]["variant"] = variant
+    cfg["optim"].update({"steps": g["steps"], "batch_size": g["batch_size"], "lr": g["lr"]})
+    cfg["checkpoint"]["eval_every"] = g["eval_every"]
+    cfg["logger"]["out"] = str(study.out / "gru" / variant)
+    return cfg
+
+
+def _gru_checkpoint(study: Study, variant: str) -> str:
+    return str(study.out / "gru" / variant / "best.pt")
+
+
+def _stage_train_gru(study: Study, s: dict[str, Any]) -> Any:
+    from trainers.train_gru import train
+
+    return {v: train(_gru_cfg(study, s, v)) for v in VARIANTS}
+
+
+def _stage_evaluate(study: Study, s: dict[str, Any]) -> Any:
+    from optistate_env.study.heldout import evaluate_heldout
+
+    ckpts = {
+        f"optistate_{v}" if v != "full" else "optistate": _gru_checkpoint(study, v)
+        for v in VARIANTS
+    }
+    return evaluate_heldout(study.out / "dataset", ckpts, study.out, seed=s["seed"])
+
+
+def _stage_closed_loop(study: Study, s: dict[str, Any]) -> Any:
+    from optistate_env.study.closed_loop import run_trials, write_trials
+
+    c = s["closed_loop"]
+    terrains = _terrains(s)
+    metrics, rows = run_trials(
+        ["truth", "optistate_kf", "linear_kf", "learned"],
+        terrains,
+        list(c["seeds"]),
+        float(c["seconds"]),
+        checkpoint=_gru_checkpoint(study, "full"),
+        encoder=_vit_checkpoint(study),
+    )
+    write_trials(study.out, metrics, rows)
+    return metrics
+
+
+def _stage_video(study: Study, s: dict[str, Any]) -> Any:
+    from optistate_env.study.video import record_gif
+
+    v = s["video"]
+    return [
+        record_gif(
+            study.out / f"robot_{t}.gif", t, seconds=float(v["seconds"]), seed=s["seed"]
+        ).name
+        for t in v["terrains"]
+    ]
+
+
+def _stage_report(study: Study, s: dict[str, Any]) -> Any:
+    from optistate_env.study.report import write_report
+
+    return write_report(study)
+
+
+def _terrains(s: dict[str, Any]) -> list[str]:
+    from optistate_env.sim.terrain import TERRAINS
+
+    t = s["collect"]["terrains"]
+    return list(TERRAINS) if t == "all" else [x for x in str(t).split(",") if x]
+
+
+STAGES: dict[str, Callable[[Study, dict[str, Any]], Any]] = {
+    "collect": _stage_collect,
+    "train_vit": _stage_train_vit,
+    "encode": _stage_encode,
+    "train_gru": _stage_train_gru,
+    "evaluate": _stage_evaluate,
+    "closed_loop": _stage_closed_loop,
+    "video": _stage_video,
+    "report": _stage_report,
+}
+
+
+def settings_for(profile: str, seed: int = 0) -> dict[str, Any]:
+    """The profile's settings (a deep copy), with the seed."""
+    if profile not in PROFILES:
+        raise ValueError(f"profile: expected one of {list(PROFILES)}, got {profile!r}")
+    return {**copy.deepcopy(PROFILES[profile]), "profile": profile, "seed": int(seed)}
+
+
+def reproduce(cfg: dict[str, Any]) -> dict[str, Any]:
+    """Run (or resume) the study; returns ``study.json``'s content."""
+    unknown = sorted(set(cfg) - set(REPRODUCE_DEFAULTS))
+    if unknown:
+        raise ValueError(
+            f"reproduce: unknown setting(s) {unknown}: expected {list(REPRODUCE_DEFAULTS)}"
+        )
+    cfg = {**REPRODUCE_DEFAULTS, **cfg}
+    settings = settings_for(str(cfg["profile"]), int(cfg["seed"]))
+    study = Study(Path(cfg["out"]), settings["profile"], settings)
+    for name, fn in STAGES.items():
+        if study.done(name):
+            log.info("stage %s: done before, skipped", name)
+            continue
+        log.info("stage %s ...", name)
+        t0 = time.perf_counter()
+        result = fn(study, settings)
+        study.record(name, result, time.perf_counter() - t0)
+        log.info("stage %s: done in %.0f s", name, time.perf_counter() - t0)
+    return study.doc
