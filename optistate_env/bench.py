@@ -14,6 +14,8 @@ Sections (select with ``only=physics,depth``):
   second with 1 and 2 workers against the bare env; window-sample latency.
 - ``kf``: the OptiState KF's predict+update time, its full tick with leg odometry, and batched
   filter-steps per second.
+- ``vit``: the depth encoder's latency per frame (batch 1, median; target 5 ms) and per frame in
+  a batch, and one autoencoder training step, on an untrained model with the paper's config.
 
 Later sections (KF, env, learning) register themselves in :data:`SECTIONS`.
 """
@@ -162,6 +164,13 @@ def bench_pipeline_section() -> dict[str, Any]:
     return bench_pipeline()
 
 
+def bench_vit_section() -> dict[str, Any]:
+    """ViT depth encoder: latency per frame (batch 1 and batched) and a training step."""
+    from optistate_env.perception.bench import bench_vit
+
+    return bench_vit()
+
+
 SECTIONS: dict[str, Callable[[], dict[str, Any]]] = {
     "physics": bench_physics,
     "depth": bench_depth,
@@ -170,6 +179,7 @@ SECTIONS: dict[str, Callable[[], dict[str, Any]]] = {
     "kf": bench_kf_section,
     "env": bench_env_section,
     "pipeline": bench_pipeline_section,
+    "vit": bench_vit_section,
 }
 
 
