@@ -55,9 +55,13 @@ def test_simulate_bad_values_exit_2(caplog):
     assert "unknown setting 'speed'" in caplog.text
 
 
-def test_planned_commands_say_so(caplog):
-    assert main(["train-gru"]) == 2
-    assert "not available yet" in caplog.text
+def test_every_design_command_exists(capsys):
+    from optistate_env.cli import _build_parser
+
+    commands = set(_build_parser()._subparsers._group_actions[0].choices)
+    design = {"collect", "train-vit", "train-gru", "evaluate", "closed-loop", "reproduce", "bench"}
+    assert design <= commands
+    assert main(["reproduce", "profile=huge"]) == 2  # a bad value: a clear error, exit 2
 
 
 def test_bench_prints_json(capsys):
