@@ -157,6 +157,7 @@ def collect(cfg: dict[str, Any]) -> dict[str, Any]:
             "episode_seconds": seconds,
             "depth": depth,
             "command": command,
+            "baseline": bool(cfg["baseline"]),
         }
         if cfg["feedback"]:
             kwargs["feedback"] = cfg["feedback"]

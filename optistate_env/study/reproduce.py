@@ -174,11 +174,12 @@ def _stage_train_vit(study: Study, s: dict[str, Any]) -> Any:
         "data.dataset": str(study.out / "dataset"),
         "out": str(study.out / "vit"),
         "seed": s["seed"],
-        "data.epochs": v["epochs"],
+        "threads": 1,  # two torch threads beside other work are slower than one
+        "optim.epochs": v["epochs"],
         "data.batch_size": v["batch_size"],
     }
     if v.get("max_steps") is not None:
-        over["data.max_steps"] = v["max_steps"]
+        over["optim.max_steps"] = v["max_steps"]
     return train(make_config(over))
 
 

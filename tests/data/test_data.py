@@ -192,8 +192,9 @@ def test_bad_collect_settings_are_refused(tmp_path):
 def test_the_baseline_filter_estimate_is_stored_beside_the_kf(dataset_dir, tmp_path):
     ds = open_dataset(dataset_dir)
     base, truth = ds.ticks["baseline_state"], ds.ticks["true_state"]
-    v_err = (base[:, 9:12] - truth[:, 9:12]).abs().mean()
-    assert 0 < v_err < 0.2
+    assert torch.all(base.abs().sum(1) > 0)  # every tick has the baseline's estimate
+    assert (base[:, 6:9] - truth[:, 6:9]).abs().mean() < 0.02  # rad/s: ω = R ω_gyro
+    assert (base[:, 9:12] - truth[:, 9:12]).abs().mean() < 0.1  # m/s
     out = tmp_path / "d"
     cfg = {**SMALL, "terrains": "flat", "trajectories": 1, "depth": False, "out": str(out)}
     collect(cfg)
