@@ -1,0 +1,61 @@
+"""``optistate reproduce``: the tiny profile end to end (the CI smoke test), resume, refusals."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from optistate_env.study.reproduce import PROFILES, STAGES, reproduce
+
+
+def test_unknown_profile_lists_the_valid_ones(tmp_path):
+    with pytest.raises(ValueError, match=r"profile: expected one of \['tiny', 'quick', 'paper'\]"):
+        reproduce({"profile": "huge", "out": str(tmp_path / "s")})
+    with pytest.raises(ValueError, match="unknown setting"):
+        reproduce({"profil": "tiny", "out": str(tmp_path / "s")})
+
+
+def test_foreign_or_broken_folders_are_refused_and_left_alone(tmp_path):
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    with pytest.raises(ValueError, match="not a study folder"):
+        reproduce({"profile": "tiny", "out": str(foreign)})
+    assert [p.name for p in foreign.iterdir()] == ["notes.txt"]
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "study.json").write_text("{oops")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        reproduce({"profile": "tiny", "out": str(broken)})
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "study.json").write_text(json.dumps({"schema": "optistate-study/1",
+                                                  "profile": "quick", "settings_hash": "x",
+                                                  "stages": {}}))  # fmt: skip
+    with pytest.raises(ValueError, match="profile 'quick'"):
+        reproduce({"profile": "tiny", "out": str(other)})
+    assert json.loads((other / "study.json").read_text())["profile"] == "quick"
+
+
+def test_tiny_study_end_to_end_and_resume(tmp_path):
+    out = tmp_path / "study"
+    doc = reproduce({"profile": "tiny", "out": str(out)})
+    assert list(doc["stages"]) == list(STAGES)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["profile"] == "tiny"
+    rmse = metrics["heldout"]["rmse"]
+    assert {"kf", "baseline_kf", "optistate", "optistate_no_kf", "optistate_no_vision"} <= set(rmse)
+    assert set(rmse["kf"]) == {"flat", "rough", "all"}
+    assert set(metrics["closed_loop"]) == {"truth", "optistate_kf", "linear_kf", "learned"}
+    report = (out / "report.md").read_text()
+    for needle in ("Held-out", "Closed loop", "heldout_estimates.png", "robot_flat.gif"):
+        assert needle in report
+    for f in ("heldout_estimates.png", "heldout_rmse.png", "heldout_mu.png", "closed_loop.png",
+              "robot_flat.gif", "vit/best.pt", "gru/full/best.pt"):  # fmt: skip
+        assert (out / f).exists(), f
+    # resuming a finished study redoes nothing
+    before = (out / "study.json").read_text()
+    reproduce({"profile": "tiny", "out": str(out)})
+    assert (out / "study.json").read_text() == before
+    assert PROFILES["tiny"]["collect"]["terrains"] == "flat,rough"
