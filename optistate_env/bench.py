@@ -14,6 +14,8 @@ Sections (select with ``only=physics,depth``):
   second with 1 and 2 workers against the bare env; window-sample latency.
 - ``kf``: the OptiState KF's predict+update time, its full tick with leg odometry, and batched
   filter-steps per second.
+- ``gru``: GRU estimator latency at batch 1, window 10 (median µs, Hz), streaming one-tick
+  latency (both modes), the NumPy helper, windowed throughput at batch 64.
 - ``vit``: the depth encoder's latency per frame (batch 1, median; target 5 ms) and per frame in
   a batch, and one autoencoder training step, on an untrained model with the paper's config.
 
@@ -171,6 +173,13 @@ def bench_vit_section() -> dict[str, Any]:
     return bench_vit()
 
 
+def bench_gru_section() -> dict[str, Any]:
+    """GRU estimator latency at batch 1, window 10 (windowed and streaming), CPU."""
+    from optistate_env.learning.bench import bench_gru
+
+    return bench_gru()
+
+
 SECTIONS: dict[str, Callable[[], dict[str, Any]]] = {
     "physics": bench_physics,
     "depth": bench_depth,
@@ -179,6 +188,7 @@ SECTIONS: dict[str, Callable[[], dict[str, Any]]] = {
     "kf": bench_kf_section,
     "env": bench_env_section,
     "pipeline": bench_pipeline_section,
+    "gru": bench_gru_section,
     "vit": bench_vit_section,
 }
 

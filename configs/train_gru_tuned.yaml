@@ -1,0 +1,48 @@
+# The CPU-budget recipe (docs/learning.md, "Training configs"); a complete config (a config
+# file replaces whole groups, so every key is here).
+#   optistate train-gru config=configs/train_gru_tuned.yaml model.variant=no_vision
+# Changes from the paper's recipe (configs/train_gru.yaml), measured on runs/gru_ds, no_vision,
+# 4 x 128, batch 64, on this 2-core machine:
+# - lr 1e-3 instead of 1e-5: after 600 steps the training loss is 0.0047 at 1e-3 and 0.064 at
+#   1e-5 (from 0.40). The paper trained far longer than a CPU budget of minutes allows. Cosine
+#   decay to 0 and gradient clipping keep it stable.
+# - residual all (x̄ = x̂ + Δ): the KF's angles and angular rates are within a few mrad(/s);
+#   predicting them outright to ~1 % of their range is 10-30x worse (2000-step runs: held-out
+#   mean RMSE 0.157 with yaw-only residual, 0.037 with all residual; KF 0.079).
+# - standard normalisation: min/max lets a few outliers squeeze the residual targets (v_z
+#   held-out RMSE 0.107 with min/max, 0.040 standardised, after 2000 steps).
+seed: 0
+threads: 1            # torch intra-op threads (null: torch's default)
+data:
+  dataset: runs/gru_ds
+  window: 10          # N ticks (5 ms each)
+  test_per_terrain: 1 # held-out trajectories per terrain (the paper: one)
+  split_seed: 0
+model:
+  variant: full       # full | no_kf | no_vision (full and no_kf need an encoded dataset)
+  hidden: 128
+  layers: 4
+  contact: false      # also feed the gait's reference contact (4 columns)
+  residual: all       # tuned (paper: auto = yaw only)
+  relative_pose: false  # x̂'s r_x, r_y, θz as offsets from the window's last tick (residual all)
+  normaliser: standard  # tuned (paper: minmax)
+  dropout: 0.0
+optim:
+  lr: 1.0e-03         # tuned (paper: 1e-5)
+  weight_decay: 1.0e-05
+  batch_size: 64
+  steps: 8000
+  scheduler: cosine   # tuned (paper: none)
+  grad_clip: 1.0      # tuned (paper: none)
+loss:
+  mu_weight: 1.0      # MSE(x̄, x) + mu_weight * MSE(μ, |x̄ − x|.detach()), normalised units
+logger:
+  out: runs/train_gru_tuned
+  exp_name: gru
+  log_every: 100
+  progress: true
+checkpoint:
+  dir: null           # null: logger.out; best.pt (lowest held-out loss) and last.pt
+  eval_every: 1000
+  eval_max_windows: null  # null: every held-out window
+  resume: null        # a checkpoint to continue (same config, data and normaliser)

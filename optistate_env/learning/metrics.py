@@ -1,0 +1,141 @@
+"""Windows of a dataset split for the GRU, batched prediction, and held-out metrics.
+
+Metrics compare like with like: the KF estimate x̂ (``features[:, :12]``) and the GRU's x̄ at the
+same ticks (the last tick of every full window of the split), against ``true_state``; angle
+errors are wrapped to (−π, π] (DESIGN §3).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from optistate_env.data.dataset import Dataset
+from optistate_env.data.loaders import window_starts
+from optistate_env.estimation.noise import STATE_NAMES
+from optistate_env.learning.gru import GRUConfig, GRUEstimator
+
+__all__ = [
+    "LATENT_KEY",
+    "heldout_metrics",
+    "predict_windows",
+    "split_windows",
+    "with_latents",
+]
+
+LATENT_KEY = "depth_latent"
+
+
+def with_latents(ds: Dataset, cfg: GRUConfig) -> Dataset:
+    """The dataset with a per-tick ``depth_latent`` column for vision variants (the tick's latest
+    frame latent); unchanged for ``no_vision``.
+
+    Raises:
+        ValueError: a vision variant on a dataset without latents ("encode it first").
+    """
+    if not cfg.uses_vision:
+        return ds
+    if ds.latents is None:
+        raise ValueError(
+            f"model.variant={cfg.variant!r} uses depth latents, but dataset {ds.root} has none: "
+            "encode it first (optistate encode dataset=... checkpoint=...), or train "
+            "model.variant=no_vision"
+        )
+    lat = ds.tick_latents()
+    if lat.shape[1] != cfg.latent_dim:
+        raise ValueError(
+            f"dataset latents have dimension {lat.shape[1]}, model.latent_dim is {cfg.latent_dim}"
+        )
+    ticks = ds.ticks.to_tensordict()
+    ticks[LATENT_KEY] = lat.to(torch.float32)
+    return dataclasses.replace(ds, ticks=ticks)
+
+
+def split_rows(ds: Dataset, ids: list[int]) -> TensorDict:
+    """The tick rows (in memory) of the trajectories ``ids``."""
+    mask = torch.isin(ds.ticks["traj_id"], torch.tensor(ids, dtype=torch.int64))
+    return ds.ticks[mask].to_tensordict()
+
+
+def split_windows(
+    ticks: TensorDict, window: int, max_windows: int | None = None, seed: int = 0
+) -> dict[str, torch.Tensor]:
+    """Every full window of ``ticks`` (or ``max_windows`` of them, evenly spaced):
+    ``features`` (n, N, 58), ``depth_latent`` (n, N, D) when present, ``truth`` (n, 12) and
+    ``terrain`` (n,) at each window's last tick."""
+    starts = window_starts(ticks["traj_id"], window)
+    if max_windows is not None and len(starts) > max_windows:
+        starts = starts[torch.linspace(0, len(starts) - 1, max_windows).long()]
+    idx = starts[:, None] + torch.arange(window)
+    out = {
+        "features": ticks["features"][idx].to(torch.float32),
+        "truth": ticks["true_state"][idx[:, -1]].to(torch.float64),
+        "terrain": ticks["terrain"][idx[:, -1]],
+    }
+    if LATENT_KEY in ticks.keys():
+        out[LATENT_KEY] = ticks[LATENT_KEY][idx]
+    return out
+
+
+@torch.no_grad()
+def predict_windows(
+    model: GRUEstimator, windows: dict[str, torch.Tensor], batch: int = 4096
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """x̄, μ (n, 12) for every window (model in eval mode during the call)."""
+    was = model.training
+    model.eval()
+    xs, mus = [], []
+    n = windows["features"].shape[0]
+    for s in range(0, n, batch):
+        lat = windows.get(LATENT_KEY)
+        x, m = model(
+            windows["features"][s : s + batch], None if lat is None else lat[s : s + batch]
+        )
+        xs.append(x)
+        mus.append(m)
+    model.train(was)
+    empty = torch.zeros(0, 12)
+    return (torch.cat(xs) if xs else empty), (torch.cat(mus) if mus else empty)
+
+
+def _errors(est: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    e = np.asarray(est, dtype=np.float64) - np.asarray(truth, dtype=np.float64)
+    e[:, :3] = np.mod(e[:, :3] + np.pi, 2 * np.pi) - np.pi
+    return e
+
+
+def heldout_metrics(
+    xbar: np.ndarray, mu: np.ndarray, kf: np.ndarray, truth: np.ndarray
+) -> dict[str, Any]:
+    """Per-component RMSE of the KF and the GRU, percent improvement of the GRU over the KF,
+    and the Spearman correlation of μ with |x̄ − x| per component; ``mean`` over components."""
+    from scipy.stats import spearmanr
+
+    e_gru, e_kf = _errors(xbar, truth), _errors(kf, truth)
+    r_gru = np.sqrt(np.mean(e_gru**2, axis=0))
+    r_kf = np.sqrt(np.mean(e_kf**2, axis=0))
+    improve = 100.0 * (r_kf - r_gru) / np.maximum(r_kf, 1e-12)
+    rho = []
+    for j in range(12):
+        r = spearmanr(np.asarray(mu)[:, j], np.abs(e_gru[:, j])).statistic
+        rho.append(float(r) if np.isfinite(r) else float("nan"))
+
+    def named(v: np.ndarray | list[float]) -> dict[str, float]:
+        d = {n: float(x) for n, x in zip(STATE_NAMES, v, strict=True)}
+        d["mean"] = float(np.nanmean(v))
+        return d
+
+    return {
+        "n": len(truth),
+        "rmse_kf": named(r_kf),
+        "rmse_gru": named(r_gru),
+        "improvement_pct": {
+            **named(improve),
+            "of_mean_rmse": float(100 * (r_kf.mean() - r_gru.mean()) / max(r_kf.mean(), 1e-12)),
+        },
+        "spearman_mu_abs_error": named(rho),
+    }

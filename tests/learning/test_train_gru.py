@@ -1,0 +1,120 @@
+"""The GRU trainer: a short run lowers the loss, writes loadable checkpoints and CSV logs;
+configs; refusals (no latents for a vision variant, resuming another config)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from optistate_env.cli import main
+from optistate_env.data.dataset import open_dataset, write_latents
+from optistate_env.learning import load_model
+from optistate_env.overrides import apply_overrides
+from trainers.train_gru import DEFAULTS, train
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+def tiny(dataset, out, **over) -> dict:
+    base = {
+        "data.dataset": str(dataset),
+        "model.variant": "no_vision",
+        "model.hidden": 32,
+        "model.layers": 2,
+        "optim.lr": 3e-3,
+        "optim.batch_size": 32,
+        "optim.steps": 80,
+        "logger.out": str(out),
+        "logger.log_every": 20,
+        "logger.progress": False,
+        "checkpoint.eval_every": 40,
+    }
+    return apply_overrides(DEFAULTS, {**base, **over})
+
+
+def _keys(d: dict, prefix: str = "") -> set[str]:
+    out = set()
+    for k, v in d.items():
+        out |= _keys(v, f"{prefix}{k}.") if isinstance(v, dict) else {prefix + k}
+    return out
+
+
+def test_config_files_match_the_recipe_defaults():
+    assert yaml.safe_load((CONFIGS / "train_gru.yaml").read_text()) == DEFAULTS
+    tuned = yaml.safe_load((CONFIGS / "train_gru_tuned.yaml").read_text())
+    assert _keys(tuned) == _keys(DEFAULTS)  # complete: a config file replaces whole groups
+    assert tuned["optim"]["lr"] > DEFAULTS["optim"]["lr"]
+    assert tuned["model"]["residual"] == "all"
+
+
+def test_short_training_run_lowers_the_loss_and_checkpoints(small_dataset, tmp_path):
+    result = train(tiny(small_dataset, tmp_path))
+    assert result["train_loss_final"] < 0.7 * result["train_loss_initial"]
+    for name in ("best.pt", "last.pt"):
+        m = load_model(tmp_path / name)  # weights_only=True inside
+        assert m.cfg.variant == "no_vision" and m.cfg.hidden == 32
+    doc = torch.load(tmp_path / "last.pt", weights_only=True)
+    assert doc["step"] == 80 and doc["config"]["optim"]["lr"] == 3e-3
+    assert doc["normaliser"]["fitted_on"]["traj_ids"] == result["train_trajectories"]
+    csv = (tmp_path / "gru" / "scalars" / "train" / "loss.csv").read_text().splitlines()
+    assert len(csv) == 4
+    h = result["heldout_last"]
+    assert set(h["rmse_gru"]) >= {"theta_z", "v_x", "mean"} and h["n"] > 0
+    assert json.loads((tmp_path / "metrics.json").read_text())["steps"] == 80
+
+
+def test_resume_refuses_another_config(small_dataset, tmp_path):
+    train(tiny(small_dataset, tmp_path, **{"optim.steps": 2, "checkpoint.eval_every": 2}))
+    ck = str(tmp_path / "last.pt")
+    with pytest.raises(ValueError, match="another model config"):
+        train(tiny(small_dataset, tmp_path / "b", **{"model.hidden": 16, "checkpoint.resume": ck}))
+    r = train(
+        tiny(
+            small_dataset,
+            tmp_path / "c",
+            **{"optim.steps": 4, "checkpoint.resume": ck, "checkpoint.eval_every": 2},
+        )
+    )
+    assert r["steps"] == 4
+
+
+def test_vision_variant_needs_latents(small_dataset, depth_dataset, tmp_path):
+    with pytest.raises(ValueError, match="encode it first"):
+        train(tiny(small_dataset, tmp_path, **{"model.variant": "full"}))
+    args = [f"data.dataset={small_dataset}", "model.variant=no_kf", f"logger.out={tmp_path}"]
+    assert main(["train-gru", *args]) == 2
+    # with latents attached (random here; `optistate encode` writes real ones) it trains
+    ds_dir = tmp_path / "encoded"
+    shutil.copytree(depth_dataset, ds_dir)
+    n_frames = open_dataset(ds_dir).frames.shape[0]
+    assert n_frames > 0
+    write_latents(ds_dir, torch.randn(n_frames, 128), {"encoder": "random (test)"})
+    over = {"model.variant": "full", "optim.steps": 3, "checkpoint.eval_every": 3}
+    r = train(tiny(ds_dir, tmp_path / "full", **over))
+    m = load_model(tmp_path / "full" / "last.pt")
+    assert m.cfg.uses_vision and "latent_0" in m.input_names and r["steps"] == 3
+
+
+def test_cli_train_gru_runs(small_dataset, tmp_path, capsys):
+    rc = main(
+        [
+            "train-gru",
+            f"config={CONFIGS / 'train_gru.yaml'}",
+            f"data.dataset={small_dataset}",
+            "model.variant=no_vision",
+            "model.hidden=8",
+            "model.layers=1",
+            "optim.steps=3",
+            "checkpoint.eval_every=3",
+            "logger.progress=false",
+            f"logger.out={tmp_path}",
+        ]
+    )
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["steps"] == 3 and "rmse_kf" in out["heldout"]

@@ -1,0 +1,366 @@
+"""Train the OptiState GRU estimator on a collected dataset (``optistate train-gru key=value``).
+
+A short linear recipe over ``make_*`` factories::
+
+    from trainers.train_gru import DEFAULTS, train
+    result = train({**DEFAULTS, "data": {**DEFAULTS["data"], "dataset": "runs/gru_ds"}})
+
+Config groups (``configs/train_gru.yaml`` = :data:`DEFAULTS`): ``data`` (dataset, window, split),
+``model`` (:class:`~optistate_env.learning.gru.GRUConfig`), ``optim`` (paper: Adam, lr 1e-5,
+weight decay 1e-5, batch 64), ``loss``, ``logger`` (TorchRL ``CSVLogger``), ``checkpoint``
+(best + last, validation interval, resume). Training windows are sampled by ``SliceSampler``
+(:func:`~optistate_env.data.loaders.window_batches`) from the training split; the normaliser is
+fitted on the training split only; validation runs on every window of the held-out split (one
+trajectory per terrain). Writes ``{checkpoint.dir or out}/{best,last}.pt``, the CSV logs under
+``{out}/{exp_name}/`` and ``{out}/metrics.json`` (held-out RMSE per component, GRU vs KF).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from optistate_env.data.dataset import Dataset, open_dataset
+from optistate_env.data.loaders import split_trajectories, window_batches
+from optistate_env.learning.checkpoint import check_compatible, load_checkpoint, save_checkpoint
+from optistate_env.learning.gru import GRUConfig, GRUEstimator, Normaliser, fit_normaliser, targets
+from optistate_env.learning.metrics import (
+    LATENT_KEY,
+    heldout_metrics,
+    predict_windows,
+    split_rows,
+    split_windows,
+    with_latents,
+)
+
+__all__ = [
+    "DEFAULTS",
+    "gru_loss",
+    "make_batches",
+    "make_dataset",
+    "make_logger",
+    "make_model",
+    "make_model_config",
+    "make_normaliser",
+    "make_optimizer",
+    "make_splits",
+    "train",
+]
+
+log = logging.getLogger(__name__)
+
+DEFAULTS: dict[str, Any] = {
+    "seed": 0,
+    "threads": 1,  # torch intra-op threads (None: torch's default); see docs/learning.md
+    "data": {
+        "dataset": "runs/gru_ds",
+        "window": 10,
+        "test_per_terrain": 1,  # held-out trajectories per terrain (the paper: one)
+        "split_seed": 0,
+    },
+    "model": {
+        "variant": "full",  # full | no_kf | no_vision
+        "hidden": 128,
+        "layers": 4,
+        "contact": False,
+        "residual": "auto",  # auto | none | yaw | all
+        "relative_pose": False,
+        "normaliser": "minmax",  # minmax | standard
+        "dropout": 0.0,
+    },
+    "optim": {
+        "lr": 1.0e-5,
+        "weight_decay": 1.0e-5,
+        "batch_size": 64,
+        "steps": 20000,
+        "scheduler": "none",  # none | cosine
+        "grad_clip": None,  # max gradient norm, or None
+    },
+    "loss": {
+        "mu_weight": 1.0,  # MSE(x̄, x) + mu_weight · MSE(μ, |x̄ − x|.detach()), normalised units
+    },
+    "logger": {
+        "out": "runs/train_gru",
+        "exp_name": "gru",
+        "log_every": 100,
+        "progress": True,
+    },
+    "checkpoint": {
+        "dir": None,  # None: logger.out (best.pt and last.pt)
+        "eval_every": 1000,
+        "eval_max_windows": None,  # None: every held-out window
+        "resume": None,  # a checkpoint path to continue from (same config, data and normaliser)
+    },
+}
+
+
+def make_dataset(cfg: dict[str, Any]) -> Dataset:
+    """Open the dataset (with per-tick latents for vision variants, or the "encode first"
+    error)."""
+    ds = open_dataset(cfg["data"]["dataset"])
+    return with_latents(
+        ds, GRUConfig(**cfg["model"], window=cfg["data"]["window"], latent_dim=_latent_dim(ds))
+    )
+
+
+def _latent_dim(ds: Dataset) -> int:
+    return int(ds.latents.shape[1]) if ds.latents is not None else 128
+
+
+def make_model_config(cfg: dict[str, Any], ds: Dataset) -> GRUConfig:
+    return GRUConfig(**cfg["model"], window=int(cfg["data"]["window"]), latent_dim=_latent_dim(ds))
+
+
+def make_splits(cfg: dict[str, Any], ds: Dataset) -> tuple[list[int], list[int]]:
+    d = cfg["data"]
+    train_ids, test_ids = split_trajectories(ds, int(d["test_per_terrain"]), int(d["split_seed"]))
+    if not test_ids:
+        raise ValueError(
+            f"dataset {ds.root}: no held-out trajectory (every terrain needs at least 2)"
+        )
+    return train_ids, test_ids
+
+
+def make_normaliser(mcfg: GRUConfig, ds: Dataset, train_ids: list[int]) -> Normaliser:
+    """Fitted on the rows of the training trajectories only."""
+    rows = split_rows(ds, train_ids)
+    return fit_normaliser(
+        mcfg,
+        rows["features"],
+        rows["true_state"],
+        rows[LATENT_KEY] if mcfg.uses_vision else None,
+        traj_id=rows["traj_id"],
+        fitted_on={
+            "split": "train",
+            "dataset": str(ds.root),
+            "traj_ids": list(train_ids),
+            "n_rows": int(rows.shape[0]),
+        },
+    )
+
+
+def make_model(
+    mcfg: GRUConfig, norm: Normaliser, ds: Dataset | None = None, train_ids: list[int] | None = None
+) -> GRUEstimator:
+    """The network; with ``ds`` and ``train_ids`` its head starts at the mean training target."""
+    model = GRUEstimator(mcfg, norm)
+    if ds is not None and train_ids is not None:
+        rows = split_rows(ds, train_ids)
+        model.init_head(targets(mcfg, rows["features"], rows["true_state"]).mean(0))
+    return model
+
+
+def make_optimizer(
+    cfg: dict[str, Any], model: GRUEstimator
+) -> tuple[torch.optim.Optimizer, torch.optim.lr_scheduler.LRScheduler | None]:
+    o = cfg["optim"]
+    opt = torch.optim.Adam(
+        model.parameters(), lr=float(o["lr"]), weight_decay=float(o["weight_decay"])
+    )
+    if o["scheduler"] == "none":
+        return opt, None
+    if o["scheduler"] == "cosine":
+        return opt, torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(int(o["steps"]), 1))
+    raise ValueError(f"optim.scheduler: expected 'none' or 'cosine', got {o['scheduler']!r}")
+
+
+def make_batches(cfg: dict[str, Any], ds: Dataset, mcfg: GRUConfig):
+    """Random training windows (``SliceSampler``, never across a trajectory)."""
+    keys = ["features", "true_state"] + ([LATENT_KEY] if mcfg.uses_vision else [])
+    d = cfg["data"]
+    return window_batches(
+        ds,
+        batch_size=int(cfg["optim"]["batch_size"]),
+        window=mcfg.window,
+        split="train",
+        test_per_terrain=int(d["test_per_terrain"]),
+        seed=int(d["split_seed"]),
+        keys=keys,
+    )
+
+
+def make_logger(cfg: dict[str, Any]):
+    from torchrl.record.loggers.csv import CSVLogger
+
+    lg = cfg["logger"]
+    return CSVLogger(exp_name=str(lg["exp_name"]), log_dir=str(lg["out"]))
+
+
+def gru_loss(
+    model: GRUEstimator,
+    features: torch.Tensor,
+    truth_last: torch.Tensor,
+    latents: torch.Tensor | None,
+    mu_weight: float = 1.0,
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """MSE(x̄, x) + mu_weight · MSE(μ, |x̄ − x|.detach()), in normalised output units."""
+    y, mu_n = model.forward_normalised(features, latents)
+    t_n = model.normalise_targets(targets(model.cfg, features[:, -1], truth_last))
+    est = torch.nn.functional.mse_loss(y, t_n)
+    mu = torch.nn.functional.mse_loss(mu_n, (y - t_n).abs().detach())
+    return est + mu_weight * mu, {"loss_state": est.item(), "loss_mu": mu.item()}
+
+
+def _window_loss(model: GRUEstimator, w: dict[str, torch.Tensor], mu_weight: float) -> float:
+    was = model.training
+    model.eval()
+    with torch.no_grad():
+        total, n = 0.0, w["features"].shape[0]
+        for s in range(0, n, 4096):
+            lat = w.get(LATENT_KEY)
+            loss, _ = gru_loss(
+                model,
+                w["features"][s : s + 4096],
+                w["truth"][s : s + 4096],
+                None if lat is None else lat[s : s + 4096],
+                mu_weight,
+            )
+            total += loss.item() * min(4096, n - s)
+    model.train(was)
+    return total / max(n, 1)
+
+
+def _evaluate(model: GRUEstimator, w: dict[str, torch.Tensor]) -> dict[str, Any]:
+    xbar, mu = predict_windows(model, w)
+    kf = w["features"][:, -1, :12].double()
+    return heldout_metrics(
+        xbar.double().numpy(), mu.double().numpy(), kf.numpy(), w["truth"].numpy()
+    )
+
+
+def train(cfg: dict[str, Any]) -> dict[str, Any]:
+    """Run the recipe; returns a JSON-ready summary (also written to ``{out}/metrics.json``)."""
+    threads = torch.get_num_threads()
+    if cfg["threads"]:
+        torch.set_num_threads(int(cfg["threads"]))
+    try:
+        return _train(cfg)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _train(cfg: dict[str, Any]) -> dict[str, Any]:
+    from tqdm import tqdm
+
+    torch.manual_seed(int(cfg["seed"]))
+    ds = make_dataset(cfg)
+    mcfg = make_model_config(cfg, ds)
+    train_ids, test_ids = make_splits(cfg, ds)
+    norm = make_normaliser(mcfg, ds, train_ids)
+    model = make_model(mcfg, norm, ds, train_ids)
+    opt, sched = make_optimizer(cfg, model)
+    ck = cfg["checkpoint"]
+    out = Path(cfg["logger"]["out"])
+    ckdir = Path(ck["dir"]) if ck["dir"] else out
+    data_key = {k: cfg["data"][k] for k in ("dataset", "window", "test_per_terrain", "split_seed")}
+    start, best = 0, math.inf
+    if ck["resume"]:
+        doc = load_checkpoint(ck["resume"])
+        check_compatible(doc, mcfg, norm, data_key)
+        model.load_state_dict(doc["state_dict"])
+        if "optimizer" in doc:
+            opt.load_state_dict(doc["optimizer"])
+        start, best = int(doc["step"]), float(doc["metrics"].get("best_val_loss", math.inf))
+        log.info("resumed from %s at step %d", ck["resume"], start)
+    logger = make_logger(cfg)
+    val_w = split_windows(split_rows(ds, test_ids), mcfg.window, ck["eval_max_windows"])
+    train_w = split_windows(split_rows(ds, train_ids), mcfg.window, 4096)
+    mu_w = float(cfg["loss"]["mu_weight"])
+    steps, every = int(cfg["optim"]["steps"]), int(ck["eval_every"])
+    log_every, clip = int(cfg["logger"]["log_every"]), cfg["optim"]["grad_clip"]
+    log.info(
+        "GRU %s: %d inputs, %d train / %d held-out trajectories, %d held-out windows, %d steps",
+        mcfg.variant,
+        len(model.input_names),
+        len(train_ids),
+        len(test_ids),
+        val_w["features"].shape[0],
+        steps,
+    )
+    initial_train_loss = _window_loss(model, train_w, mu_w)
+    batches = make_batches(cfg, ds, mcfg)
+    bar = tqdm(
+        range(start, steps),
+        desc="train-gru",
+        unit="step",
+        file=sys.stderr,
+        disable=not cfg["logger"]["progress"],
+        initial=start,
+        total=steps,
+    )
+    running, t0, val_loss = [], time.perf_counter(), math.nan
+    for step in bar:
+        td = next(batches)
+        lat = td[LATENT_KEY] if mcfg.uses_vision else None
+        loss, parts = gru_loss(model, td["features"], td["true_state"][:, -1], lat, mu_w)
+        opt.zero_grad()
+        loss.backward()
+        if clip:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), float(clip))
+        opt.step()
+        if sched is not None:
+            sched.step()
+        running.append(loss.item())
+        if (step + 1) % log_every == 0:
+            logger.log_scalar("train/loss", sum(running) / len(running), step + 1)
+            logger.log_scalar("train/loss_mu", parts["loss_mu"], step + 1)
+            logger.log_scalar("train/lr", opt.param_groups[0]["lr"], step + 1)
+            bar.set_postfix(loss=f"{sum(running) / len(running):.4g}", val=f"{val_loss:.4g}")
+            running = []
+        last = step + 1 == steps
+        if (step + 1) % every == 0 or last:
+            val_loss = _window_loss(model, val_w, mu_w)
+            m = _evaluate(model, val_w)
+            logger.log_scalar("val/loss", val_loss, step + 1)
+            logger.log_scalar("val/rmse_mean", m["rmse_gru"]["mean"], step + 1)
+            logger.log_scalar("val/rmse_kf_mean", m["rmse_kf"]["mean"], step + 1)
+            state = {"optimizer": opt.state_dict()}
+            metrics = {"val_loss": val_loss, "val_rmse_mean": m["rmse_gru"]["mean"]}
+            if val_loss < best:
+                best = val_loss
+                save_checkpoint(
+                    ckdir / "best.pt",
+                    model,
+                    cfg,
+                    step + 1,
+                    {**metrics, "best_val_loss": best},
+                    state,
+                )
+            save_checkpoint(
+                ckdir / "last.pt", model, cfg, step + 1, {**metrics, "best_val_loss": best}, state
+            )
+    wall = time.perf_counter() - t0
+    final_train_loss = _window_loss(model, train_w, mu_w)
+    result: dict[str, Any] = {
+        "config": cfg,
+        "steps": steps,
+        "wall_seconds": wall,
+        "train_loss_initial": initial_train_loss,
+        "train_loss_final": final_train_loss,
+        "val_loss_last": val_loss,
+        "best_val_loss": best,
+        "train_trajectories": train_ids,
+        "test_trajectories": test_ids,
+        "heldout_last": _evaluate(model, val_w),
+    }
+    best_path = ckdir / "best.pt"
+    if best_path.exists():
+        from optistate_env.learning.checkpoint import load_model
+
+        result["heldout_best"] = _evaluate(load_model(best_path), val_w)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").write_text(json.dumps(result, indent=1))
+    log.info(
+        "held-out mean RMSE: KF %.4f, GRU (last) %.4f; wrote %s",
+        result["heldout_last"]["rmse_kf"]["mean"],
+        result["heldout_last"]["rmse_gru"]["mean"],
+        out / "metrics.json",
+    )
+    return result
