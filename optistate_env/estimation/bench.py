@@ -1,5 +1,7 @@
 """KF timings for ``optistate bench``: one filter's predict+update, the whole per-tick step
-(leg odometry included), and batched filter-steps per second."""
+(leg odometry included), and batched filter-steps per second (the structure-of-arrays
+:class:`~optistate_env.estimation.kf_batch.BatchKF`, and for comparison
+:func:`kf_core.step_batch`, which loops the single-filter kernels over the filters)."""
 
 from __future__ import annotations
 
@@ -10,6 +12,7 @@ import numba
 import numpy as np
 
 from optistate_env.estimation import kf_core
+from optistate_env.estimation.kf_batch import BatchKF
 from optistate_env.rotations import matrix_from_euler
 
 __all__ = ["bench_kf"]
@@ -38,9 +41,27 @@ def _inputs(rng: np.random.Generator, B: int | None = None):
     return x, P, R_wb, Iinv, lever, f, z, mask
 
 
-def bench_kf(n_single: int = 20000, batch: int = 8192, batch_steps: int = 20) -> dict[str, Any]:
+def _steps_per_s(step, n_filters: int, n_steps: int) -> float:
+    """Median filter-steps per second of ``step()`` (called once first, untimed)."""
+    step()
+    rates = []
+    for _ in range(n_steps):
+        t0 = time.perf_counter()
+        step()
+        rates.append(n_filters / (time.perf_counter() - t0))
+    return float(np.median(rates))
+
+
+def bench_kf(
+    n_single: int = 20000,
+    batch: int = 8192,
+    batch_steps: int = 20,
+    batch_sizes: tuple[int, ...] = (4096, 8192, 16384, 32768, 65536),
+) -> dict[str, Any]:
     """Median wall time of one predict+update (µs), of a full OptiStateKF.step on a logged trot,
-    and filter-steps per second of ``batch`` filters stepped together (numba threads)."""
+    and filter-steps per second (median over ``batch_steps`` steps, numba threads) of a
+    :class:`BatchKF` for each of ``batch_sizes`` filters (the best is reported as the headline)
+    and of ``kf_core.step_batch`` on ``batch`` filters."""
     from optistate_env.control.trial import run_walk
     from optistate_env.estimation.optistate_kf import OptiStateKF
     from optistate_env.robots import load_robot
@@ -72,19 +93,30 @@ def bench_kf(n_single: int = 20000, batch: int = 8192, batch_steps: int = 20) ->
         times.append(time.perf_counter() - t0)
     step_us = float(np.median(times[10:]) * 1e6)
 
-    xb, Pb, Rb, Ib, lb, fb, zb, mb = _inputs(rng, batch)
-    kf_core.step_batch(xb, Pb, Rb, Ib, lb, fb, 12.7, 0.005, Q, zb, mb, R)
-    rates = []
-    for _ in range(batch_steps):
-        t0 = time.perf_counter()
-        kf_core.step_batch(xb, Pb, Rb, Ib, lb, fb, 12.7, 0.005, Q, zb, mb, R)
-        rates.append(batch / (time.perf_counter() - t0))
+    xb, Pb, Rb, Ib, lb, fb, zb, mb = _inputs(rng, max(batch, *batch_sizes))
+    soa_rates = {}
+    for n in batch_sizes:
+        bkf = BatchKF(12.7, 0.005, Q, R, xb[:n], Pb[:n])
+        args = (Rb[:n], Ib[:n], lb[:n], fb[:n], zb[:n], mb[:n])
+        soa_rates[n] = _steps_per_s(lambda bkf=bkf, args=args: bkf.step(*args), n, batch_steps)
+    best = max(soa_rates, key=soa_rates.get)
+
+    xl, Pl = xb[:batch].copy(), Pb[:batch].copy()
+    loop_args = (Rb[:batch], Ib[:batch], lb[:batch], fb[:batch], 12.7, 0.005, Q)
+    loop_rate = _steps_per_s(
+        lambda: kf_core.step_batch(xl, Pl, *loop_args, zb[:batch], mb[:batch], R),
+        batch,
+        batch_steps,
+    )
     return {
         "single_predict_update_us_median": single_us,
         "single_target_us": 15.0,
         "filter_step_with_odometry_us_median": step_us,
-        "batched_filters": batch,
-        "batched_filter_steps_per_s_median": float(np.median(rates)),
+        "batched_filters": best,
+        "batched_filter_steps_per_s_median": soa_rates[best],
+        "batched_filter_steps_per_s_by_filters": {str(n): r for n, r in soa_rates.items()},
         "batched_target_steps_per_s": 1e6,
+        "batched_loop_filters": batch,
+        "batched_loop_filter_steps_per_s_median": loop_rate,
         "numba_threads": numba.get_num_threads(),
     }
