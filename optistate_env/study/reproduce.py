@@ -206,15 +206,36 @@ def _gru_cfg(study: Study, s: dict[str, Any], variant: str) -> dict[str, Any]:
     cfg = copy.deepcopy(DEFAULTS)
     cfg["seed"] = s["seed"]
     cfg["data"]["dataset"] = str(study.out / "dataset")
-    cfg["model"]["variant"] = variant
-    cfg["optim"].update({"steps": g["steps"], "batch_size": g["batch_size"], "lr": g["lr"]})
+    cfg["threads"] = 1
+    # The tuned recipe of configs/train_gru_tuned.yaml (docs/learning.md): residual on the KF,
+    # standardised inputs, cosine decay, clipping; relative pose so that nothing depends on
+    # where a trajectory started (it generalises; absolute pose learns this dataset's drift).
+    has_kf = variant != "no_kf"  # without x̂ there is nothing to add a residual to
+    cfg["model"].update(
+        {
+            "variant": variant,
+            "residual": "all" if has_kf else "none",
+            "normaliser": "standard",
+            "relative_pose": has_kf,
+        }
+    )
+    cfg["optim"].update(
+        {
+            "steps": g["steps"],
+            "batch_size": g["batch_size"],
+            "lr": g["lr"],
+            "scheduler": "cosine",
+            "grad_clip": 1.0,
+        }
+    )
     cfg["checkpoint"]["eval_every"] = g["eval_every"]
     cfg["logger"]["out"] = str(study.out / "gru" / variant)
     return cfg
 
 
 def _gru_checkpoint(study: Study, variant: str) -> str:
-    return str(study.out / "gru" / variant / "best.pt")
+    # last.pt, not best.pt: best is chosen on the held-out split, so its scores would be biased
+    return str(study.out / "gru" / variant / "last.pt")
 
 
 def _stage_train_gru(study: Study, s: dict[str, Any]) -> Any:

@@ -52,7 +52,7 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
     for needle in ("Held-out", "Closed loop", "heldout_estimates.png", "robot_flat.gif"):
         assert needle in report
     for f in ("heldout_estimates.png", "heldout_rmse.png", "heldout_mu.png", "closed_loop.png",
-              "robot_flat.gif", "vit/best.pt", "gru/full/best.pt"):  # fmt: skip
+              "robot_flat.gif", "vit/best.pt", "gru/full/last.pt"):  # fmt: skip
         assert (out / f).exists(), f
     # resuming a finished study redoes nothing
     before = (out / "study.json").read_text()
