@@ -5,6 +5,7 @@ robot model, never simulator internals (DESIGN §2, §6).
 """
 
 from optistate_env.estimation.base import Estimator, ScreeningConfig
+from optistate_env.estimation.kf_batch import BatchKF
 from optistate_env.estimation.linear_kf import LinearKF, LinearKFConfig
 from optistate_env.estimation.noise import STATE_NAMES, NoiseModel, load_noise
 from optistate_env.estimation.odometry import LegOdometry, OdometryReading
@@ -14,6 +15,7 @@ from optistate_env.estimation.runlog import RunLog, replay
 __all__ = [
     "MEAS_NAMES",
     "STATE_NAMES",
+    "BatchKF",
     "Estimator",
     "KFConfig",
     "LegOdometry",
