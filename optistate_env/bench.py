@@ -180,6 +180,13 @@ def bench_gru_section() -> dict[str, Any]:
     return bench_gru()
 
 
+def bench_online_section() -> dict[str, Any]:
+    """The whole online pipeline (depth 60 Hz, ViT, KF, GRU, MPC) on one core: real-time factor."""
+    from optistate_env.study.bench import bench_online
+
+    return bench_online()
+
+
 SECTIONS: dict[str, Callable[[], dict[str, Any]]] = {
     "physics": bench_physics,
     "depth": bench_depth,
@@ -188,6 +195,7 @@ SECTIONS: dict[str, Callable[[], dict[str, Any]]] = {
     "kf": bench_kf_section,
     "env": bench_env_section,
     "pipeline": bench_pipeline_section,
+    "online": bench_online_section,
     "gru": bench_gru_section,
     "vit": bench_vit_section,
 }
