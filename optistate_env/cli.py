@@ -265,7 +265,28 @@ EVALUATE_DEFAULTS: dict[str, Any] = {
     "closed_loop": True,  # also run each estimator feeding the MPC
     "plots": True,
     "out": "runs/evaluate",
+    # Held-out mode: a dataset and GRU checkpoints "name=path,name=path" (or one path); then
+    # the KF, the baseline and every checkpoint are scored on the held-out trajectories.
+    "dataset": None,
+    "checkpoints": None,
+    "split_seed": 0,
 }
+
+
+def _cmd_evaluate_heldout(cfg: dict[str, Any]) -> int:
+    from optistate_env.study.heldout import evaluate_heldout
+    from optistate_env.study.report import write_heldout_report
+
+    ckpts: dict[str, str] = {}
+    for i, item in enumerate(s for s in str(cfg["checkpoints"] or "").split(",") if s):
+        name, _, path = item.rpartition("=")
+        ckpts[name or f"gru_{i}"] = path
+    out = Path(cfg["out"])
+    metrics = evaluate_heldout(cfg["dataset"], ckpts, out, seed=int(cfg["split_seed"]))
+    write_heldout_report(out, metrics, cfg)
+    sys.stdout.write((out / "report.md").read_text() + "\n")
+    log.info("wrote %s and %s", out / "report.md", out / "metrics.json")
+    return 0
 
 
 def _cmd_evaluate(overrides: dict[str, Any]) -> int:
@@ -284,6 +305,8 @@ def _cmd_evaluate(overrides: dict[str, Any]) -> int:
     from optistate_env.robots import load_robot
 
     cfg = _with_config_file(EVALUATE_DEFAULTS, overrides)
+    if cfg["dataset"]:
+        return _cmd_evaluate_heldout(cfg)
     terrains = _terrain_list(cfg["terrain"])
     names = [e for e in str(cfg["estimators"]).split(",") if e]
     unknown = [e for e in names if e not in ESTIMATORS]

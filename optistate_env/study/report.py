@@ -17,7 +17,7 @@ from typing import Any
 
 from optistate_env.estimation.noise import STATE_NAMES
 
-__all__ = ["write_report"]
+__all__ = ["heldout_section", "write_heldout_report", "write_report"]
 
 
 def _fmt(v: float) -> str:
@@ -38,6 +38,51 @@ def _pct_table(pct: dict[str, Any]) -> list[str]:
     for name, d in pct.items():
         lines.append(f"| {name} | " + " | ".join(f"{d[c]:.0f}" for c in cols) + " |")
     return lines
+
+
+def heldout_section(heldout: dict[str, Any]) -> list[str]:
+    """Markdown of a held-out evaluation (:func:`optistate_env.study.heldout.evaluate_heldout`)."""
+    L: list[str] = []
+    ticks = heldout.get("ticks", {})
+    L += [
+        "## Held-out trajectories (one per terrain)",
+        "",
+        "Ticks per terrain: " + ", ".join(f"{k} {v}" for k, v in ticks.items()) + ".",
+        "",
+        "### RMSE per state component (Fig. 4B)",
+        "",
+    ]
+    L += [*_rmse_table(heldout["rmse"]), ""]
+    for key, title in (
+        ("improvement_over_kf_pct", "over the OptiState KF alone"),
+        ("improvement_over_baseline_pct", "over the baseline (linear) KF"),
+    ):
+        if heldout.get(key):
+            L += [f"### Percent RMSE improvement {title} (Fig. 4C)", ""]
+            L += [*_pct_table(heldout[key]), ""]
+    if heldout.get("mu"):
+        L += [
+            "### Predicted error μ (Fig. 5)",
+            "",
+            "| estimator | Spearman(μ, abs error), mean | fraction of errors within μ |",
+            "|---|---|---|",
+        ]
+        for name, m in heldout["mu"].items():
+            L.append(f"| {name} | {m['spearman']['mean']:.3f} | {m['within_mu']['mean']:.3f} |")
+        L += [""]
+    for p in heldout.get("plots", []):
+        L += [f"![{p}]({p})", ""]
+    for terrain in ticks:
+        L += [f"#### {terrain}", "", *_rmse_table(heldout["rmse"], terrain), ""]
+    return L
+
+
+def write_heldout_report(out, metrics: dict[str, Any], config: dict[str, Any]) -> None:
+    """``report.md`` and ``metrics.json`` of ``optistate evaluate dataset=...``."""
+    doc = {"heldout": {k: v for k, v in metrics.items() if k != "plots"}, "config": config}
+    (out / "metrics.json").write_text(json.dumps(doc, indent=1))
+    L = ["# Held-out evaluation", "", f"Config: `{json.dumps(config)}`", ""]
+    (out / "report.md").write_text("\n".join(L + heldout_section(metrics)))
 
 
 def write_report(study) -> dict[str, Any]:
@@ -67,37 +112,7 @@ def write_report(study) -> dict[str, Any]:
         "",
     ]
     if heldout:
-        ticks = heldout.get("ticks", {})
-        L += [
-            "## Held-out trajectories (one per terrain)",
-            "",
-            "Ticks per terrain: " + ", ".join(f"{k} {v}" for k, v in ticks.items()) + ".",
-            "",
-            "### RMSE per state component (Fig. 4B)",
-            "",
-        ]
-        L += [*_rmse_table(heldout["rmse"]), ""]
-        for key, title in (
-            ("improvement_over_kf_pct", "over the OptiState KF alone"),
-            ("improvement_over_baseline_pct", "over the baseline (linear) KF"),
-        ):
-            if heldout.get(key):
-                L += [f"### Percent RMSE improvement {title} (Fig. 4C)", ""]
-                L += [*_pct_table(heldout[key]), ""]
-        if heldout.get("mu"):
-            L += [
-                "### Predicted error μ (Fig. 5)",
-                "",
-                "| estimator | Spearman(μ, abs error), mean | fraction of errors within μ |",
-                "|---|---|---|",
-            ]
-            for name, m in heldout["mu"].items():
-                L.append(f"| {name} | {m['spearman']['mean']:.3f} | {m['within_mu']['mean']:.3f} |")
-            L += [""]
-        for p in heldout.get("plots", []):
-            L += [f"![{p}]({p})", ""]
-        for terrain in ticks:
-            L += [f"#### {terrain}", "", *_rmse_table(heldout["rmse"], terrain), ""]
+        L += heldout_section(heldout)
     if closed:
         L += ["## Closed loop: each estimator feeding the MPC", ""]
         L += [*(out / "closed_loop.md").read_text().splitlines(), "", "![](closed_loop.png)", ""]

@@ -54,6 +54,15 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
     for f in ("heldout_estimates.png", "heldout_rmse.png", "heldout_mu.png", "closed_loop.png",
               "robot_flat.gif", "vit/best.pt", "gru/full/last.pt"):  # fmt: skip
         assert (out / f).exists(), f
+    # the same held-out evaluation from the command line
+    from optistate_env.cli import main
+
+    ev = tmp_path / "ev"
+    ckpt = out / "gru" / "full" / "last.pt"
+    assert main(["evaluate", f"dataset={out / 'dataset'}", f"checkpoints=gru={ckpt}",
+                 f"out={ev}"]) == 0  # fmt: skip
+    assert "gru" in json.loads((ev / "metrics.json").read_text())["heldout"]["rmse"]
+    assert (ev / "heldout_rmse.png").exists() and "Fig. 4B" in (ev / "report.md").read_text()
     # resuming a finished study redoes nothing
     before = (out / "study.json").read_text()
     reproduce({"profile": "tiny", "out": str(out)})
