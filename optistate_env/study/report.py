@@ -33,10 +33,16 @@ def _rmse_table(rmse: dict[str, Any], where: str = "all") -> list[str]:
 
 
 def _pct_table(pct: dict[str, Any]) -> list[str]:
-    cols = [*STATE_NAMES, "mean"]
-    lines = ["| estimator | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    """Per-component % improvement, their mean (the paper's Fig. 4C average), and the
+    improvement of the mean RMSE."""
+    cols = list(STATE_NAMES)
+    head = "| estimator | " + " | ".join(cols) + " | mean of % | of mean RMSE |"
+    lines = [head, "|---" * (len(cols) + 3) + "|"]
     for name, d in pct.items():
-        lines.append(f"| {name} | " + " | ".join(f"{d[c]:.0f}" for c in cols) + " |")
+        vals = " | ".join(f"{d[c]:.0f}" for c in cols)
+        lines.append(
+            f"| {name} | {vals} | {d['mean']:.0f} | {d.get('of_mean_rmse', float('nan')):.0f} |"
+        )
     return lines
 
 
