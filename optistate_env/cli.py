@@ -26,9 +26,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from optistate_env.overrides import apply_overrides, parse_overrides
+from optistate_env.overrides import apply_overrides, parse_overrides, with_config_file
 
 __all__ = ["main"]
 
@@ -49,17 +48,7 @@ SIMULATE_DEFAULTS: dict[str, Any] = {
 
 def _with_config_file(defaults: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
     """Merge ``config=path.yaml`` (if given) over the defaults, then the other overrides."""
-    overrides = dict(overrides)
-    path = overrides.pop("config", None)
-    if path is None:
-        return apply_overrides(defaults, overrides)
-    p = Path(str(path))
-    if not p.is_file():
-        raise ValueError(f"config file not found: {str(p)!r}")
-    loaded = yaml.safe_load(p.read_text()) or {}
-    if not isinstance(loaded, dict):
-        raise ValueError(f"config file {str(p)!r}: expected a mapping of settings")
-    return apply_overrides(apply_overrides(defaults, loaded), overrides)
+    return with_config_file(defaults, overrides)
 
 
 def _report(lines: list[str], cfg: dict[str, Any], rows: list[dict], name: str) -> int:
@@ -205,13 +194,9 @@ FIT_NOISE_DEFAULTS: dict[str, Any] = {
 
 
 def _terrain_list(value: Any) -> list[str]:
-    from optistate_env.sim import TERRAINS
+    from optistate_env.sim.terrain import terrain_list
 
-    names = list(TERRAINS) if value == "all" else [t for t in str(value).split(",") if t]
-    bad = [t for t in names if t not in TERRAINS]
-    if bad:
-        raise ValueError(f"unknown terrain(s) {bad}: expected some of {list(TERRAINS)} or 'all'")
-    return names
+    return terrain_list(value)
 
 
 def _cmd_fit_noise(overrides: dict[str, Any]) -> int:

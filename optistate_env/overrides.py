@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import yaml
 
-__all__ = ["apply_overrides", "parse_overrides"]
+__all__ = ["apply_overrides", "deep_merge", "parse_overrides", "with_config_file"]
 
 
 def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
@@ -64,3 +65,44 @@ def _flat_keys(d: Mapping[str, Any], prefix: str = "") -> list[str]:
         else:
             keys.append(f"{prefix}{k}")
     return keys
+
+
+def deep_merge(base: Mapping[str, Any], new: Mapping[str, Any], where: str = "") -> dict[str, Any]:
+    """``new`` merged into a copy of ``base`` group by group (a group named in ``new`` keeps the
+    keys it does not mention).
+
+    Raises:
+        ValueError: a key ``base`` does not have; the message lists the valid keys.
+    """
+    out = dict(base)
+    for k, v in new.items():
+        if k not in base:
+            valid = sorted(_flat_keys(base, where))
+            raise ValueError(f"unknown setting {where + k!r}: expected one of {valid}")
+        out[k] = (
+            deep_merge(base[k], v, f"{where}{k}.")
+            if isinstance(base[k], Mapping) and isinstance(v, Mapping)
+            else v
+        )
+    return out
+
+
+def with_config_file(defaults: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """The defaults, then ``config=path.yaml`` (if given; merged group by group), then the
+    other ``key=value`` overrides.
+
+    Raises:
+        ValueError: a missing or malformed config file, an unknown key.
+    """
+    overrides = dict(overrides)
+    path = overrides.pop("config", None)
+    cfg: Mapping[str, Any] = defaults
+    if path is not None:
+        p = Path(str(path))
+        if not p.is_file():
+            raise ValueError(f"config file not found: {str(p)!r}")
+        loaded = yaml.safe_load(p.read_text()) or {}
+        if not isinstance(loaded, dict):
+            raise ValueError(f"config file {str(p)!r}: expected a mapping of settings")
+        cfg = deep_merge(defaults, loaded)
+    return apply_overrides(cfg, overrides)

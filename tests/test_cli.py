@@ -86,3 +86,17 @@ def test_config_file_then_overrides(tmp_path, capsys):
     run = json.loads((tmp_path / "simulate.json").read_text())["runs"][0]
     assert run["terrain"] == "flat" and run["physics_steps"] == 300
     assert main(["simulate", f"config={tmp_path / 'missing.yaml'}"]) == 2
+
+
+def test_a_config_file_merges_group_by_group(tmp_path):
+    from optistate_env.overrides import with_config_file
+
+    defaults = {"seed": 0, "model": {"variant": "full", "hidden": 128}, "optim": {"lr": 1e-5}}
+    path = tmp_path / "c.yaml"
+    path.write_text("model:\n  hidden: 64\n")
+    cfg = with_config_file(defaults, {"config": str(path), "model.variant": "no_vision"})
+    assert cfg == {"seed": 0, "model": {"variant": "no_vision", "hidden": 64},
+                   "optim": {"lr": 1e-5}}  # fmt: skip
+    path.write_text("model:\n  hiden: 64\n")
+    with pytest.raises(ValueError, match=r"unknown setting 'model.hiden'"):
+        with_config_file(defaults, {"config": str(path)})

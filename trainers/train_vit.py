@@ -29,11 +29,10 @@ from typing import Any
 
 import numpy as np
 import torch
-import yaml
 
 from optistate_env.data.dataset import Dataset, open_dataset
 from optistate_env.data.loaders import split_trajectories
-from optistate_env.overrides import apply_overrides
+from optistate_env.overrides import with_config_file
 from optistate_env.perception.encoder import (
     DEFAULT_MAX_RANGE,
     load_checkpoint,
@@ -102,21 +101,6 @@ def _leaves(d: Mapping[str, Any], prefix: str = "") -> list[str]:
     return out
 
 
-def _deep_merge(base: dict[str, Any], new: Mapping[str, Any], where: str = "") -> dict[str, Any]:
-    out = dict(base)
-    for k, v in new.items():
-        if k not in base:
-            raise ValueError(
-                f"unknown setting {where + k!r}: expected one of {sorted(_leaves(base, where))}"
-            )
-        out[k] = (
-            _deep_merge(base[k], v, f"{where}{k}.")
-            if isinstance(base[k], dict) and isinstance(v, Mapping)
-            else v
-        )
-    return out
-
-
 def _dotted(key: str) -> str:
     """A flat key (``lr``) -> its dotted path (``optim.lr``) when exactly one group has it."""
     if "." in key or key in TRAIN_VIT_DEFAULTS:
@@ -137,18 +121,8 @@ def make_config(overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
     Raises:
         ValueError: an unknown or ambiguous key, a missing config file.
     """
-    overrides = dict(overrides or {})
-    cfg = TRAIN_VIT_DEFAULTS
-    path = overrides.pop("config", None)
-    if path is not None:
-        p = Path(str(path))
-        if not p.is_file():
-            raise ValueError(f"config file not found: {str(p)!r}")
-        loaded = yaml.safe_load(p.read_text()) or {}
-        if not isinstance(loaded, dict):
-            raise ValueError(f"config file {str(p)!r}: expected a mapping of settings")
-        cfg = _deep_merge(cfg, loaded)
-    return apply_overrides(cfg, {_dotted(k): v for k, v in overrides.items()})
+    overrides = {k if k == "config" else _dotted(k): v for k, v in (overrides or {}).items()}
+    return with_config_file(TRAIN_VIT_DEFAULTS, overrides)
 
 
 # -- factories ------------------------------------------------------------------------------

@@ -19,7 +19,7 @@ from tensordict import TensorDict
 from optistate_env.data.dataset import DatasetWriter
 from optistate_env.data.policies import make_policy
 from optistate_env.envs.base import ENV_KWARGS
-from optistate_env.sim.terrain import TERRAINS
+from optistate_env.sim.terrain import TERRAINS, terrain_list
 
 __all__ = ["COLLECT_DEFAULTS", "collect", "paper_command"]
 
@@ -61,14 +61,6 @@ def _env_fn(env_id: str, seed: int, **kwargs: Any):
     env = make_torchrl_env(env_id, **kwargs)
     env.set_seed(seed)
     return env
-
-
-def _terrains(value: Any) -> list[str]:
-    names = list(TERRAINS) if value == "all" else [t for t in str(value).split(",") if t]
-    bad = [t for t in names if t not in TERRAINS]
-    if bad:
-        raise ValueError(f"unknown terrain(s) {bad}: expected some of {list(TERRAINS)} or 'all'")
-    return names
 
 
 class _TrajectoryBuffer:
@@ -121,7 +113,7 @@ def collect(cfg: dict[str, Any]) -> dict[str, Any]:
     out = Path(cfg["out"])
     if (out / "meta.json").exists() and not cfg["append"]:
         raise ValueError(f"{out} already holds a dataset: pass append=true to add to it")
-    terrains = _terrains(cfg["terrains"])
+    terrains = terrain_list(cfg["terrains"])
     workers = int(cfg["workers"])
     if workers < 1:
         raise ValueError(f"workers: expected at least 1, got {workers}")

@@ -20,7 +20,7 @@ import numpy as np
 from optistate_env.rotations import wrap_angle
 from optistate_env.sim.world import SensorReading
 
-__all__ = ["Estimator", "ScreeningConfig", "check_inputs", "unwrap_to"]
+__all__ = ["Estimator", "ScreeningConfig", "check_inputs", "check_state", "unwrap_to"]
 
 
 @dataclass(frozen=True)
@@ -41,6 +41,14 @@ class ScreeningConfig:
             v = getattr(self, f.name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ValueError(f"ScreeningConfig.{f.name}: expected a positive number, got {v!r}")
+
+
+def check_state(x0: np.ndarray, name: str = "x0") -> np.ndarray:
+    """A finite (12,) state as a float64 copy; a ``ValueError`` otherwise."""
+    x0 = np.array(x0, dtype=float)
+    if x0.shape != (12,) or not np.all(np.isfinite(x0)):
+        raise ValueError(f"{name}: expected a finite (12,) state, got shape {x0.shape}")
+    return x0
 
 
 def unwrap_to(reference: float, angle: float) -> float:

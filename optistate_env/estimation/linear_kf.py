@@ -60,7 +60,13 @@ from pathlib import Path
 
 import numpy as np
 
-from optistate_env.estimation.base import Estimator, ScreeningConfig, check_inputs, unwrap_to
+from optistate_env.estimation.base import (
+    Estimator,
+    ScreeningConfig,
+    check_inputs,
+    check_state,
+    unwrap_to,
+)
 from optistate_env.estimation.noise import NoiseModel, default_noise_path, load_noise
 from optistate_env.robots.robot import Robot
 from optistate_env.rotations import matrix_from_euler
@@ -235,7 +241,7 @@ class LinearKF(Estimator):
         stance feet give. The feet are placed from the first reading."""
         c = self.config
         self.rejections = dict.fromkeys(self.rejection_reasons, 0)
-        self._x0 = None if x0 is None else self._checked_state(x0)
+        self._x0 = None if x0 is None else check_state(x0)
         self._initialised = False
         self.s = np.zeros(_NX)
         if self._x0 is not None:
@@ -252,13 +258,6 @@ class LinearKF(Estimator):
         self.last_mask = np.zeros(_NZ, dtype=bool)
         self._in_contact = np.zeros(4)
         self._since_touchdown = np.full(4, np.inf)  # s; a leg in contact at the start is settled
-
-    @staticmethod
-    def _checked_state(x0: np.ndarray) -> np.ndarray:
-        x0 = np.array(x0, dtype=float)
-        if x0.shape != (12,) or not np.all(np.isfinite(x0)):
-            raise ValueError(f"x0: expected a finite (12,) state, got shape {x0.shape}")
-        return x0
 
     # -- one tick -------------------------------------------------------------------------
     def step(self, reading: SensorReading, forces_w: np.ndarray, contact: np.ndarray) -> np.ndarray:

@@ -26,7 +26,13 @@ from pathlib import Path
 import numpy as np
 
 from optistate_env.estimation import kf_core
-from optistate_env.estimation.base import Estimator, ScreeningConfig, check_inputs, unwrap_to
+from optistate_env.estimation.base import (
+    Estimator,
+    ScreeningConfig,
+    check_inputs,
+    check_state,
+    unwrap_to,
+)
 from optistate_env.estimation.noise import STATE_NAMES, NoiseModel, default_noise_path, load_noise
 from optistate_env.estimation.odometry import HEIGHT_FRAMES, LegOdometry, OdometryReading
 from optistate_env.robots.robot import Robot
@@ -118,7 +124,7 @@ class OptiStateKF(Estimator):
         motion-capture frame); without it, from the first reading at the origin."""
         self.rejections = dict.fromkeys(self.rejection_reasons, 0)
         self.odometry_skipped = 0  # ticks without any stance leg (not a rejection)
-        self._x0 = None if x0 is None else self._checked_state(x0)
+        self._x0 = None if x0 is None else check_state(x0)
         self._initialised = False
         self.state = np.zeros(12) if self._x0 is None else self._x0.copy()
         self.cov = np.diag(np.asarray(self.config.p0_diag, dtype=float))
@@ -128,13 +134,6 @@ class OptiStateKF(Estimator):
         self.last_z = np.zeros(10)
         self.last_mask = np.zeros(10, dtype=bool)
         self.last_nis: dict[str, float] = {}
-
-    @staticmethod
-    def _checked_state(x0: np.ndarray) -> np.ndarray:
-        x0 = np.array(x0, dtype=float)
-        if x0.shape != (12,) or not np.all(np.isfinite(x0)):
-            raise ValueError(f"x0: expected a finite (12,) state, got shape {x0.shape}")
-        return x0
 
     # -- one tick -------------------------------------------------------------------------
     def step(self, reading: SensorReading, forces_w: np.ndarray, contact: np.ndarray) -> np.ndarray:

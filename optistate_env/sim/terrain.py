@@ -23,7 +23,7 @@ from dataclasses import dataclass, fields, replace
 import mujoco
 import numpy as np
 
-__all__ = ["TERRAINS", "Terrain", "TerrainConfig", "terrain_config"]
+__all__ = ["TERRAINS", "Terrain", "TerrainConfig", "terrain_config", "terrain_list"]
 
 TERRAINS: tuple[str, ...] = ("flat", "slippery", "incline", "rough")
 
@@ -296,3 +296,19 @@ class Terrain:
                 material="optistate_ground",
                 **common,
             )
+
+
+def terrain_list(value: str | list[str] | tuple[str, ...]) -> list[str]:
+    """``"all"``, ``"flat,rough"`` or a list of names -> the terrain names, checked.
+
+    Raises:
+        ValueError: an unknown name; the message lists the valid ones.
+    """
+    if isinstance(value, str):
+        names = list(TERRAINS) if value == "all" else [t for t in value.split(",") if t]
+    else:
+        names = [str(t) for t in value]
+    bad = [t for t in names if t not in TERRAINS]
+    if bad or not names:
+        raise ValueError(f"unknown terrain(s) {bad}: expected some of {list(TERRAINS)} or 'all'")
+    return names

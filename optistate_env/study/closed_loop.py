@@ -27,7 +27,7 @@ import numpy as np
 
 from optistate_env.estimation.noise import STATE_NAMES
 from optistate_env.rotations import wrap_angle
-from optistate_env.sim.terrain import TERRAINS
+from optistate_env.sim.terrain import terrain_list
 
 __all__ = ["TRIAL_ESTIMATORS", "plot_trials", "run_trial", "run_trials", "write_trials"]
 
@@ -143,9 +143,7 @@ def run_trials(
     bad = [e for e in estimators if e not in TRIAL_ESTIMATORS]
     if bad:
         raise ValueError(f"unknown estimator(s) {bad}: expected some of {TRIAL_ESTIMATORS}")
-    bad = [t for t in terrains if t not in TERRAINS]
-    if bad:
-        raise ValueError(f"unknown terrain(s) {bad}: expected some of {TERRAINS}")
+    terrains = terrain_list(terrains)
     jobs = [(e, t, s) for e in estimators for t in terrains for s in seeds]
     rows = [
         run_trial(e, t, s, seconds, checkpoint, encoder, robot)

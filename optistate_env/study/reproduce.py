@@ -290,10 +290,9 @@ def _stage_report(study: Study, s: dict[str, Any]) -> Any:
 
 
 def _terrains(s: dict[str, Any]) -> list[str]:
-    from optistate_env.sim.terrain import TERRAINS
+    from optistate_env.sim.terrain import terrain_list
 
-    t = s["collect"]["terrains"]
-    return list(TERRAINS) if t == "all" else [x for x in str(t).split(",") if x]
+    return terrain_list(s["collect"]["terrains"])
 
 
 STAGES: dict[str, Callable[[Study, dict[str, Any]], Any]] = {
