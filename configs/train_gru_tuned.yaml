@@ -1,5 +1,5 @@
-# The CPU-budget recipe (docs/learning.md, "Training configs"); a complete config (a config
-# file replaces whole groups, so every key is here).
+# The CPU-budget recipe (docs/learning.md, "Training configs"); a complete config (every key
+# is here, although a config file is merged group by group).
 #   optistate train-gru config=configs/train_gru_tuned.yaml model.variant=no_vision
 # Changes from the paper's recipe (configs/train_gru.yaml), measured on runs/gru_ds, no_vision,
 # 4 x 128, batch 64, on this 2-core machine:
