@@ -177,7 +177,7 @@ class LocomotionController:
             raise ValueError(
                 f"expected a state (12,) and a command (3,), got {x.shape} and {command.shape}"
             )
-        ok = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(command)))
+        ok = bool(np.isfinite(x).all() and np.isfinite(command).all())
         if not ok:
             if strict:
                 raise ValueError(f"expected a finite state and command, got {x} and {command}")
@@ -202,7 +202,7 @@ class LocomotionController:
         x, command = self._checked(x, command, strict)
         q = np.asarray(q, dtype=float)
         dq = np.asarray(dq, dtype=float)
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
+        if not (np.isfinite(q).all() and np.isfinite(dq).all()):
             if strict:
                 raise ValueError("expected finite joint readings")
             self.input_fallbacks += 1

@@ -174,7 +174,7 @@ class OptiStateBaseEnv(gym.Env):
         if not (isinstance(w, int) and 1 <= w <= 1000):
             raise ValueError(f"window: expected an int in [1, 1000], got {w!r}")
         rw = np.asarray(cfg["reward_weights"], dtype=float)
-        if rw.shape != (4,) or not np.all(np.isfinite(rw)) or np.any(rw < 0):
+        if rw.shape != (4,) or not np.isfinite(rw).all() or np.any(rw < 0):
             raise ValueError(
                 "reward_weights: expected 4 non-negative numbers (orientation, position, angular "
                 f"velocity, linear velocity), got {cfg['reward_weights']!r}"
@@ -245,9 +245,9 @@ class OptiStateBaseEnv(gym.Env):
             self._p, self._pdot, _ = self.robot.kinematics.foot_state(q, dq)
         gyro = np.asarray(reading.imu.gyro_b, dtype=float)
         alpha = np.zeros(3) if self._prev_gyro is None else (gyro - self._prev_gyro) / self.dt
-        if not np.all(np.isfinite(alpha)):
+        if not np.isfinite(alpha).all():
             alpha = np.zeros(3)
-        self._prev_gyro = gyro if np.all(np.isfinite(gyro)) else self._prev_gyro
+        self._prev_gyro = gyro if np.isfinite(gyro).all() else self._prev_gyro
         accel = np.nan_to_num(np.asarray(reading.imu.accel_b, dtype=float))
         row = feature_row(
             self.kf.state, self._p, self._pdot, accel, alpha, self._forces, self._contact
@@ -305,12 +305,12 @@ class OptiStateBaseEnv(gym.Env):
         a = np.asarray(action, dtype=float)
         if a.shape != (12,):
             raise ValueError(f"action: expected a state estimate of shape (12,), got {a.shape}")
-        return a, bool(np.all(np.isfinite(a)))
+        return a, bool(np.isfinite(a).all())
 
     def _reward(self, a: np.ndarray) -> tuple[float, dict[str, float]]:
         e = a - self._truth
         e[:3] = wrap_angle(e[:3])
-        if not np.all(np.isfinite(e)):
+        if not np.isfinite(e).all():
             e = np.where(np.isfinite(e), e, 1e3)  # a non-finite estimate scores as a huge one
         terms = {
             name: -float(w * np.sum(e[sl] ** 2))

@@ -46,7 +46,7 @@ class ScreeningConfig:
 def check_state(x0: np.ndarray, name: str = "x0") -> np.ndarray:
     """A finite (12,) state as a float64 copy; a ``ValueError`` otherwise."""
     x0 = np.array(x0, dtype=float)
-    if x0.shape != (12,) or not np.all(np.isfinite(x0)):
+    if x0.shape != (12,) or not np.isfinite(x0).all():
         raise ValueError(f"{name}: expected a finite (12,) state, got shape {x0.shape}")
     return x0
 

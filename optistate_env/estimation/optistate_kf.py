@@ -74,7 +74,7 @@ class KFConfig:
         if self.height_frame not in HEIGHT_FRAMES:
             raise ValueError(f"KFConfig.height_frame: expected one of {HEIGHT_FRAMES}")
         p0 = np.asarray(self.p0_diag, dtype=float)
-        if p0.shape != (12,) or not np.all(np.isfinite(p0)) or np.any(p0 <= 0):
+        if p0.shape != (12,) or not np.isfinite(p0).all() or np.any(p0 <= 0):
             raise ValueError("KFConfig.p0_diag: expected 12 positive numbers")
         if self.innovation_gate is not None and not self.innovation_gate > 0:
             raise ValueError("KFConfig.innovation_gate: expected a positive number or None")
@@ -141,7 +141,7 @@ class OptiStateKF(Estimator):
         ``reading``; ``contact`` (4,) is the gait's reference contact now. Returns x̂ (12,)."""
         f, c = check_inputs(reading, forces_w, contact)
         scr = self.config.screening
-        if np.all(np.isfinite(f)) and np.all(
+        if np.isfinite(f).all() and np.all(
             np.linalg.norm(f.reshape(4, 3), axis=1) <= scr.force_limit
         ):
             self._f_prev = f.copy()
@@ -154,7 +154,7 @@ class OptiStateKF(Estimator):
             saved = (self.state.copy(), self.cov.copy())
             self._predict()
             self._update(z, mask)
-            if not (np.all(np.isfinite(self.state)) and np.all(np.isfinite(self.cov))):
+            if not (np.isfinite(self.state).all() and np.isfinite(self.cov).all()):
                 self.state, self.cov = saved
                 self._reject("numerical")
         if odo is not None:
@@ -168,7 +168,7 @@ class OptiStateKF(Estimator):
         z = np.zeros(10)
         mask = np.zeros(10, dtype=bool)
         euler = np.asarray(imu.euler, dtype=float)
-        if np.all(np.isfinite(euler)) and np.all(np.abs(euler[:2]) <= scr.tilt_limit):
+        if np.isfinite(euler).all() and (np.abs(euler[:2]) <= scr.tilt_limit).all():
             z[0:3] = euler
             z[2] = unwrap_to(self.state[2], euler[2])
             mask[0:3] = True
@@ -177,7 +177,7 @@ class OptiStateKF(Estimator):
             self._reject("orientation")
             R_imu = matrix_from_euler(self.state[:3])
         gyro = np.asarray(imu.gyro_b, dtype=float)
-        if np.all(np.isfinite(gyro)) and np.all(np.abs(gyro) <= scr.gyro_limit):
+        if np.isfinite(gyro).all() and (np.abs(gyro) <= scr.gyro_limit).all():
             z[4:7] = R_imu @ gyro
             mask[4:7] = True
             gyro_b = gyro
@@ -187,10 +187,10 @@ class OptiStateKF(Estimator):
         q, dq = np.asarray(reading.q, dtype=float), np.asarray(reading.dq, dtype=float)
         odo = None
         if not (
-            np.all(np.isfinite(q))
-            and np.all(np.isfinite(dq))
-            and np.all(np.abs(q) <= scr.joint_limit)
-            and np.all(np.abs(dq) <= scr.joint_rate_limit)
+            np.isfinite(q).all()
+            and np.isfinite(dq).all()
+            and (np.abs(q) <= scr.joint_limit).all()
+            and (np.abs(dq) <= scr.joint_rate_limit).all()
         ):
             self._reject("joints")
         else:
@@ -198,8 +198,8 @@ class OptiStateKF(Estimator):
             if odo.n_contact == 0:
                 self.odometry_skipped += 1
             elif (
-                np.all(np.isfinite(odo.v_w))
-                and np.all(np.abs(odo.v_w) <= scr.velocity_limit)
+                np.isfinite(odo.v_w).all()
+                and (np.abs(odo.v_w) <= scr.velocity_limit).all()
                 and 0.0 < odo.r_z <= scr.height_limit
             ):
                 z[3] = odo.r_z

@@ -175,7 +175,7 @@ class World:
         tau = np.asarray(torque, dtype=float)
         if tau.shape != (12,):
             raise ValueError(f"expected torques of shape (12,), got {tau.shape}")
-        if not np.all(np.isfinite(tau)):
+        if not np.isfinite(tau).all():
             raise ValueError(f"expected finite torques, got {tau}")
         lim = self.robot.torque_limit
         self.data.ctrl[self.index.actuators] = np.clip(tau, -lim, lim)
@@ -199,7 +199,7 @@ class World:
             ValueError: wrong shape or non-finite values.
         """
         args = [np.asarray(a, dtype=float) for a in (q_des, dq_des, kp, kd, tau_ff)]
-        if any(a.shape != (12,) for a in args) or not all(np.all(np.isfinite(a)) for a in args):
+        if any(a.shape != (12,) for a in args) or not all(np.isfinite(a).all() for a in args):
             raise ValueError("expected finite motor commands of shape (12,) each")
         qd, dqd, kp_, kd_, ff = args
         m, d, lim = self.model, self.data, self.robot.torque_limit
