@@ -63,7 +63,7 @@ PROFILES: dict[str, dict[str, Any]] = {
         },
         "train_vit": {"epochs": 1, "max_steps": 60, "batch_size": 16},
         "train_gru": {"steps": 1500, "batch_size": 64, "eval_every": 500, "lr": 1e-3},
-        "closed_loop": {"seconds": 10.0, "seeds": [0]},
+        "closed_loop": {"seconds": 8.0, "seeds": [0, 1]},
         "video": {"terrains": ["flat", "slippery", "incline", "rough"], "seconds": 2.0},
     },
     "paper": {
