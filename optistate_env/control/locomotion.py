@@ -132,6 +132,7 @@ class LocomotionController:
         self.gait = GaitScheduler(c.gait)
         mass, com_b, inertia_b = self.kin.centroidal(robot.stand_pose)
         self.mass, self.com_b, self.inertia_b = mass, com_b, inertia_b
+        self.mpc = ConvexMPC(mass, inertia_b, c.mpc)
         p_stand = self.kin.foot_positions(robot.stand_pose)
         self.p_stand_b = p_stand  # (4, 3) nominal feet, body frame
         self.height = float(-np.mean(p_stand[:, 2]))  # base above the foot centres
@@ -141,8 +142,7 @@ class LocomotionController:
     def reset(self) -> None:
         """Start a new episode: gait, filters and the MPC's warm start from scratch, so that a
         reset controller acts exactly like a new one on the same inputs."""
-        # A new MPC (~25 ms): OSQP would otherwise warm start from the last episode's iterate.
-        self.mpc = ConvexMPC(self.mass, self.inertia_b, self.config.mpc)
+        self.mpc.reset()
         self._tick = 0
         self._plan: np.ndarray | None = None
         self._plan_tick = 0

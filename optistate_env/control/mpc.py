@@ -325,7 +325,7 @@ class ConvexMPC:
 
     @property
     def fallback_count(self) -> int:
-        """Number of solves that returned a fallback plan."""
+        """Number of solves since the last reset that returned a fallback plan."""
         return self._fallback_count
 
     @property
@@ -334,7 +334,11 @@ class ConvexMPC:
         return self._solver
 
     def reset(self) -> None:
-        """Forget the previous plan and warm start (e.g. at an episode reset)."""
+        """Forget the previous plan, the warm start and the fallback count (e.g. at an episode
+        reset): OSQP is set up afresh at the next solve, so a reset MPC solves exactly like a
+        new one (OSQP would otherwise warm start from its last iterate and adapted ρ)."""
+        self._solver = None
+        self._fallback_count = 0
         self._z_prev: np.ndarray | None = None
         self._y_prev: np.ndarray | None = None
         self._prev_plan: MPCSolution | None = None

@@ -207,6 +207,21 @@ def test_warm_start_in_place() -> None:
     np.testing.assert_allclose(warm.forces, cold.forces, atol=1e-3 * WEIGHT)
 
 
+def test_a_reset_mpc_solves_exactly_like_a_new_one() -> None:
+    rng = np.random.default_rng(5)
+    problems = [scenario(rng, t, yaw=0.1) for t in range(6)]
+    used = ConvexMPC(MASS, INERTIA)
+    for p in problems[:3]:
+        used.solve(*p)
+    used.reset()
+    fresh = ConvexMPC(MASS, INERTIA)
+    for p in problems[3:]:
+        a, b = used.solve(*p), fresh.solve(*p)
+        np.testing.assert_array_equal(a.forces, b.forces)
+        assert a.iterations == b.iterations
+    assert used.fallback_count == 0
+
+
 # --------------------------------------------------------------------------- faults
 def test_solver_failure_falls_back_to_static_split() -> None:
     cfg = MPCConfig(max_iter=1, eps_abs=1e-12, eps_rel=0.0, polish=False, accept_prim_res=1e-12)
