@@ -351,10 +351,9 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
 
 # -- figures --------------------------------------------------------------------------------
 def plot_losses(path: Path, train_curve, val_curve) -> Path:
-    import matplotlib
+    from optistate_env.plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(6, 3.5))
     s, v = zip(*train_curve, strict=True)
@@ -381,10 +380,9 @@ def plot_reconstructions(
     max_range: float,
 ) -> Path:
     """Validation frames (top) against the model's reconstructions (bottom), in metres."""
-    import matplotlib
+    from optistate_env.plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     n = max(1, min(n, len(val_rows)))
     rows = val_rows[torch.linspace(0, len(val_rows) - 1, n).round().long()]

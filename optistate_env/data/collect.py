@@ -19,9 +19,10 @@ from tensordict import TensorDict
 from optistate_env.data.dataset import DatasetWriter
 from optistate_env.data.policies import make_policy
 from optistate_env.envs.base import ENV_KWARGS
+from optistate_env.sim.commands import paper_command_mode
 from optistate_env.sim.terrain import TERRAINS, terrain_list
 
-__all__ = ["COLLECT_DEFAULTS", "collect", "paper_command"]
+__all__ = ["COLLECT_DEFAULTS", "collect"]
 
 log = logging.getLogger(__name__)
 
@@ -45,11 +46,6 @@ COLLECT_DEFAULTS: dict[str, Any] = {
     "progress": True,
     "_timing": None,  # a dict to receive frames_per_s after the first batch (benchmarks)
 }
-
-
-def paper_command(terrain: str) -> str:
-    """The paper's data collection: straight runs on slippery and incline, random elsewhere."""
-    return "straight" if terrain in ("slippery", "incline") else "random"
 
 
 def _env_fn(env_id: str, seed: int, **kwargs: Any):
@@ -143,7 +139,7 @@ def collect(cfg: dict[str, Any]) -> dict[str, Any]:
     )
     written = {"trajectories": 0, "ticks": 0, "frames": 0, "falls": 0}
     for terrain in terrains:
-        command = paper_command(terrain) if cfg["command"] == "paper" else cfg["command"]
+        command = paper_command_mode(terrain) if cfg["command"] == "paper" else cfg["command"]
         kwargs = {
             "terrain": terrain,
             "episode_seconds": seconds,

@@ -28,7 +28,7 @@ from optistate_env.estimation.noise import STATE_NAMES
 from optistate_env.estimation.runlog import RunLog, replay
 from optistate_env.robots.robot import Robot
 from optistate_env.rotations import wrap_angle
-from optistate_env.sim.commands import CommandConfig
+from optistate_env.sim.commands import CommandConfig, paper_command_mode
 
 __all__ = [
     "ESTIMATORS",
@@ -63,7 +63,7 @@ ESTIMATORS: dict[str, Callable[[Robot], Estimator]] = {
 
 def paper_command(terrain: str) -> CommandConfig:
     """The paper's data collection: straight runs on slippery and incline, random elsewhere."""
-    return CommandConfig(mode="straight" if terrain in ("slippery", "incline") else "random")
+    return CommandConfig(mode=paper_command_mode(terrain))
 
 
 def rmse_per_component(estimate: np.ndarray, truth: np.ndarray) -> dict[str, float]:
@@ -176,10 +176,9 @@ def plot_estimates(
     out: Path, logs: dict[str, RunLog], estimates: dict[str, dict[str, np.ndarray]], terrain: str
 ) -> str:
     """Estimate vs truth over time for the 12 components on one terrain; returns the file name."""
-    import matplotlib
+    from optistate_env.plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     run = logs[terrain]
     t = run["time"]

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["CommandConfig", "CommandGenerator"]
+__all__ = ["CommandConfig", "CommandGenerator", "paper_command_mode"]
 
 COMMAND_MODES = ("random", "straight", "fixed")
 
@@ -79,3 +79,9 @@ class CommandGenerator:
             )
             self._until += self.rng.uniform(*c.hold_range)
         return self._current.copy()
+
+
+def paper_command_mode(terrain: str) -> str:
+    """The paper's data collection: ``"straight"`` runs on slippery and incline ground,
+    ``"random"`` commands elsewhere."""
+    return "straight" if terrain in ("slippery", "incline") else "random"

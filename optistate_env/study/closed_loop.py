@@ -27,6 +27,7 @@ import numpy as np
 
 from optistate_env.estimation.noise import STATE_NAMES
 from optistate_env.rotations import wrap_angle
+from optistate_env.sim.commands import paper_command_mode
 from optistate_env.sim.terrain import terrain_list
 
 __all__ = ["TRIAL_ESTIMATORS", "plot_trials", "run_trial", "run_trials", "write_trials"]
@@ -34,10 +35,6 @@ __all__ = ["TRIAL_ESTIMATORS", "plot_trials", "run_trial", "run_trials", "write_
 log = logging.getLogger(__name__)
 
 TRIAL_ESTIMATORS = ("truth", "optistate_kf", "linear_kf", "learned")
-
-
-def _paper_command(terrain: str) -> str:
-    return "straight" if terrain in ("slippery", "incline") else "random"
 
 
 def _policy(estimator: str, checkpoint: str | None):
@@ -84,7 +81,7 @@ def run_trial(
         "terrain": terrain,
         "robot": robot,
         "episode_seconds": seconds,
-        "command": _paper_command(terrain),
+        "command": paper_command_mode(terrain),
         "feedback": "action",
         "estimator": "linear_kf" if estimator == "linear_kf" else "optistate_kf",
     }
@@ -191,10 +188,9 @@ def write_trials(out: Path, metrics: dict[str, Any], rows: list[dict[str, Any]])
 def plot_trials(path: Path, metrics: dict[str, Any]) -> None:
     """Bars: velocity-tracking RMSE (vx) and estimation mean RMSE per estimator and terrain,
     falls written above the bars."""
-    import matplotlib
+    from optistate_env.plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     estimators = list(metrics)
     terrains = list(next(iter(metrics.values())))

@@ -26,13 +26,14 @@ import torch
 from optistate_env.data.dataset import open_dataset
 from optistate_env.data.loaders import split_trajectories, window_starts
 from optistate_env.estimation.noise import STATE_NAMES
+from optistate_env.rotations import wrap_angle
 
 __all__ = ["evaluate_heldout", "plot_bars", "plot_mu_band", "plot_timeseries"]
 
 
 def _wrapped(e: np.ndarray) -> np.ndarray:
     e = np.array(e, dtype=np.float64)
-    e[..., :3] = np.mod(e[..., :3] + np.pi, 2 * np.pi) - np.pi
+    e[..., :3] = wrap_angle(e[..., :3])
     return e
 
 
@@ -144,12 +145,9 @@ def evaluate_heldout(
 
 
 def _plt():
-    import matplotlib
+    from optistate_env.plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return pyplot()
 
 
 def plot_timeseries(path: Path, t, truth, est: dict[str, np.ndarray], terrain) -> Path:

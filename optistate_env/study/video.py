@@ -24,6 +24,7 @@ def record_gif(
     from PIL import Image
 
     import optistate_env  # noqa: F401
+    from optistate_env.sim.commands import paper_command_mode
 
     path = Path(path)
     env = gym.make(
@@ -31,7 +32,7 @@ def record_gif(
         terrain=terrain,
         episode_seconds=seconds,
         feedback=feedback,
-        command="straight" if terrain in ("slippery", "incline") else "random",
+        command=paper_command_mode(terrain),
     )
     core = env.unwrapped
     obs, info = env.reset(seed=seed)
