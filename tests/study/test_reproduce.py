@@ -63,6 +63,18 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
                  f"out={ev}"]) == 0  # fmt: skip
     assert "gru" in json.loads((ev / "metrics.json").read_text())["heldout"]["rmse"]
     assert (ev / "heldout_rmse.png").exists() and "Fig. 4B" in (ev / "report.md").read_text()
+    # an interrupted study (its last two stages not done) resumes: only those run again
+    doc = json.loads((out / "study.json").read_text())
+    for stage in ("video", "report"):
+        doc["stages"].pop(stage)
+    (out / "study.json").write_text(json.dumps(doc))
+    (out / "report.md").unlink()
+    dataset_mtime = (out / "dataset" / "meta.json").stat().st_mtime_ns
+    resumed = reproduce({"profile": "tiny", "out": str(out)})
+    assert list(resumed["stages"]) == list(STAGES)
+    assert resumed["stages"]["collect"] == doc["stages"]["collect"]
+    assert (out / "dataset" / "meta.json").stat().st_mtime_ns == dataset_mtime
+    assert (out / "report.md").exists()
     # resuming a finished study redoes nothing
     before = (out / "study.json").read_text()
     reproduce({"profile": "tiny", "out": str(out)})
