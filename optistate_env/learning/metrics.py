@@ -18,6 +18,7 @@ from optistate_env.data.dataset import Dataset
 from optistate_env.data.loaders import window_starts
 from optistate_env.estimation.noise import STATE_NAMES
 from optistate_env.learning.gru import GRUConfig, GRUEstimator
+from optistate_env.rotations import wrap_angle
 
 __all__ = [
     "LATENT_KEY",
@@ -104,7 +105,7 @@ def predict_windows(
 
 def _errors(est: np.ndarray, truth: np.ndarray) -> np.ndarray:
     e = np.asarray(est, dtype=np.float64) - np.asarray(truth, dtype=np.float64)
-    e[:, :3] = np.mod(e[:, :3] + np.pi, 2 * np.pi) - np.pi
+    e[:, :3] = wrap_angle(e[:, :3])
     return e
 
 
