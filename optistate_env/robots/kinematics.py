@@ -7,6 +7,13 @@ FL, FR, RL, RR × (hip, thigh, knee), as :class:`~optistate_env.robots.robot.Rob
 
 The estimator side uses this module on encoder readings; the tests check it against MuJoCo's own
 kinematics (``mj_kinematics`` / ``mj_jac``) to 1e-8.
+
+The per-tick :meth:`Kinematics.foot_state` (the controller's and the filters' hot path) runs a
+compiled kernel over each leg's chain of three revolute joints, whose placements, axes and foot
+offsets are read from the pinocchio model once; pinocchio itself costs about 60 µs a call through
+its Python bindings, the kernel about 2 µs. A leg that is not such a chain (another joint type,
+a joint between base and hip) makes :meth:`foot_state` use pinocchio instead; the tests check the
+kernel against pinocchio to 1e-12.
 """
 
 from __future__ import annotations
@@ -15,6 +22,7 @@ import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numba as nb
 import numpy as np
 import pinocchio as pin
 
@@ -22,6 +30,82 @@ if TYPE_CHECKING:
     from optistate_env.robots.robot import Robot
 
 __all__ = ["Kinematics"]
+
+_AXES = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0)}
+_AXES["JointModelRZ"] = (0.0, 0.0, 1.0)
+
+
+@nb.njit(cache=True)
+def _foot_state_kernel(
+    q, dq, rot, trans, axis, foot, base_RT, base_p, p, pdot, J
+):  # pragma: no cover - compiled
+    """Feet (4, 3), their velocities (4, 3) and leg Jacobians (4, 3, 3), body frame, written
+    into ``p``, ``pdot``, ``J``. Leg ``i``, joint ``k``: placement ``rot[i, k]``, ``trans[i, k]``
+    relative to the previous joint's frame (the first: the base joint's), unit ``axis[i, k]``
+    in its own frame; ``foot[i]`` the foot centre in the last joint's frame."""
+    R = np.empty((3, 3))
+    Rn = np.empty((3, 3))
+    o = np.empty((3, 3))  # joint origins, base-joint frame
+    a = np.empty((3, 3))  # joint axes, base-joint frame
+    for i in range(4):
+        for r in range(3):
+            for c in range(3):
+                R[r, c] = 1.0 if r == c else 0.0
+        t0 = 0.0
+        t1 = 0.0
+        t2 = 0.0
+        for k in range(3):
+            # T <- T · M_k: origin and rotation of joint k
+            n0 = t0 + R[0, 0] * trans[i, k, 0] + R[0, 1] * trans[i, k, 1] + R[0, 2] * trans[i, k, 2]
+            n1 = t1 + R[1, 0] * trans[i, k, 0] + R[1, 1] * trans[i, k, 1] + R[1, 2] * trans[i, k, 2]
+            n2 = t2 + R[2, 0] * trans[i, k, 0] + R[2, 1] * trans[i, k, 1] + R[2, 2] * trans[i, k, 2]
+            t0, t1, t2 = n0, n1, n2
+            for r in range(3):
+                for c in range(3):
+                    Rn[r, c] = (
+                        R[r, 0] * rot[i, k, 0, c]
+                        + R[r, 1] * rot[i, k, 1, c]
+                        + R[r, 2] * rot[i, k, 2, c]
+                    )
+            o[k, 0], o[k, 1], o[k, 2] = t0, t1, t2
+            ux, uy, uz = axis[i, k, 0], axis[i, k, 1], axis[i, k, 2]
+            for r in range(3):
+                a[k, r] = Rn[r, 0] * ux + Rn[r, 1] * uy + Rn[r, 2] * uz
+            # T <- T · Rot(u, q_k) (Rodrigues)
+            th = q[3 * i + k]
+            cs, sn = np.cos(th), np.sin(th)
+            vc = 1.0 - cs
+            E00 = cs + ux * ux * vc
+            E01 = ux * uy * vc - uz * sn
+            E02 = ux * uz * vc + uy * sn
+            E10 = uy * ux * vc + uz * sn
+            E11 = cs + uy * uy * vc
+            E12 = uy * uz * vc - ux * sn
+            E20 = uz * ux * vc - uy * sn
+            E21 = uz * uy * vc + ux * sn
+            E22 = cs + uz * uz * vc
+            for r in range(3):
+                x0, x1, x2 = Rn[r, 0], Rn[r, 1], Rn[r, 2]
+                R[r, 0] = x0 * E00 + x1 * E10 + x2 * E20
+                R[r, 1] = x0 * E01 + x1 * E11 + x2 * E21
+                R[r, 2] = x0 * E02 + x1 * E12 + x2 * E22
+        f0 = t0 + R[0, 0] * foot[i, 0] + R[0, 1] * foot[i, 1] + R[0, 2] * foot[i, 2]
+        f1 = t1 + R[1, 0] * foot[i, 0] + R[1, 1] * foot[i, 1] + R[1, 2] * foot[i, 2]
+        f2 = t2 + R[2, 0] * foot[i, 0] + R[2, 1] * foot[i, 1] + R[2, 2] * foot[i, 2]
+        d0, d1, d2 = f0 - base_p[0], f1 - base_p[1], f2 - base_p[2]
+        for r in range(3):
+            p[i, r] = base_RT[r, 0] * d0 + base_RT[r, 1] * d1 + base_RT[r, 2] * d2
+        for k in range(3):
+            e0, e1, e2 = f0 - o[k, 0], f1 - o[k, 1], f2 - o[k, 2]
+            c0 = a[k, 1] * e2 - a[k, 2] * e1
+            c1 = a[k, 2] * e0 - a[k, 0] * e2
+            c2 = a[k, 0] * e1 - a[k, 1] * e0
+            for r in range(3):
+                J[i, r, k] = base_RT[r, 0] * c0 + base_RT[r, 1] * c1 + base_RT[r, 2] * c2
+        for r in range(3):
+            pdot[i, r] = (
+                J[i, r, 0] * dq[3 * i] + J[i, r, 1] * dq[3 * i + 1] + J[i, r, 2] * dq[3 * i + 2]
+            )
 
 
 class Kinematics:
@@ -75,6 +159,36 @@ class Kinematics:
         self._base_p = base.translation.copy()
         self.joint_range = robot.joint_range
         self._legs = robot.legs
+        self._chains = self._leg_chains(robot)
+
+    def _leg_chains(self, robot: Robot) -> tuple[np.ndarray, ...] | None:
+        """(rot (4, 3, 3, 3), trans (4, 3, 3), axis (4, 3, 3), foot (4, 3)) of the compiled
+        :meth:`foot_state`, in the world frame of the neutral configuration (as pinocchio's
+        ``oMf``); None when a leg is not a plain chain of three revolute joints."""
+        m = self.model
+        pin.forwardKinematics(m, self.data, self._q)
+        root = m.frames[self.base_frame].parentJoint
+        rot, trans = np.zeros((4, 3, 3, 3)), np.zeros((4, 3, 3))
+        axis, foot = np.zeros((4, 3, 3)), np.zeros((4, 3))
+        for i, leg in enumerate(robot.legs):
+            if list(leg.joints) != list(robot.joint_names[3 * i : 3 * i + 3]):
+                return None
+            ids = [m.getJointId(name) for name in leg.joints]
+            parents = [root, ids[0], ids[1]]
+            if [m.parents[j] for j in ids] != parents:
+                return None
+            if m.frames[self.foot_frames[i]].parentJoint != ids[2]:
+                return None
+            for k, j in enumerate(ids):
+                kind = m.joints[j].shortname()
+                if kind not in _AXES:
+                    return None
+                place = m.jointPlacements[j]
+                if k == 0:
+                    place = self.data.oMi[root] * place
+                rot[i, k], trans[i, k], axis[i, k] = place.rotation, place.translation, _AXES[kind]
+            foot[i] = m.frames[self.foot_frames[i]].placement.translation
+        return rot, trans, axis, foot
 
     # -- internals --------------------------------------------------------------------------
     def _config(self, q: np.ndarray) -> np.ndarray:
@@ -123,11 +237,17 @@ class Kinematics:
         key = q.tobytes() + dq.tobytes()
         if key == self._cache_key:
             return self._cache
-        J = self.jacobians(q)  # also leaves frame placements up to date
-        p = np.empty((4, 3))
-        for i, f in enumerate(self.foot_frames):
-            p[i] = self._base_R_T @ (self.data.oMf[f].translation - self._base_p)
-        pdot = np.einsum("lij,lj->li", J, dq.reshape(4, 3))
+        if q.shape != (12,) or dq.shape != (12,):
+            raise ValueError(f"expected q and dq of shape (12,), got {q.shape}, {dq.shape}")
+        if self._chains is not None:
+            p, pdot, J = np.empty((4, 3)), np.empty((4, 3)), np.empty((4, 3, 3))
+            _foot_state_kernel(q, dq, *self._chains, self._base_R_T, self._base_p, p, pdot, J)
+        else:
+            J = self.jacobians(q)  # also leaves frame placements up to date
+            p = np.empty((4, 3))
+            for i, f in enumerate(self.foot_frames):
+                p[i] = self._base_R_T @ (self.data.oMf[f].translation - self._base_p)
+            pdot = np.einsum("lij,lj->li", J, dq.reshape(4, 3))
         for a in (p, pdot, J):
             a.flags.writeable = False
         self._cache_key, self._cache = key, (p, pdot, J)

@@ -76,3 +76,33 @@ def test_stand_pose_ik_for_robot_without_keyframe(second_robot):
     # feet under the hips, level
     assert np.ptp(p[:, 2]) < 1e-4
     assert np.all(p[:, 2] < -0.3)
+
+
+def test_compiled_foot_state_matches_pinocchio(any_robot):
+    """The compiled per-tick kernel against pinocchio's own frames and Jacobians."""
+    kin = any_robot.kinematics
+    assert kin._chains is not None  # both test robots are plain 3-joint legs
+    rng = np.random.default_rng(7)
+    for _ in range(100):
+        q, dq = rng.uniform(-np.pi, np.pi, 12), rng.normal(0.0, 5.0, 12)
+        p, pdot, J = kin.foot_state(q, dq)
+        J_ref = kin.jacobians(q)
+        np.testing.assert_allclose(p, kin.foot_positions(q), atol=1e-12)
+        np.testing.assert_allclose(J, J_ref, atol=1e-12)
+        np.testing.assert_allclose(
+            pdot, np.einsum("lij,lj->li", J_ref, dq.reshape(4, 3)), atol=1e-12
+        )
+
+
+def test_foot_state_falls_back_to_pinocchio(any_robot):
+    """Without the compiled chains (another leg structure) the same numbers come from pinocchio."""
+    kin = any_robot.kinematics
+    q, dq = any_robot.stand_pose + 0.1, np.linspace(-1.0, 1.0, 12)
+    fast = [a.copy() for a in kin.foot_state(q, dq)]
+    chains, kin._chains, kin._cache_key = kin._chains, None, None
+    try:
+        slow = kin.foot_state(q, dq)
+    finally:
+        kin._chains, kin._cache_key = chains, None
+    for a, b in zip(fast, slow, strict=True):
+        np.testing.assert_allclose(a, b, atol=1e-12)
