@@ -11,11 +11,13 @@ All functions take single vectors; they are small, allocation-light and used on 
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 
 __all__ = [
     "cross3",
     "euler_from_matrix",
+    "euler_matrix_kernel",
     "euler_rate_matrix",
     "matrix_from_euler",
     "matrix_from_quat_wxyz",
@@ -62,17 +64,22 @@ def rot_z(a: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+@nb.njit(cache=True)
+def euler_matrix_kernel(r: float, p: float, y: float, out: np.ndarray) -> None:  # pragma: no cover
+    """Compiled core of :func:`matrix_from_euler`, writing ``w_R_b`` into ``out`` (3, 3); other
+    compiled kernels call it directly."""
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    out[0, 0], out[0, 1], out[0, 2] = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
+    out[1, 0], out[1, 1], out[1, 2] = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
+    out[2, 0], out[2, 1], out[2, 2] = -sp, cp * sr, cp * cr
+
+
 def matrix_from_euler(theta: np.ndarray) -> np.ndarray:
     """(3,) ZYX Euler (roll, pitch, yaw) -> (3, 3) ``w_R_b = Rz(yaw) Ry(pitch) Rx(roll)``."""
     r, p, y = (float(v) for v in theta)
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
+    out = np.empty((3, 3))
+    euler_matrix_kernel(r, p, y, out)
+    return out
 
 
 def euler_from_matrix(w_R_b: np.ndarray) -> np.ndarray:

@@ -9,12 +9,18 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 from optistate_env.robots import Robot, load_robot
 
 ASSETS = Path(__file__).parent / "assets"
 SECOND_ROBOT = ASSETS / "anymal_like.xml"
 ROBOT_PATHS = {"builtin": None, "anymal_like": SECOND_ROBOT}
+
+# No per-example deadline: the first example of a test may include compiling a numba kernel
+# (seconds on a fresh clone), and speed is the benchmarks' business, not the tests'.
+settings.register_profile("optistate", deadline=None)
+settings.load_profile("optistate")
 
 
 @pytest.fixture(scope="session")

@@ -27,12 +27,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numba as nb
 import numpy as np
 
 from optistate_env.control.gait import GaitScheduler
 from optistate_env.control.mpc import ConvexMPC, MPCConfig
 from optistate_env.robots.robot import Robot
-from optistate_env.rotations import cross3, matrix_from_euler, rot_z
+from optistate_env.rotations import euler_matrix_kernel
 
 __all__ = ["ControllerConfig", "LocomotionController", "MotorCommand", "swing_lift"]
 
@@ -40,6 +41,7 @@ __all__ = ["ControllerConfig", "LocomotionController", "MotorCommand", "swing_li
 _WEIGHTS = (20.0, 20.0, 10.0, 0.0, 0.0, 50.0, 0.5, 0.5, 0.5, 2.0, 2.0, 0.5)
 
 
+@nb.njit(cache=True)
 def swing_lift(s: float, height: float, swing_time: float) -> tuple[float, float]:
     """Height (m) and vertical velocity (m/s) of the lift added to a swing foot at swing
     progress ``s`` in [0, 1]: ``16 h s² (1 − s)²``, peak ``h`` at mid-swing.
@@ -71,6 +73,151 @@ class MotorCommand:
         """Pure joint PD to ``q_des`` (standing)."""
         z = np.zeros(12)
         return MotorCommand(np.asarray(q_des, float), z, np.full(12, kp), np.full(12, kd), z)
+
+
+# Positions in the packed parameter vector of the compiled leg kernel.
+_P_TS, _P_TSW, _P_RAIBERT, _P_FOOTHOLD, _P_HEIGHT, _P_LIFT, _P_KP, _P_KD, _P_KD_ST = range(9)
+
+
+@nb.njit(cache=True)
+def _tick_kernel(
+    x, p_b, contact, command, ramp, state, liftoff_w, prev_contact, R, feet_w
+):  # pragma: no cover - compiled
+    """The bookkeeping of one tick, in place: ``R = w_R_b(θ)``, the feet in the world frame,
+    the commanded velocity ramped by at most ``ramp`` (3,) towards ``command``
+    (``state[0:3]``), the low-pass ground height under the stance feet (``state[3]``, NaN
+    before the first stance) and the lift-off points of legs that just left the ground."""
+    euler_matrix_kernel(x[0], x[1], x[2], R)
+    for i in range(4):
+        for r in range(3):
+            feet_w[i, r] = (
+                x[3 + r] + R[r, 0] * p_b[i, 0] + R[r, 1] * p_b[i, 1] + R[r, 2] * p_b[i, 2]
+            )
+    for k in range(3):
+        state[k] += min(max(command[k] - state[k], -ramp[k]), ramp[k])
+    n, gz = 0, 0.0
+    for i in range(4):
+        if contact[i] > 0.5:
+            n += 1
+            gz += feet_w[i, 2]
+        elif prev_contact[i] > 0.5:
+            liftoff_w[i, :] = feet_w[i, :]
+        prev_contact[i] = contact[i]
+    if n > 0:
+        gz /= n
+        state[3] = gz if np.isnan(state[3]) else 0.9 * state[3] + 0.1 * gz
+
+
+@nb.njit(cache=True)
+def _leg_kernel(
+    x,
+    R,
+    q,
+    p_b,
+    J,
+    contact,
+    s_prog,
+    f,
+    state,
+    liftoff_w,
+    p_stand_b,
+    prm,
+    lo,
+    hi,
+    tau_lim,
+    q_des,
+    dq_des,
+    kp,
+    kd,
+    tau,
+):  # pragma: no cover - compiled
+    """Joint commands of one tick (see :meth:`LocomotionController.act`), written into
+    ``q_des, dq_des, kp, kd, tau`` (12,): stance legs ``τ = Jᵀ(−w_R_bᵀ f)``; swing legs
+    joint-space PD towards the swing trajectory (:func:`swing_target_kernel`)
+    through the damped least-squares inverse ``(JᵀJ + 10⁻⁴ I)⁻¹ Jᵀ``."""
+    r0, r1, r2 = x[3], x[4], x[5]
+    w0, w1, w2 = x[6], x[7], x[8]
+    v0, v1, v2 = x[9], x[10], x[11]
+    p_des = np.empty(3)
+    v_des = np.empty(3)
+    for i in range(4):
+        b = 3 * i
+        if contact[i] > 0.5:
+            # world force on the robot -> body frame, the foot pushes with −f
+            g0 = -(R[0, 0] * f[i, 0] + R[1, 0] * f[i, 1] + R[2, 0] * f[i, 2])
+            g1 = -(R[0, 1] * f[i, 0] + R[1, 1] * f[i, 1] + R[2, 1] * f[i, 2])
+            g2 = -(R[0, 2] * f[i, 0] + R[1, 2] * f[i, 1] + R[2, 2] * f[i, 2])
+            for k in range(3):
+                t = J[i, 0, k] * g0 + J[i, 1, k] * g1 + J[i, 2, k] * g2
+                tau[b + k] = min(max(t, -tau_lim[b + k]), tau_lim[b + k])
+                q_des[b + k] = min(max(q[b + k], lo[b + k]), hi[b + k])
+                dq_des[b + k] = 0.0
+                kp[b + k] = 0.0
+                kd[b + k] = prm[_P_KD_ST]
+            continue
+        swing_target_kernel(i, s_prog[i], x, state, liftoff_w, p_stand_b, prm, p_des, v_des)
+        e0, e1, e2 = p_des[0] - r0, p_des[1] - r1, p_des[2] - r2
+        # ω × rel, then body-frame position and velocity targets
+        c0, c1, c2 = w1 * e2 - w2 * e1, w2 * e0 - w0 * e2, w0 * e1 - w1 * e0
+        u0, u1, u2 = v_des[0] - v0 - c0, v_des[1] - v1 - c1, v_des[2] - v2 - c2
+        dp = np.empty(3)
+        dv = np.empty(3)
+        for k in range(3):
+            dp[k] = R[0, k] * e0 + R[1, k] * e1 + R[2, k] * e2 - p_b[i, k]
+            dv[k] = R[0, k] * u0 + R[1, k] * u1 + R[2, k] * u2
+        # A = JᵀJ + 10⁻⁴ I (symmetric positive definite), solve A y = Jᵀ d
+        A = np.empty((3, 3))
+        for m in range(3):
+            for n in range(3):
+                A[m, n] = (
+                    J[i, 0, m] * J[i, 0, n] + J[i, 1, m] * J[i, 1, n] + J[i, 2, m] * J[i, 2, n]
+                )
+            A[m, m] += 1e-4
+        jp = np.empty(3)
+        jv = np.empty(3)
+        for m in range(3):
+            jp[m] = J[i, 0, m] * dp[0] + J[i, 1, m] * dp[1] + J[i, 2, m] * dp[2]
+            jv[m] = J[i, 0, m] * dv[0] + J[i, 1, m] * dv[1] + J[i, 2, m] * dv[2]
+        yp = np.linalg.solve(A, jp)
+        yv = np.linalg.solve(A, jv)
+        for k in range(3):
+            q_des[b + k] = min(max(q[b + k] + yp[k], lo[b + k]), hi[b + k])
+            dq_des[b + k] = yv[k]
+            kp[b + k] = prm[_P_KP]
+            kd[b + k] = prm[_P_KD]
+            tau[b + k] = 0.0
+
+
+@nb.njit(cache=True)
+def swing_target_kernel(
+    i, s, x, state, liftoff_w, p_stand_b, prm, p, dp
+):  # pragma: no cover - compiled
+    """Desired world position ``p`` and velocity ``dp`` (3,) of swing leg ``i`` at swing
+    progress ``s``: from its lift-off point to a Raibert foothold next to where its hip will be
+    at touch-down (commanded motion), blended smoothly, with :func:`swing_lift` on top."""
+    Ts, Tsw = prm[_P_TS], prm[_P_TSW]
+    yaw, yaw_rate = x[2], state[2]
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    vd0 = cy * state[0] - sy * state[1]  # commanded velocity, world frame
+    vd1 = sy * state[0] + cy * state[1]
+    t_left = (1.0 - s) * Tsw
+    a = yaw + yaw_rate * t_left  # heading at touch-down
+    ca, sa = np.cos(a), np.sin(a)
+    hx = x[3] + vd0 * t_left + ca * p_stand_b[i, 0] - sa * p_stand_b[i, 1]
+    hy = x[4] + vd1 * t_left + sa * p_stand_b[i, 0] + ca * p_stand_b[i, 1]
+    k_c = 0.5 * prm[_P_HEIGHT] / 9.81  # centrifugal term, v × (0, 0, yaw rate)
+    o0 = x[9] * Ts / 2 + prm[_P_RAIBERT] * (x[9] - vd0) + k_c * x[10] * yaw_rate
+    o1 = x[10] * Ts / 2 + prm[_P_RAIBERT] * (x[10] - vd1) - k_c * x[9] * yaw_rate
+    lim = prm[_P_FOOTHOLD]
+    o0, o1 = min(max(o0, -lim), lim), min(max(o1, -lim), lim)
+    ground = liftoff_w[i, 2] if np.isnan(state[3]) else state[3]
+    tx, ty, tz = hx + o0, hy + o1, ground
+    b = 3 * s * s - 2 * s**3
+    db = (6 * s - 6 * s * s) / Tsw
+    sx, sy_, sz = liftoff_w[i, 0], liftoff_w[i, 1], liftoff_w[i, 2]
+    lift, dlift = swing_lift(s, prm[_P_LIFT], Tsw)
+    p[0], p[1], p[2] = sx + (tx - sx) * b, sy_ + (ty - sy_) * b, sz + (tz - sz) * b + lift
+    dp[0], dp[1], dp[2] = (tx - sx) * db, (ty - sy_) * db, (tz - sz) * db + dlift
 
 
 @dataclass(frozen=True)
@@ -136,7 +283,17 @@ class LocomotionController:
         p_stand = self.kin.foot_positions(robot.stand_pose)
         self.p_stand_b = p_stand  # (4, 3) nominal feet, body frame
         self.height = float(-np.mean(p_stand[:, 2]))  # base above the foot centres
-        self.torque_limit = robot.torque_limit
+        self.torque_limit = np.ascontiguousarray(robot.torque_limit, dtype=float)
+        self._q_lo = np.ascontiguousarray(robot.joint_range[:, 0], dtype=float)
+        self._q_hi = np.ascontiguousarray(robot.joint_range[:, 1], dtype=float)
+        prm = np.empty(9)
+        prm[_P_TS], prm[_P_TSW] = self.gait.stance_time, self.gait.swing_time
+        prm[_P_RAIBERT], prm[_P_FOOTHOLD] = c.raibert_gain, c.foothold_max
+        prm[_P_HEIGHT], prm[_P_LIFT] = self.height, c.swing_height
+        prm[_P_KP], prm[_P_KD], prm[_P_KD_ST] = c.kp_swing, c.kd_swing, c.kd_stance
+        self._prm = prm
+        lin, yaw = c.accel_limit * c.control_dt, c.yaw_accel_limit * c.control_dt
+        self._ramp = np.array([lin, lin, yaw])
         self.reset()
 
     def reset(self) -> None:
@@ -148,8 +305,8 @@ class LocomotionController:
         self._plan_tick = 0
         self._prev_contact = np.ones(4)
         self._liftoff_w = np.zeros((4, 3))
-        self._ground_z: float | None = None
-        self._v_cmd = np.zeros(3)
+        # [ramped command vx, vy, yaw rate, low-pass ground height (NaN: no stance yet)]
+        self._cmd_state = np.array([0.0, 0.0, 0.0, np.nan])
         self._last_x: np.ndarray | None = None
         self._last_cmd = np.zeros(3)
         self.input_fallbacks = 0
@@ -165,7 +322,7 @@ class LocomotionController:
     @property
     def commanded_velocity(self) -> np.ndarray:
         """(3,) the ramped command (vx, vy, yaw rate) the controller is tracking."""
-        return self._v_cmd.copy()
+        return self._cmd_state[:3].copy()
 
     # -- inputs -----------------------------------------------------------------------------
     def _checked(
@@ -208,122 +365,44 @@ class LocomotionController:
             self.input_fallbacks += 1
             return MotorCommand.pd(self.robot.stand_pose, 20.0, 1.0)
         p_b, _, J = self.kin.foot_state(q, dq)
-        R = matrix_from_euler(x[:3])
-        r, w, v = x[3:6], x[6:9], x[9:12]
-        feet_w = r + p_b @ R.T
         contact = self.gait.contact(t)
-        # Commanded velocity, ramped.
-        dv = np.clip(
-            command - self._v_cmd,
-            -np.array([c.accel_limit, c.accel_limit, c.yaw_accel_limit]) * c.control_dt,
-            np.array([c.accel_limit, c.accel_limit, c.yaw_accel_limit]) * c.control_dt,
-        )
-        self._v_cmd = self._v_cmd + dv
-        # Ground height under the stance feet (foot centres), low-pass filtered.
-        stance = contact > 0.5
-        if stance.any():
-            gz = float(np.mean(feet_w[stance, 2]))
-            self._ground_z = gz if self._ground_z is None else 0.9 * self._ground_z + 0.1 * gz
-        # Lift-off bookkeeping.
-        lifted = (self._prev_contact > 0.5) & ~stance
-        self._liftoff_w[lifted] = feet_w[lifted]
-        self._prev_contact = contact
-
+        R, feet_w = np.empty((3, 3)), np.empty((4, 3))
+        _tick_kernel(
+            x, p_b, contact, command, self._ramp, self._cmd_state, self._liftoff_w,
+            self._prev_contact, R, feet_w,
+        )  # fmt: skip
         if self._plan is None or self._tick - self._plan_tick >= c.mpc_every:
             self._replan(t, x, R, p_b)
         k = min((self._tick - self._plan_tick) * c.control_dt / c.mpc.dt, c.mpc.horizon - 1)
         f = self._plan[int(k)].reshape(4, 3)
         self._tick += 1
-
-        q_des, dq_des = q.copy(), np.zeros(12)
-        kp, kd, tau = np.zeros(12), np.full(12, c.kd_stance), np.zeros(12)
-        s_prog = self.gait.swing_progress(t)
-        yaw = x[2]
-        v_des_w = rot_z(yaw) @ np.array([self._v_cmd[0], self._v_cmd[1], 0.0])
-        for i in range(4):
-            sl = slice(3 * i, 3 * i + 3)
-            if stance[i]:
-                tau[sl] = J[i].T @ (-(R.T @ f[i]))
-                continue
-            p_des_w, v_des_foot_w = self._swing_target(i, s_prog[i], x, R, v_des_w)
-            rel = p_des_w - r
-            p_des_b = R.T @ rel
-            pdot_des_b = R.T @ (v_des_foot_w - v - cross3(w, rel))
-            Ji = J[i]
-            Jinv = np.linalg.solve(Ji.T @ Ji + 1e-4 * np.eye(3), Ji.T)
-            q_des[sl] = q[sl] + Jinv @ (p_des_b - p_b[i])
-            dq_des[sl] = Jinv @ pdot_des_b
-            kp[sl], kd[sl] = c.kp_swing, c.kd_swing
-        lo, hi = self.robot.joint_range[:, 0], self.robot.joint_range[:, 1]
-        q_des = np.clip(q_des, lo, hi)
-        tau = np.clip(tau, -self.torque_limit, self.torque_limit)
+        out = [np.empty(12) for _ in range(5)]
+        _leg_kernel(
+            x, R, q, p_b, J, contact, self.gait.swing_progress(t), f, self._cmd_state,
+            self._liftoff_w, self.p_stand_b, self._prm, self._q_lo, self._q_hi,
+            self.torque_limit, *out,
+        )  # fmt: skip
         self.last_forces = f.ravel().copy()
         self.last_contact = contact
-        return MotorCommand(q_des, dq_des, kp, kd, tau)
+        return MotorCommand(*out)
 
     def _replan(self, t: float, x: np.ndarray, R: np.ndarray, p_b: np.ndarray) -> None:
         H, dt = self.config.mpc.horizon, self.config.mpc.dt
-        yaw = x[2]
-        yaw_rate = self._v_cmd[2]
+        vx, vy, yaw_rate, ground = self._cmd_state
+        if np.isnan(ground):
+            ground = x[5] - self.height
+        # The reference: level trunk at standing height above the ground, turning at the
+        # commanded yaw rate and moving with the commanded (body-frame) velocity.
+        yk = x[2] + yaw_rate * dt * np.arange(1, H + 1)
+        cy, sy = np.cos(yk), np.sin(yk)
         x_ref = np.zeros((H, 12))
-        ground = self._ground_z if self._ground_z is not None else x[5] - self.height
-        pos = x[3:5].copy()
-        for k in range(H):
-            yk = yaw + yaw_rate * dt * (k + 1)
-            vw = rot_z(yk) @ np.array([self._v_cmd[0], self._v_cmd[1], 0.0])
-            pos = pos + vw[:2] * dt
-            x_ref[k] = [
-                0.0,
-                0.0,
-                yk,
-                pos[0],
-                pos[1],
-                ground + self.height,
-                0.0,
-                0.0,
-                yaw_rate,
-                vw[0],
-                vw[1],
-                0.0,
-            ]
+        x_ref[:, 2], x_ref[:, 5], x_ref[:, 8] = yk, ground + self.height, yaw_rate
+        x_ref[:, 9], x_ref[:, 10] = cy * vx - sy * vy, sy * vx + cy * vy
+        x_ref[:, 3] = x[3] + np.cumsum(x_ref[:, 9]) * dt
+        x_ref[:, 4] = x[4] + np.cumsum(x_ref[:, 10]) * dt
         contact = self.gait.plan(t, H, dt)
         feet_rel_w = (p_b - self.com_b) @ R.T
         sol = self.mpc.solve_safe(x, x_ref, feet_rel_w, contact)
         self.last_solve = sol
         self._plan = sol.forces
         self._plan_tick = self._tick
-
-    def _swing_target(
-        self, i: int, s: float, x: np.ndarray, R: np.ndarray, v_des_w: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Desired foot position and velocity (world) of swing leg ``i`` at swing progress s."""
-        c = self.config
-        Ts, Tsw = self.gait.stance_time, self.gait.swing_time
-        r, v = x[3:6], x[9:12]
-        yaw_rate = self._v_cmd[2]
-        t_left = (1.0 - s) * Tsw
-        # Hip (nominal foot) at touch-down, predicted with the commanded motion.
-        R_td = rot_z(yaw_rate * t_left) @ rot_z(x[2])
-        hip_td = (
-            r
-            + v_des_w * t_left
-            + R_td @ np.array([self.p_stand_b[i, 0], self.p_stand_b[i, 1], 0.0])
-        )
-        offset = (
-            v[:2] * Ts / 2
-            + c.raibert_gain * (v[:2] - v_des_w[:2])
-            + 0.5 * self.height / 9.81 * cross3(v, np.array([0, 0, yaw_rate]))[:2]
-        )
-        offset = np.clip(offset, -c.foothold_max, c.foothold_max)
-        ground = self._ground_z if self._ground_z is not None else self._liftoff_w[i, 2]
-        target = np.array([hip_td[0] + offset[0], hip_td[1] + offset[1], ground])
-        start = self._liftoff_w[i]
-        # Smooth blend in xy and z; the lift on top.
-        b = 3 * s * s - 2 * s**3
-        db = (6 * s - 6 * s * s) / Tsw
-        p = start + (target - start) * b
-        dp = (target - start) * db
-        lift, dlift = swing_lift(s, c.swing_height, Tsw)
-        p[2] += lift
-        dp[2] += dlift
-        return p, dp

@@ -18,14 +18,40 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 from optistate_env.robots.robot import Robot
-from optistate_env.rotations import cross3
 
-__all__ = ["HEIGHT_FRAMES", "LegOdometry", "OdometryReading"]
+__all__ = ["HEIGHT_FRAMES", "LegOdometry", "OdometryReading", "odometry_kernel"]
 
 HEIGHT_FRAMES = ("body", "world")
+
+
+@nb.njit(cache=True)
+def odometry_kernel(p_b, pdot_b, gyro_b, w_R_b, contact, world_height, v_w):  # pragma: no cover
+    """The equations above, compiled: writes ``v_w`` (3,) and returns ``(r_z, n_c)``; NaN
+    velocity and height when no leg is in contact. ``world_height``: the world-frame height
+    instead of the paper's body-frame one."""
+    n = 0
+    s0, s1, s2, hz = 0.0, 0.0, 0.0, 0.0
+    g0, g1, g2 = gyro_b[0], gyro_b[1], gyro_b[2]
+    for i in range(4):
+        if contact[i] <= 0.5:
+            continue
+        n += 1
+        px, py, pz = p_b[i, 0], p_b[i, 1], p_b[i, 2]
+        s0 += pdot_b[i, 0] + g1 * pz - g2 * py
+        s1 += pdot_b[i, 1] + g2 * px - g0 * pz
+        s2 += pdot_b[i, 2] + g0 * py - g1 * px
+        hz += w_R_b[2, 0] * px + w_R_b[2, 1] * py + w_R_b[2, 2] * pz if world_height else pz
+    if n == 0:
+        v_w[:] = np.nan
+        return np.nan, 0
+    s0, s1, s2 = s0 / n, s1 / n, s2 / n
+    for r in range(3):
+        v_w[r] = -(w_R_b[r, 0] * s0 + w_R_b[r, 1] * s1 + w_R_b[r, 2] * s2)
+    return -hz / n, n
 
 
 @dataclass(frozen=True)
@@ -65,14 +91,8 @@ class LegOdometry:
                 f"{contact.shape}"
             )
         p_b, pdot_b, _ = self.kin.foot_state(q, dq)
-        stance = contact > 0.5
-        n_c = int(stance.sum())
-        if n_c == 0:
-            return OdometryReading(np.full(3, np.nan), float("nan"), p_b, pdot_b, 0)
-        rel_b = pdot_b[stance] + cross3(np.asarray(gyro_b, dtype=float), p_b[stance])
-        v_w = -(w_R_b @ rel_b.mean(axis=0))
-        if self.height_frame == "body":
-            r_z = -float(p_b[stance, 2].mean())
-        else:
-            r_z = -float((p_b[stance] @ w_R_b[2]).mean())
-        return OdometryReading(v_w, r_z, p_b, pdot_b, n_c)
+        v_w = np.empty(3)
+        gyro = np.ascontiguousarray(gyro_b, dtype=float)
+        R = np.ascontiguousarray(w_R_b, dtype=float)
+        r_z, n_c = odometry_kernel(p_b, pdot_b, gyro, R, contact, self.height_frame == "world", v_w)
+        return OdometryReading(v_w, float(r_z), p_b, pdot_b, int(n_c))

@@ -23,6 +23,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numba as nb
 import numpy as np
 
 from optistate_env.estimation import kf_core
@@ -31,12 +32,16 @@ from optistate_env.estimation.base import (
     ScreeningConfig,
     check_inputs,
     check_state,
-    unwrap_to,
 )
 from optistate_env.estimation.noise import STATE_NAMES, NoiseModel, default_noise_path, load_noise
-from optistate_env.estimation.odometry import HEIGHT_FRAMES, LegOdometry, OdometryReading
+from optistate_env.estimation.odometry import (
+    HEIGHT_FRAMES,
+    LegOdometry,
+    OdometryReading,
+    odometry_kernel,
+)
 from optistate_env.robots.robot import Robot
-from optistate_env.rotations import matrix_from_euler
+from optistate_env.rotations import euler_matrix_kernel, matrix_from_euler
 from optistate_env.sim.world import SensorReading
 
 __all__ = ["MEAS_NAMES", "KFConfig", "OptiStateKF"]
@@ -55,6 +60,72 @@ MEAS_NAMES = (
 )
 _ROWS = {"orientation": slice(0, 3), "height": slice(3, 4), "gyro": slice(4, 7)}
 _ROWS["velocity"] = slice(7, 10)
+
+
+# Bits of the screening verdict of :func:`_measure_kernel`.
+_BAD_ORIENTATION, _BAD_GYRO, _BAD_JOINTS, _BAD_ODOMETRY, _NO_STANCE = 1, 2, 4, 8, 16
+_VERDICTS = (
+    (_BAD_ORIENTATION, "orientation"),
+    (_BAD_GYRO, "gyro"),
+    (_BAD_JOINTS, "joints"),
+    (_BAD_ODOMETRY, "odometry"),
+)
+
+
+@nb.njit(cache=True)
+def _measure_kernel(
+    euler, gyro, q, dq, p_b, pdot_b, contact, x, lim, world_height, z, mask, R_imu, v_w
+):  # pragma: no cover - compiled
+    """The measurement ``z`` (10,) and its row mask from one reading, screened: the AHRS
+    angles (yaw unwrapped to the estimate's), the gyro rotated to the world frame, and leg
+    odometry. Writes ``z``, ``mask``, ``R_imu`` (the rotation used) and ``v_w``; returns
+    ``(verdict bits, r_z, n_c)``. ``lim``: tilt, gyro, joint, joint-rate, velocity and height
+    limits (:class:`~optistate_env.estimation.base.ScreeningConfig`)."""
+    verdict = 0
+    z[:] = 0.0
+    mask[:] = False
+    ok = np.isfinite(euler).all() and abs(euler[0]) <= lim[0] and abs(euler[1]) <= lim[0]
+    if ok:
+        z[0], z[1] = euler[0], euler[1]
+        d = euler[2] - x[2]
+        z[2] = x[2] + (np.pi - ((np.pi - d) % (2.0 * np.pi)))
+        mask[0:3] = True
+        euler_matrix_kernel(euler[0], euler[1], euler[2], R_imu)
+    else:
+        verdict |= _BAD_ORIENTATION
+        euler_matrix_kernel(x[0], x[1], x[2], R_imu)
+    g = np.empty(3)
+    if np.isfinite(gyro).all() and np.abs(gyro).max() <= lim[1]:
+        g[:] = gyro
+        for r in range(3):
+            z[4 + r] = R_imu[r, 0] * g[0] + R_imu[r, 1] * g[1] + R_imu[r, 2] * g[2]
+        mask[4:7] = True
+    else:
+        verdict |= _BAD_GYRO
+        for r in range(3):  # the estimate's rate, in the body frame
+            g[r] = R_imu[0, r] * x[6] + R_imu[1, r] * x[7] + R_imu[2, r] * x[8]
+    joints_ok = (
+        np.isfinite(q).all()
+        and np.isfinite(dq).all()
+        and np.abs(q).max() <= lim[2]
+        and np.abs(dq).max() <= lim[3]
+    )
+    r_z, n_c = np.nan, 0
+    if not joints_ok:
+        verdict |= _BAD_JOINTS
+        v_w[:] = np.nan
+        return verdict, r_z, n_c
+    r_z, n_c = odometry_kernel(p_b, pdot_b, g, R_imu, contact, world_height, v_w)
+    if n_c == 0:
+        verdict |= _NO_STANCE
+    elif np.isfinite(v_w).all() and np.abs(v_w).max() <= lim[4] and 0.0 < r_z <= lim[5]:
+        z[3] = r_z
+        z[7:10] = v_w
+        mask[3] = True
+        mask[7:10] = True
+    else:
+        verdict |= _BAD_ODOMETRY
+    return verdict, r_z, n_c
 
 
 @dataclass(frozen=True)
@@ -111,6 +182,15 @@ class OptiStateKF(Estimator):
         self.Q = np.ascontiguousarray(noise.Q)
         self.R = np.ascontiguousarray(noise.R)
         self.odometry = LegOdometry(robot, c.height_frame)
+        scr = c.screening
+        self._limits = np.array(
+            [
+                scr.tilt_limit, scr.gyro_limit, scr.joint_limit, scr.joint_rate_limit,
+                scr.velocity_limit, scr.height_limit,
+            ]
+        )  # fmt: skip
+        self._world_height = c.height_frame == "world"
+        self._zeros_43 = np.zeros((4, 3))
         mass, com_b, inertia_b = robot.kinematics.centroidal(robot.stand_pose)
         self.mass, self.com_b = mass, com_b
         self.inertia_b_inv = np.linalg.inv(inertia_b)
@@ -164,50 +244,28 @@ class OptiStateKF(Estimator):
     def _measure(
         self, reading: SensorReading, contact: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, OdometryReading | None]:
-        scr, imu = self.config.screening, reading.imu
-        z = np.zeros(10)
-        mask = np.zeros(10, dtype=bool)
-        euler = np.asarray(imu.euler, dtype=float)
-        if np.isfinite(euler).all() and (np.abs(euler[:2]) <= scr.tilt_limit).all():
-            z[0:3] = euler
-            z[2] = unwrap_to(self.state[2], euler[2])
-            mask[0:3] = True
-            R_imu = matrix_from_euler(euler)
-        else:
-            self._reject("orientation")
-            R_imu = matrix_from_euler(self.state[:3])
-        gyro = np.asarray(imu.gyro_b, dtype=float)
-        if np.isfinite(gyro).all() and (np.abs(gyro) <= scr.gyro_limit).all():
-            z[4:7] = R_imu @ gyro
-            mask[4:7] = True
-            gyro_b = gyro
-        else:
-            self._reject("gyro")
-            gyro_b = R_imu.T @ self.state[6:9]
+        imu = reading.imu
         q, dq = np.asarray(reading.q, dtype=float), np.asarray(reading.dq, dtype=float)
-        odo = None
-        if not (
-            np.isfinite(q).all()
-            and np.isfinite(dq).all()
-            and (np.abs(q) <= scr.joint_limit).all()
-            and (np.abs(dq) <= scr.joint_rate_limit).all()
-        ):
-            self._reject("joints")
+        if np.isfinite(q).all() and np.isfinite(dq).all():
+            p_b, pdot_b, _ = self.odometry.kin.foot_state(q, dq)
         else:
-            odo = self.odometry.measure(q, dq, gyro_b, R_imu, contact)
-            if odo.n_contact == 0:
+            p_b = pdot_b = self._zeros_43
+        z, mask = np.empty(10), np.empty(10, dtype=bool)
+        R_imu, v_w = np.empty((3, 3)), np.empty(3)
+        verdict, r_z, n_c = _measure_kernel(
+            np.asarray(imu.euler, dtype=float), np.asarray(imu.gyro_b, dtype=float), q, dq,
+            p_b, pdot_b, contact, self.state, self._limits, self._world_height, z, mask,
+            R_imu, v_w,
+        )  # fmt: skip
+        odo = None
+        if verdict:
+            for bit, reason in _VERDICTS:
+                if verdict & bit:
+                    self._reject(reason)
+            if verdict & _NO_STANCE:
                 self.odometry_skipped += 1
-            elif (
-                np.isfinite(odo.v_w).all()
-                and (np.abs(odo.v_w) <= scr.velocity_limit).all()
-                and 0.0 < odo.r_z <= scr.height_limit
-            ):
-                z[3] = odo.r_z
-                z[7:10] = odo.v_w
-                mask[3] = True
-                mask[7:10] = True
-            else:
-                self._reject("odometry")
+        if not verdict & _BAD_JOINTS:
+            odo = OdometryReading(v_w, float(r_z), p_b, pdot_b, int(n_c))
         self.last_odometry = odo
         self.last_z, self.last_mask = z, mask
         return z, mask, odo
