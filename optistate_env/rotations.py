@@ -11,6 +11,8 @@ All functions take single vectors; they are small, allocation-light and used on 
 
 from __future__ import annotations
 
+import math
+
 import numba as nb
 import numpy as np
 
@@ -19,8 +21,11 @@ __all__ = [
     "euler_from_matrix",
     "euler_matrix_kernel",
     "euler_rate_matrix",
+    "matrix_euler_kernel",
     "matrix_from_euler",
     "matrix_from_quat_wxyz",
+    "matrix_quat_kernel",
+    "quat_matrix_kernel",
     "quat_wxyz_from_euler",
     "quat_wxyz_from_matrix",
     "quat_wxyz_to_xyzw",
@@ -82,66 +87,93 @@ def matrix_from_euler(theta: np.ndarray) -> np.ndarray:
     return out
 
 
+@nb.njit(cache=True)
+def matrix_euler_kernel(R: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """Compiled core of :func:`euler_from_matrix`, writing (roll, pitch, yaw) into ``out``."""
+    sp = min(1.0, max(-1.0, -R[2, 0]))
+    out[1] = np.arcsin(sp)
+    if abs(sp) < 1.0 - 1e-12:
+        out[0] = np.arctan2(R[2, 1], R[2, 2])
+        out[2] = np.arctan2(R[1, 0], R[0, 0])
+    else:  # gimbal lock: only roll ± yaw is defined
+        out[0] = 0.0
+        out[2] = np.arctan2(-R[0, 1], R[1, 1])
+
+
 def euler_from_matrix(w_R_b: np.ndarray) -> np.ndarray:
     """(3, 3) rotation body->world -> (3,) ZYX Euler (roll, pitch, yaw), yaw in (-π, π].
 
     Pitch is in [-π/2, π/2]; at the singularity (|pitch| = π/2) roll is set to zero.
     """
-    R = np.asarray(w_R_b, dtype=float)
-    sp = -R[2, 0]
-    sp = min(1.0, max(-1.0, sp))
-    pitch = np.arcsin(sp)
-    if abs(sp) < 1.0 - 1e-12:
-        roll = np.arctan2(R[2, 1], R[2, 2])
-        yaw = np.arctan2(R[1, 0], R[0, 0])
-    else:  # gimbal lock: only roll ± yaw is defined
-        roll = 0.0
-        yaw = np.arctan2(-R[0, 1], R[1, 1])
-    return np.array([roll, pitch, yaw])
+    out = np.empty(3)
+    matrix_euler_kernel(np.ascontiguousarray(w_R_b, dtype=float), out)
+    return out
+
+
+@nb.njit(cache=True)
+def quat_matrix_kernel(q: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """Compiled core of :func:`matrix_from_quat_wxyz` for a non-zero (w, x, y, z)."""
+    n = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    w, x, y, z = q[0] / n, q[1] / n, q[2] / n, q[3] / n
+    out[0, 0], out[0, 1], out[0, 2] = (
+        1 - 2 * (y * y + z * z),
+        2 * (x * y - w * z),
+        2 * (x * z + w * y),
+    )
+    out[1, 0], out[1, 1], out[1, 2] = (
+        2 * (x * y + w * z),
+        1 - 2 * (x * x + z * z),
+        2 * (y * z - w * x),
+    )
+    out[2, 0], out[2, 1], out[2, 2] = (
+        2 * (x * z - w * y),
+        2 * (y * z + w * x),
+        1 - 2 * (x * x + y * y),
+    )
 
 
 def matrix_from_quat_wxyz(q_wxyz: np.ndarray) -> np.ndarray:
     """(4,) unit quaternion (w, x, y, z) -> (3, 3) rotation matrix (normalises the input)."""
-    q = np.asarray(q_wxyz, dtype=float)
-    n = np.linalg.norm(q)
+    q = np.ascontiguousarray(q_wxyz, dtype=float)
+    n = float(np.sqrt(q @ q)) if q.shape == (4,) else float("nan")
     if not np.isfinite(n) or n < 1e-12:
         raise ValueError(f"expected a non-zero finite quaternion (w, x, y, z), got {q}")
-    w, x, y, z = q / n
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    out = np.empty((3, 3))
+    quat_matrix_kernel(q, out)
+    return out
+
+
+@nb.njit(cache=True)
+def matrix_quat_kernel(R: np.ndarray, q: np.ndarray) -> None:  # pragma: no cover - compiled
+    """Compiled core of :func:`quat_wxyz_from_matrix` (Shepperd's method), into ``q`` (4,)."""
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q[0], q[1] = 0.25 * s, (R[2, 1] - R[1, 2]) / s
+        q[2], q[3] = (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        q[0], q[1] = (R[2, 1] - R[1, 2]) / s, 0.25 * s
+        q[2], q[3] = (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s
+    elif R[1, 1] > R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
+        q[0], q[1] = (R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s
+        q[2], q[3] = 0.25 * s, (R[1, 2] + R[2, 1]) / s
+    else:
+        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
+        q[0], q[1] = (R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s
+        q[2], q[3] = (R[1, 2] + R[2, 1]) / s, 0.25 * s
+    n = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    sign = 1.0 if q[0] >= 0 else -1.0
+    for k in range(4):
+        q[k] = sign * q[k] / n
 
 
 def quat_wxyz_from_matrix(R: np.ndarray) -> np.ndarray:
     """(3, 3) rotation -> (4,) unit quaternion (w, x, y, z) with w >= 0 (Shepperd's method)."""
-    R = np.asarray(R, dtype=float)
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
-    if tr > 0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q = np.array(
-            [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
-        )
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        q = np.array(
-            [(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s]
-        )
-    elif R[1, 1] > R[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
-        q = np.array(
-            [(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s]
-        )
-    else:
-        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
-        q = np.array(
-            [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
-        )
-    q /= np.linalg.norm(q)
-    return q if q[0] >= 0 else -q
+    q = np.empty(4)
+    matrix_quat_kernel(np.ascontiguousarray(R, dtype=float), q)
+    return q
 
 
 def quat_wxyz_from_euler(theta: np.ndarray) -> np.ndarray:
@@ -174,6 +206,8 @@ def skew(v: np.ndarray) -> np.ndarray:
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     """Wrap angle(s) to (-π, π]."""
+    if isinstance(a, float):  # the same arithmetic (Python's % rounds like np.mod), faster
+        return math.pi - (math.pi - a) % (2.0 * math.pi)
     w = np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
     return float(w) if np.ndim(w) == 0 else w
 

@@ -82,3 +82,11 @@ def test_bad_quaternion_is_rejected():
 
     with pytest.raises(ValueError, match="quaternion"):
         matrix_from_quat_wxyz(np.zeros(4))
+
+
+def test_wrap_angle_float_path_equals_array_path():
+    rng = np.random.default_rng(0)
+    a = np.concatenate([rng.normal(0.0, 30.0, 2000), [np.pi, -np.pi, 3 * np.pi, 0.0, 1e9]])
+    scalar = np.array([wrap_angle(float(v)) for v in a])
+    np.testing.assert_array_equal(scalar, wrap_angle(a))
+    assert np.all((scalar > -np.pi) & (scalar <= np.pi))

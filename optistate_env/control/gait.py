@@ -54,6 +54,8 @@ class GaitScheduler:
             gait = GAITS[gait]
         self.gait = gait
         self._offsets = np.asarray(gait.offsets)
+        self._phase_t: float | None = None  # one-entry cache: the controller and the env ask
+        self._phase: np.ndarray = np.zeros(4)  # for the same instant several times a tick
 
     @property
     def stance_time(self) -> float:
@@ -64,8 +66,12 @@ class GaitScheduler:
         return self.gait.period * (1.0 - self.gait.duty)
 
     def phase(self, t: float) -> np.ndarray:
-        """(4,) cycle phase in [0, 1) of each leg at time ``t``."""
-        return np.mod(t / self.gait.period + self._offsets, 1.0)
+        """(4,) cycle phase in [0, 1) of each leg at time ``t`` (a read-only array)."""
+        if t != self._phase_t:
+            ph = np.mod(t / self.gait.period + self._offsets, 1.0)
+            ph.flags.writeable = False
+            self._phase_t, self._phase = t, ph
+        return self._phase
 
     def contact(self, t: float) -> np.ndarray:
         """(4,) reference contact (1 stance, 0 swing) at time ``t``."""

@@ -32,6 +32,7 @@ import numpy as np
 
 from optistate_env.control.gait import GaitScheduler
 from optistate_env.control.mpc import ConvexMPC, MPCConfig
+from optistate_env.numerics import all_finite
 from optistate_env.robots.robot import Robot
 from optistate_env.rotations import euler_matrix_kernel
 
@@ -334,7 +335,7 @@ class LocomotionController:
             raise ValueError(
                 f"expected a state (12,) and a command (3,), got {x.shape} and {command.shape}"
             )
-        ok = bool(np.isfinite(x).all() and np.isfinite(command).all())
+        ok = all_finite(x) and all_finite(command)
         if not ok:
             if strict:
                 raise ValueError(f"expected a finite state and command, got {x} and {command}")
@@ -359,7 +360,7 @@ class LocomotionController:
         x, command = self._checked(x, command, strict)
         q = np.asarray(q, dtype=float)
         dq = np.asarray(dq, dtype=float)
-        if not (np.isfinite(q).all() and np.isfinite(dq).all()):
+        if not (all_finite(q) and all_finite(dq)):
             if strict:
                 raise ValueError("expected finite joint readings")
             self.input_fallbacks += 1

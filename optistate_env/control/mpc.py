@@ -43,6 +43,7 @@ import numbers
 import os
 import sys
 import time
+import types
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
@@ -439,17 +440,13 @@ class ConvexMPC:
             if self._solver is None:
                 self._setup(q, lo, hi, ax)
             else:
-                kw = {"q": self._q_scale * q, "l": self._e * lo, "u": self._e * hi}
-                if not np.array_equal(ax, self._last_ax):
-                    self._last_ax[:] = ax
-                    kw["Ax"] = self._ax_scale * ax
-                self._solver.update(**kw)
+                self._update(q, lo, hi, ax)
                 if cfg.warm_start and self._z_prev is not None:
                     self._solver.warm_start(x=self._z_prev, y=self._y_prev)
         except ValueError as exc:
             return self._fallback(c, f"setup/update error: {exc}", time.perf_counter() - t0)
         t1 = time.perf_counter()
-        res = self._solver.solve(raise_error=False)
+        res = self._run_solver()
         iters = int(res.info.iter)
         if cfg.polish and res.info.status == "solved" and res.info.status_polish != 1:
             res, iters = self._retry_polish(res, iters)
@@ -474,13 +471,41 @@ class ConvexMPC:
         self._prev_plan = sol
         return sol
 
+    def _update(self, q: np.ndarray, lo: np.ndarray, hi: np.ndarray, ax: np.ndarray) -> None:
+        """New QP data into the persistent solver (the matrix only when it changed)."""
+        ext, inf = self._ext, self._osqp_inf
+        q_s, lo_s, hi_s = self._q_scale * q, self._e * lo, self._e * hi
+        new_ax = None
+        if not np.array_equal(ax, self._last_ax):
+            self._last_ax[:] = ax
+            new_ax = self._ax_scale * ax
+        if ext is None:
+            kw = {"q": q_s, "l": lo_s, "u": hi_s} | ({} if new_ax is None else {"Ax": new_ax})
+            self._solver.update(**kw)
+            return
+        # what osqp.OSQP.update does, without its per-call constant lookups (~50 µs)
+        np.maximum(lo_s, -inf, out=lo_s)
+        np.minimum(hi_s, inf, out=hi_s)
+        ext.update_data_vec(q=q_s, l=lo_s, u=hi_s)
+        if new_ax is not None:
+            ext.update_data_mat(P_x=None, P_i=None, A_x=new_ax, A_i=None)
+
+    def _run_solver(self) -> object:
+        """Solve; the result has ``x``, ``y`` and ``info`` as ``osqp.OSQP.solve`` returns them."""
+        ext = self._ext
+        if ext is None:
+            return self._solver.solve(raise_error=False)
+        ext.solve()  # osqp.OSQP.solve without building an info namespace each call (~40 µs)
+        sol = ext.solution
+        return types.SimpleNamespace(x=sol.x, y=sol.y, info=ext.info)
+
     def _retry_polish(self, res: object, iters: int) -> tuple[object, int]:
         """Polishing failed (wrong active set): continue ADMM, warm, with tighter tolerances."""
         cfg, solver = self.config, self._solver
         try:
             for factor in (10.0, 100.0):
                 solver.update_settings(eps_abs=cfg.eps_abs / factor, eps_rel=cfg.eps_rel / factor)
-                res = solver.solve(raise_error=False)
+                res = self._run_solver()
                 iters += int(res.info.iter)
                 if res.info.status != "solved" or res.info.status_polish == 1:
                     break
@@ -503,6 +528,13 @@ class ConvexMPC:
             polish_refine_iter=cfg.polish_refine_iter, warm_starting=cfg.warm_start,
         )  # fmt: skip
         self._solver, self._last_ax = solver, ax.copy()
+        # osqp >= 1.0 keeps its compiled solver in ``_solver``; its Python wrapper's update and
+        # solve cost ~90 µs a call on top of the C work, so the hot path calls it directly
+        # (and falls back to the public API where the attribute or its methods are missing)
+        ext = getattr(solver, "_solver", None)
+        needed = ("update_data_vec", "update_data_mat", "solve", "solution", "info")
+        self._ext = ext if ext is not None and all(hasattr(ext, a) for a in needed) else None
+        self._osqp_inf = float(solver.constant("OSQP_INFTY"))
 
     def _store_warm_start(self, z: np.ndarray, y: np.ndarray) -> None:
         """Keep the (solver-scaled) primal/dual solution shifted by one step."""

@@ -19,6 +19,7 @@ from gymnasium import spaces
 from optistate_env.control.locomotion import LocomotionController
 from optistate_env.envs.features import N_FEATURES, FeatureWindow, feature_row
 from optistate_env.estimation.optistate_kf import OptiStateKF
+from optistate_env.numerics import all_finite
 from optistate_env.robots.robot import Robot, load_robot
 from optistate_env.rotations import wrap_angle
 from optistate_env.sim.commands import CommandConfig, CommandGenerator
@@ -35,6 +36,7 @@ REWARD_TERMS = {
     "reward_angular_velocity": slice(6, 9),
     "reward_linear_velocity": slice(9, 12),
 }
+assert [sl.start for sl in REWARD_TERMS.values()] == [0, 3, 6, 9]
 # Every keyword both ids accept, with its default (None: the task's own default).
 ENV_KWARGS: dict[str, Any] = {
     "terrain": "flat",
@@ -86,6 +88,12 @@ def _command_config(command: Any) -> CommandConfig:
             f"got {command!r}"
         )
     return CommandConfig(mode="fixed", fixed=fixed)
+
+
+def _bounded(a: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """``np.clip(a, lo, hi)`` as two ufunc calls (``np.clip``'s wrapper costs several µs)."""
+    out = np.maximum(a, lo)
+    return np.minimum(out, hi, out=out)
 
 
 class UnknownKeywordError(ValueError, TypeError):
@@ -241,14 +249,16 @@ class OptiStateBaseEnv(gym.Env):
         if self.baseline is not None:
             self.baseline.step(reading, self._forces, self._contact)
         q, dq = np.asarray(reading.q, dtype=float), np.asarray(reading.dq, dtype=float)
-        if np.isfinite(q).all() and np.isfinite(dq).all():  # else: keep the last feet
+        if all_finite(q) and all_finite(dq):  # else: keep the last feet
             self._p, self._pdot, _ = self.robot.kinematics.foot_state(q, dq)
         gyro = np.asarray(reading.imu.gyro_b, dtype=float)
         alpha = np.zeros(3) if self._prev_gyro is None else (gyro - self._prev_gyro) / self.dt
-        if not np.isfinite(alpha).all():
+        if not all_finite(alpha):
             alpha = np.zeros(3)
-        self._prev_gyro = gyro if np.isfinite(gyro).all() else self._prev_gyro
-        accel = np.nan_to_num(np.asarray(reading.imu.accel_b, dtype=float))
+        self._prev_gyro = gyro if all_finite(gyro) else self._prev_gyro
+        accel = np.asarray(reading.imu.accel_b, dtype=float)
+        if not all_finite(accel):
+            accel = np.nan_to_num(accel)
         row = feature_row(
             self.kf.state, self._p, self._pdot, accel, alpha, self._forces, self._contact
         )
@@ -267,12 +277,12 @@ class OptiStateBaseEnv(gym.Env):
     def _observation(self) -> dict[str, np.ndarray]:
         b = OBS_BOUND
         obs = {
-            "kf_state": np.clip(self.kf.state, -b, b).astype(np.float32),
-            "kf_cov": np.clip(np.diag(self.kf.cov), 0.0, b).astype(np.float32),
-            "sensor_window": np.clip(self.window.array(), -b, b),
+            "kf_state": _bounded(self.kf.state, -b, b).astype(np.float32),
+            "kf_cov": _bounded(np.diag(self.kf.cov), 0.0, b).astype(np.float32),
+            "sensor_window": _bounded(self.window.array(), -b, b),
         }
         if self._latents is not None:
-            obs["depth_latent"] = np.clip(self._latents.array(), -b, b)
+            obs["depth_latent"] = _bounded(self._latents.array(), -b, b)
         if self.config["depth"]:
             obs["depth"] = self._frame.astype(np.float32)
         return obs
@@ -310,12 +320,11 @@ class OptiStateBaseEnv(gym.Env):
     def _reward(self, a: np.ndarray) -> tuple[float, dict[str, float]]:
         e = a - self._truth
         e[:3] = wrap_angle(e[:3])
-        if not np.isfinite(e).all():
+        if not all_finite(e):
             e = np.where(np.isfinite(e), e, 1e3)  # a non-finite estimate scores as a huge one
-        terms = {
-            name: -float(w * np.sum(e[sl] ** 2))
-            for (name, sl), w in zip(REWARD_TERMS.items(), self._reward_w, strict=True)
-        }
+        # the terms' slices are the four consecutive 3-blocks of the state (REWARD_TERMS)
+        sq = -(self._reward_w * (e * e).reshape(4, 3).sum(axis=1))
+        terms = dict(zip(REWARD_TERMS, sq.tolist(), strict=True))
         return float(sum(terms.values())), terms
 
     def step(self, action: Any):
@@ -339,7 +348,7 @@ class OptiStateBaseEnv(gym.Env):
         self._steps += 1
         self._truth = self.world.true_state()
         self._sense(self.controller.last_forces)
-        fell = self.world.fallen()
+        fell = self.world.fallen(self._truth)
         info = self._info(terms)
         info["fell"] = np.bool_(fell)
         truncated = (self._steps >= self.max_steps) and not fell

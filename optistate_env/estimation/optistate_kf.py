@@ -40,6 +40,7 @@ from optistate_env.estimation.odometry import (
     OdometryReading,
     odometry_kernel,
 )
+from optistate_env.numerics import all_finite
 from optistate_env.robots.robot import Robot
 from optistate_env.rotations import euler_matrix_kernel, matrix_from_euler
 from optistate_env.sim.world import SensorReading
@@ -221,9 +222,7 @@ class OptiStateKF(Estimator):
         ``reading``; ``contact`` (4,) is the gait's reference contact now. Returns x̂ (12,)."""
         f, c = check_inputs(reading, forces_w, contact)
         scr = self.config.screening
-        if np.isfinite(f).all() and np.all(
-            np.linalg.norm(f.reshape(4, 3), axis=1) <= scr.force_limit
-        ):
+        if all_finite(f) and np.all((f * f).reshape(4, 3).sum(axis=1) <= scr.force_limit**2):
             self._f_prev = f.copy()
         else:
             self._reject("forces")  # keep the last valid forces
@@ -234,7 +233,7 @@ class OptiStateKF(Estimator):
             saved = (self.state.copy(), self.cov.copy())
             self._predict()
             self._update(z, mask)
-            if not (np.isfinite(self.state).all() and np.isfinite(self.cov).all()):
+            if not (all_finite(self.state) and all_finite(self.cov)):
                 self.state, self.cov = saved
                 self._reject("numerical")
         if odo is not None:
@@ -246,7 +245,7 @@ class OptiStateKF(Estimator):
     ) -> tuple[np.ndarray, np.ndarray, OdometryReading | None]:
         imu = reading.imu
         q, dq = np.asarray(reading.q, dtype=float), np.asarray(reading.dq, dtype=float)
-        if np.isfinite(q).all() and np.isfinite(dq).all():
+        if all_finite(q) and all_finite(dq):
             p_b, pdot_b, _ = self.odometry.kin.foot_state(q, dq)
         else:
             p_b = pdot_b = self._zeros_43

@@ -23,10 +23,10 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from optistate_env.rotations import (
-    euler_from_matrix,
-    matrix_from_euler,
-    matrix_from_quat_wxyz,
-    quat_wxyz_from_matrix,
+    euler_matrix_kernel,
+    matrix_euler_kernel,
+    matrix_quat_kernel,
+    quat_matrix_kernel,
 )
 
 __all__ = ["IMU", "EncoderConfig", "Encoders", "IMUConfig", "IMUReading"]
@@ -126,18 +126,24 @@ class IMU:
         if not self.due(t):
             assert self._last is not None
             return self._last
-        c, rng = self.config, self.rng
+        c = self.config
         dt = 1.0 / c.rate_hz if self._last is None else t - self._last.time
         sq = math.sqrt(max(dt, 0.0))
-        self.gyro_bias += rng.normal(0.0, c.gyro_bias_walk * sq, 3)
-        self.accel_bias += rng.normal(0.0, c.accel_bias_walk * sq, 3)
-        self.yaw_error += self.yaw_rate * dt + rng.normal(0.0, c.yaw_walk * sq)
-        tilt = rng.normal(0.0, c.tilt_noise, 2)
-        R_err = matrix_from_euler(np.array([tilt[0], tilt[1], self.yaw_error]))
-        R = R_err @ matrix_from_quat_wxyz(quat_wxyz)  # error applied in the world frame
-        gyro = np.asarray(gyro_b) + self.gyro_bias + rng.normal(0.0, c.gyro_noise, 3)
-        accel = np.asarray(accel_b) + self.accel_bias + rng.normal(0.0, c.accel_noise, 3)
-        self._last = IMUReading(t, quat_wxyz_from_matrix(R), euler_from_matrix(R), gyro, accel)
+        # one draw per sample: bias walks (3 + 3), yaw walk, tilt (2), white noise (3 + 3)
+        n = self.rng.standard_normal(15)
+        self.gyro_bias += (c.gyro_bias_walk * sq) * n[0:3]
+        self.accel_bias += (c.accel_bias_walk * sq) * n[3:6]
+        self.yaw_error += self.yaw_rate * dt + c.yaw_walk * sq * n[6]
+        R_err, R = np.empty((3, 3)), np.empty((3, 3))
+        euler_matrix_kernel(c.tilt_noise * n[7], c.tilt_noise * n[8], self.yaw_error, R_err)
+        quat_matrix_kernel(np.asarray(quat_wxyz, dtype=float), R)
+        R = R_err @ R  # error applied in the world frame
+        gyro = np.asarray(gyro_b) + self.gyro_bias + c.gyro_noise * n[9:12]
+        accel = np.asarray(accel_b) + self.accel_bias + c.accel_noise * n[12:15]
+        quat, euler = np.empty(4), np.empty(3)
+        matrix_quat_kernel(R, quat)
+        matrix_euler_kernel(R, euler)
+        self._last = IMUReading(t, quat, euler, gyro, accel)
         return self._last
 
 
@@ -157,9 +163,10 @@ class Encoders:
         c = self.config
         if self._last is not None and t < self._last[0] + 1.0 / c.rate_hz - 1e-9:
             return self._last[1], self._last[2]
-        qm = np.asarray(q) + self.rng.normal(0.0, c.position_noise, 12)
+        n = self.rng.standard_normal(24)  # one draw per sample: angles, then rates
+        qm = np.asarray(q) + c.position_noise * n[:12]
         if c.resolution > 0:
             qm = np.round(qm / c.resolution) * c.resolution
-        dqm = np.asarray(dq) + self.rng.normal(0.0, c.velocity_noise, 12)
+        dqm = np.asarray(dq) + c.velocity_noise * n[12:]
         self._last = (t, qm, dqm)
         return qm, dqm

@@ -18,8 +18,10 @@ import math
 from dataclasses import dataclass, field
 
 import mujoco
+import numba as nb
 import numpy as np
 
+from optistate_env.numerics import all_finite
 from optistate_env.robots.robot import Robot, load_robot
 from optistate_env.rotations import euler_from_matrix, matrix_from_quat_wxyz, unwrap_angle
 from optistate_env.sim.depth import DepthCamera, DepthConfig
@@ -70,6 +72,14 @@ def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
     return idx
 
 
+@nb.njit(cache=True)
+def _motor_torque(qd, dqd, kp, kd, ff, q, dq, lim, out):  # pragma: no cover - compiled
+    """``out = clip(kp (q_des − q) + kd (q̇_des − q̇) + τ_ff, ±lim)``, all (12,)."""
+    for j in range(12):
+        t = kp[j] * (qd[j] - q[j]) + kd[j] * (dqd[j] - dq[j]) + ff[j]
+        out[j] = min(max(t, -lim[j]), lim[j])
+
+
 class World:
     """A quadruped on a terrain in MuJoCo.
 
@@ -96,6 +106,7 @@ class World:
         self.kinematics = self.robot.kinematics
         self.model: mujoco.MjModel | None = None
         self._camera: DepthCamera | None = None
+        self.reuse_forward = True  # see step_motors; a test compares it with plain mj_step
         self.reset(seed=seed)
 
     # -- building -----------------------------------------------------------------------------
@@ -121,6 +132,7 @@ class World:
             _as_slice(a)
             for a in (self.index.joint_qpos, self.index.joint_dof, self.index.actuators)
         )
+        self._torque_limit = np.ascontiguousarray(self.robot.torque_limit, dtype=float)
 
     def reset(self, seed: int | None = None, rng: np.random.Generator | None = None) -> None:
         """Start an episode: terrain (re)drawn from the generator, robot standing at the origin,
@@ -198,25 +210,22 @@ class World:
         Raises:
             ValueError: wrong shape or non-finite values.
         """
-        args = [np.asarray(a, dtype=float) for a in (q_des, dq_des, kp, kd, tau_ff)]
-        if any(a.shape != (12,) for a in args) or not all(np.isfinite(a).all() for a in args):
+        args = [np.ascontiguousarray(a, dtype=float) for a in (q_des, dq_des, kp, kd, tau_ff)]
+        if any(a.shape != (12,) for a in args) or not all(all_finite(a) for a in args):
             raise ValueError("expected finite motor commands of shape (12,) each")
-        qd, dqd, kp_, kd_, ff = args
-        m, d, lim = self.model, self.data, self.robot.torque_limit
+        m, d, lim = self.model, self.data, self._torque_limit
         qa, va, act = self._motor_slices
-        tau, tmp = np.empty(12), np.empty(12)
-        for _ in range(n):
-            # τ = kp (q_des − q) + kd (q̇_des − q̇) + τ_ff, clipped (same arithmetic as written)
-            np.subtract(qd, d.qpos[qa], out=tau)
-            tau *= kp_
-            np.subtract(dqd, d.qvel[va], out=tmp)
-            tmp *= kd_
-            tau += tmp
-            tau += ff
-            np.minimum(tau, lim, out=tau)
-            np.maximum(tau, -lim, out=tau)
+        tau = np.empty(12)
+        for k in range(n):
+            # joint state views of MjData (copies if a robot's indices are not contiguous)
+            _motor_torque(*args, d.qpos[qa], d.qvel[va], lim, tau)
             d.ctrl[act] = tau
-            mujoco.mj_step(m, d)
+            if k == 0 and self._forward_time == d.time and self.reuse_forward:
+                # read_sensors ran mj_forward at this instant: its position and velocity
+                # stages are what mj_step would compute first, so only the rest is run
+                mujoco.mj_step2(m, d)
+            else:
+                mujoco.mj_step(m, d)
 
     def _sync(self) -> None:
         """Make derived quantities (sensors, kinematics) match the current qpos/qvel."""
@@ -251,10 +260,14 @@ class World:
         w_w = R @ self.data.qvel[b + 3 : b + 6]  # angular velocity is in the body frame
         return np.concatenate([theta, r, w_w, v_w])
 
-    def fallen(self) -> bool:
-        """True when the trunk is too low above the ground or tilted past ``fall_tilt``."""
-        r, R = self.base_pose()
-        roll, pitch, _ = euler_from_matrix(R)
+    def fallen(self, state: np.ndarray | None = None) -> bool:
+        """True when the trunk is too low above the ground or tilted past ``fall_tilt``.
+        ``state``: this instant's :meth:`true_state`, if already at hand (saves recomputing)."""
+        if state is None:
+            r, R = self.base_pose()
+            roll, pitch, _ = euler_from_matrix(R)
+        else:
+            roll, pitch, r = state[0], state[1], state[3:6]
         height = r[2] - self.terrain.height(r[0], r[1])
         c = self.config
         return bool(

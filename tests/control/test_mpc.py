@@ -360,3 +360,22 @@ def test_config_validation(field: str, value: object) -> None:
 def test_constructor_validation(mass: float, inertia: np.ndarray) -> None:
     with pytest.raises(ValueError):
         ConvexMPC(mass, inertia)
+
+
+def test_direct_solver_calls_match_the_public_osqp_api():
+    """The hot path calls OSQP's compiled solver directly; the public wrapper gives the same
+    plans, iterations and statuses on the same sequence of QPs."""
+    fast, public = ConvexMPC(MASS, INERTIA), ConvexMPC(MASS, INERTIA)
+    setup = public._setup
+
+    def setup_public_only(*args):
+        setup(*args)
+        public._ext = None
+
+    public._setup = setup_public_only
+    rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
+    for t in range(30):
+        a, b = fast.solve(*scenario(rng_a, t)), public.solve(*scenario(rng_b, t))
+        assert fast._ext is not None and public._ext is None
+        np.testing.assert_array_equal(a.forces, b.forces)
+        assert (a.status, a.iterations, a.polished) == (b.status, b.iterations, b.polished)

@@ -92,3 +92,23 @@ def test_bad_torques_and_config(builtin_robot):
     np.testing.assert_allclose(w.data.ctrl[w.index.actuators], builtin_robot.torque_limit)
     with pytest.raises(ValueError, match="physics_dt"):
         WorldConfig(physics_dt=0.5)
+
+
+@pytest.mark.parametrize("terrain", ["flat", "rough"])
+def test_motor_steps_reusing_the_sensor_forward_match_plain_mj_step(builtin_robot, terrain):
+    """step_motors skips the first mj_step's position/velocity stages when read_sensors has just
+    computed them; the trajectory is bit-identical to plain mj_step calls."""
+    worlds = [World(builtin_robot, terrain, seed=4) for _ in range(2)]
+    worlds[1].reuse_forward = False
+    rng = np.random.default_rng(0)
+    kp, kd = np.full(12, 30.0), np.full(12, 1.0)
+    for _ in range(100):
+        q_des = builtin_robot.stand_pose + rng.normal(0.0, 0.1, 12)
+        tau = rng.normal(0.0, 2.0, 12)
+        for w in worlds:
+            w.read_sensors()
+            w.step_motors(q_des, np.zeros(12), kp, kd, tau, n=5)
+    np.testing.assert_array_equal(worlds[0].data.qpos, worlds[1].data.qpos)
+    np.testing.assert_array_equal(worlds[0].data.qvel, worlds[1].data.qvel)
+    f0, f1 = (w.fallen(w.true_state()) for w in worlds)
+    assert f0 == f1 == worlds[0].fallen()
