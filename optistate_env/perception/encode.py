@@ -24,6 +24,7 @@ ENCODE_DEFAULTS: dict[str, Any] = {
     "dataset": None,  # dataset folder (required)
     "checkpoint": None,  # ViT checkpoint (required), e.g. runs/vit/best.pt
     "batch_size": 64,  # frames per encoder call
+    "precision": "auto",  # "auto" (bf16 on CPUs with native bfloat16), "fp32" or "bf16"
     "progress": True,
 }
 
@@ -54,7 +55,7 @@ def encode_dataset(cfg: dict[str, Any]) -> dict[str, Any]:
         raise ValueError(f"encode: batch_size: expected at least 1, got {bs}")
     ds = open_dataset(cfg["dataset"])
     ckpt_path = Path(cfg["checkpoint"]).resolve()
-    encoder = load_encoder(ckpt_path)
+    encoder = load_encoder(ckpt_path, precision=str(cfg["precision"]))
     frames = ds.frames["depth_mm"]
     m = frames.shape[0]
     latents = torch.zeros((m, encoder.latent_dim), dtype=torch.float32)
@@ -74,4 +75,5 @@ def encode_dataset(cfg: dict[str, Any]) -> dict[str, Any]:
         "latent_dim": encoder.latent_dim,
         "checkpoint": str(ckpt_path),
         "sha256": encoder.sha256,
+        "precision": encoder.precision,
     }

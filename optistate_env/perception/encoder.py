@@ -11,6 +11,12 @@ Input convention (one definition for the env and for datasets):
 So the env's online latent of a frame and the offline latent of the same frame as stored in a
 dataset are computed from the same float32 input and are equal bit for bit.
 
+Precision (``load_encoder(path, precision=...)``, recorded in :attr:`DepthEncoder.meta`):
+``"fp32"`` runs the model as trained; ``"bf16"`` runs :class:`~.fast.BF16Encoder`, the same
+network in bfloat16, one frame at a time; ``"auto"`` (the default, what the env and
+``optistate encode`` use) is ``"bf16"`` on CPUs with native bfloat16 and ``"fp32"`` elsewhere.
+Online and offline latents are equal bit for bit when both sides resolve to the same precision.
+
 Checkpoint layout (a plain dict, loaded with ``torch.load(path, weights_only=True)``)::
 
     schema          "optistate-vit-autoencoder"
@@ -32,6 +38,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from optistate_env.perception.fast import BF16Encoder, resolve_precision
 from optistate_env.perception.vit import ViTAutoencoder, ViTConfig
 
 __all__ = [
@@ -187,7 +194,10 @@ class DepthEncoder:
         max_range: metres mapped to 1.0.
         nonfinite_pixels: pixels seen non-finite or negative and treated as missing.
         path, sha256: the checkpoint file and its hash (None for an in-memory model).
-        meta: the checkpoint's schema, schema_version, config and normalisation.
+        precision: ``"fp32"`` or ``"bf16"``, resolved from the ``precision`` argument
+            (``"auto"``: bf16 where the CPU has native bfloat16, see :mod:`.fast`).
+        meta: the checkpoint's schema, schema_version, config and normalisation, and the
+            precision.
     """
 
     def __init__(
@@ -196,8 +206,11 @@ class DepthEncoder:
         max_range: float = DEFAULT_MAX_RANGE,
         path: str | Path | None = None,
         meta: dict[str, Any] | None = None,
+        precision: str = "auto",
     ) -> None:
         self.model = model.eval()
+        self.precision = resolve_precision(precision)
+        self._fast = BF16Encoder(self.model) if self.precision == "bf16" else None
         self.max_range = float(max_range)
         self.latent_dim = int(model.latent_dim)
         self.frame_shape = (model.config.img_size, model.config.img_size)
@@ -209,6 +222,7 @@ class DepthEncoder:
             "config": model.config.to_dict(),
             "normalisation": {"max_range_m": self.max_range, "quantum_m": 1.0 / MM_PER_M},
         }
+        self.meta = {**self.meta, "precision": self.precision}
         self.nonfinite_pixels = 0
 
     def _check_shape(self, shape: tuple[int, ...]) -> None:
@@ -220,7 +234,11 @@ class DepthEncoder:
 
     def _run(self, mm: torch.Tensor) -> torch.Tensor:
         with torch.inference_mode():
-            return self.model.encode(normalise_mm(mm, self.max_range))
+            x = normalise_mm(mm, self.max_range)
+            if self._fast is None:
+                return self.model.encode(x)
+            # one frame at a time: a frame's latent never depends on its batch
+            return torch.cat([self._fast(x[i : i + 1]) for i in range(x.shape[0])])
 
     def encode_batch(self, frames: np.ndarray | torch.Tensor) -> np.ndarray:
         """Depth frames in metres (B, H, W) (0 = missing) -> latents (B, D) float32."""
@@ -246,8 +264,14 @@ class DepthEncoder:
         return self.encode_batch(f[None])[0]
 
 
-def load_encoder(path: str | Path, expected_config: dict[str, Any] | None = None) -> DepthEncoder:
-    """The encoder of a ViT autoencoder checkpoint (refusals: see :func:`load_checkpoint`)."""
+def load_encoder(
+    path: str | Path, expected_config: dict[str, Any] | None = None, precision: str = "auto"
+) -> DepthEncoder:
+    """The encoder of a ViT autoencoder checkpoint (refusals: see :func:`load_checkpoint`;
+    ``precision``: ``"auto"``, ``"fp32"`` or ``"bf16"``, see :class:`DepthEncoder`)."""
+    precision = resolve_precision(precision)  # refuse a bad value before reading the file
     model, ckpt = load_checkpoint(path, expected_config)
     meta = {k: ckpt[k] for k in ("schema", "schema_version", "config", "normalisation")}
-    return DepthEncoder(model, ckpt["normalisation"]["max_range_m"], path=path, meta=meta)
+    return DepthEncoder(
+        model, ckpt["normalisation"]["max_range_m"], path=path, meta=meta, precision=precision
+    )

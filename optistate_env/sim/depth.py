@@ -41,6 +41,7 @@ class DepthConfig:
     dropout: float = 0.01  # probability of a missing pixel, near
     dropout_far: float = 0.05  # extra probability at max range
     backend: str = "auto"
+    multisample: int | None = None  # EGL samples per pixel; None = 0 (no MSAA, pixel centres)
 
     def __post_init__(self) -> None:
         for name in ("width", "height"):
@@ -68,6 +69,13 @@ class DepthConfig:
             raise ValueError(
                 f"depth camera range: expected min_range < max_range, got {self.min_range} >= "
                 f"{self.max_range}"
+            )
+        ms = self.multisample
+        if ms is not None and (
+            not isinstance(ms, int) or isinstance(ms, bool) or not 0 <= ms <= 16
+        ):
+            raise ValueError(
+                f"depth multisample: expected None or an integer in [0, 16], got {ms!r}"
             )
         if self.backend not in DEPTH_BACKENDS:
             raise ValueError(
@@ -107,6 +115,7 @@ class DepthCamera:
         n = config.width * config.height
         self._dist = np.empty(n)
         self._geomid = np.empty(n, dtype=np.int32)
+        self._alloc_noise((config.height, config.width))
 
     def _make_renderer(self) -> mujoco.Renderer:
         c, m = self.config, self.model
@@ -115,7 +124,16 @@ class DepthCamera:
         extent = float(m.stat.extent)
         m.vis.map.znear = min(float(m.vis.map.znear), 0.5 * max(c.min_range, 0.01) / extent)
         m.vis.map.zfar = max(float(m.vis.map.zfar), 4.0 * c.max_range / extent)
-        r = mujoco.Renderer(m, height=c.height, width=c.width)
+        # No multisampling for depth: the offscreen buffer's samples are only read back through a
+        # resolve blit that keeps one sample per pixel, so 4 samples cost 4× the fragments and a
+        # blit for nothing; with one sample the depth is the pixel centre's, which is what the
+        # ray caster measures. The model's setting is restored (other renderers keep theirs).
+        samples = int(m.vis.quality.offsamples)
+        m.vis.quality.offsamples = 0 if c.multisample is None else int(c.multisample)
+        try:
+            r = mujoco.Renderer(m, height=c.height, width=c.width)
+        finally:
+            m.vis.quality.offsamples = samples
         r.enable_depth_rendering()
         return r
 
@@ -169,16 +187,40 @@ class DepthCamera:
         return depth
 
     def render(self, rng: np.random.Generator, backend: str | None = None) -> np.ndarray:
-        """Noisy planar depth (H, W) float32, m; 0 marks missing pixels."""
+        """Noisy planar depth (H, W) float32, m; 0 marks missing pixels.
+
+        Per pixel: ``d + σ(d)·n`` with ``n`` standard normal, then dropped (0) with probability
+        ``dropout + dropout_far·(d / max_range)²`` or when outside the range. The draws (one
+        normal and one uniform per pixel, float64, in that order) and the float32 arithmetic
+        are those of the plain formula, done in place in preallocated buffers.
+        """
         c = self.config
         d = self.render_clean(backend)
-        valid = d > 0
-        sigma = c.noise_base + c.noise_coeff * d * d
-        noisy = d + sigma * rng.standard_normal(d.shape).astype(np.float32)
-        p_drop = c.dropout + c.dropout_far * (d / c.max_range) ** 2
-        keep = valid & (rng.random(d.shape) >= p_drop)
-        keep &= (noisy >= c.min_range) & (noisy <= c.max_range)
-        return np.where(keep, noisy, 0.0).astype(np.float32)
+        if d.shape != self._n64.shape:
+            self._alloc_noise(d.shape)
+        n64, u64, f32, keep = self._n64, self._u64, self._f32, self._keep
+        rng.standard_normal(out=n64)
+        noisy = n64.astype(np.float32)
+        np.multiply(d, np.float32(c.noise_coeff), out=f32)  # σ = noise_base + noise_coeff·d·d
+        f32 *= d
+        f32 += np.float32(c.noise_base)
+        noisy *= f32
+        noisy += d
+        np.divide(d, np.float32(c.max_range), out=f32)  # p_drop = dropout + dropout_far·(d/R)²
+        np.square(f32, out=f32)
+        f32 *= np.float32(c.dropout_far)
+        f32 += np.float32(c.dropout)
+        rng.random(out=u64)
+        np.greater_equal(u64, f32, out=keep)
+        keep &= d > 0
+        keep &= noisy >= c.min_range
+        keep &= noisy <= c.max_range
+        noisy[~keep] = 0.0
+        return noisy
+
+    def _alloc_noise(self, shape: tuple[int, ...]) -> None:
+        self._n64, self._u64 = np.empty(shape), np.empty(shape)
+        self._f32, self._keep = np.empty(shape, np.float32), np.empty(shape, bool)
 
     def close(self) -> None:
         if self._renderer is not None:

@@ -32,7 +32,8 @@ def test_encode_attaches_a_latent_to_every_frame(encoded, checkpoint):
     assert enc_meta["sha256"] == file_sha256(checkpoint)
     assert enc_meta["checkpoint"] == str(checkpoint.resolve())
     assert enc_meta["config"]["embed_dim"] == 128 and enc_meta["normalisation"]["max_range_m"] == 5
-    enc = load_encoder(checkpoint)
+    enc = load_encoder(checkpoint)  # the default precision, "auto", like encode's and the env's
+    assert enc_meta["precision"] == enc.precision
     np.testing.assert_array_equal(
         ds.latents[5:9].numpy(), enc.encode_mm_batch(ds.frames["depth_mm"][5:9])
     )

@@ -50,8 +50,10 @@ def test_config_is_validated():
         ViTConfig.from_dict({**ViTConfig().to_dict(), "width": 3})
 
 
-def test_latent_is_deterministic_in_eval_mode_and_batch_invariant(model):
-    enc = DepthEncoder(model)
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_latent_is_deterministic_in_eval_mode_and_batch_invariant(model, precision):
+    enc = DepthEncoder(model, precision=precision)
+    assert enc.precision == enc.meta["precision"] == precision
     frames = _frames(3)
     a = enc.encode(frames[1])
     assert a.shape == (128,) and a.dtype == np.float32
