@@ -13,6 +13,7 @@ import math
 from typing import Any, ClassVar
 
 import gymnasium as gym
+import numba as nb
 import numpy as np
 from gymnasium import spaces
 
@@ -21,7 +22,6 @@ from optistate_env.envs.features import N_FEATURES, FeatureWindow, feature_row
 from optistate_env.estimation.optistate_kf import OptiStateKF
 from optistate_env.numerics import all_finite
 from optistate_env.robots.robot import Robot, load_robot
-from optistate_env.rotations import wrap_angle
 from optistate_env.sim.commands import CommandConfig, CommandGenerator
 from optistate_env.sim.terrain import TERRAINS
 from optistate_env.sim.world import World
@@ -88,6 +88,23 @@ def _command_config(command: Any) -> CommandConfig:
             f"got {command!r}"
         )
     return CommandConfig(mode="fixed", fixed=fixed)
+
+
+@nb.njit(cache=True)
+def _reward_kernel(a, truth, weights, terms):  # pragma: no cover - compiled
+    """The reward's four terms (REWARD_TERMS: the state's consecutive 3-blocks) into
+    ``terms``: ``−w_k Σ e²`` with ``e = a − truth``, angle errors wrapped to (−π, π], and a
+    non-finite component scored as an error of 1000."""
+    for k in range(4):
+        s = 0.0
+        for j in range(3 * k, 3 * k + 3):
+            e = a[j] - truth[j]
+            if k == 0:
+                e = np.pi - ((np.pi - e) % (2.0 * np.pi))
+            if not np.isfinite(e):
+                e = 1e3
+            s += e * e
+        terms[k] = -weights[k] * s
 
 
 def _bounded(a: np.ndarray, lo: float, hi: float) -> np.ndarray:
@@ -318,14 +335,10 @@ class OptiStateBaseEnv(gym.Env):
         return a, bool(np.isfinite(a).all())
 
     def _reward(self, a: np.ndarray) -> tuple[float, dict[str, float]]:
-        e = a - self._truth
-        e[:3] = wrap_angle(e[:3])
-        if not all_finite(e):
-            e = np.where(np.isfinite(e), e, 1e3)  # a non-finite estimate scores as a huge one
-        # the terms' slices are the four consecutive 3-blocks of the state (REWARD_TERMS)
-        sq = -(self._reward_w * (e * e).reshape(4, 3).sum(axis=1))
-        terms = dict(zip(REWARD_TERMS, sq.tolist(), strict=True))
-        return float(sum(terms.values())), terms
+        terms = np.empty(4)
+        _reward_kernel(a, self._truth, self._reward_w, terms)
+        named = dict(zip(REWARD_TERMS, terms.tolist(), strict=True))
+        return float(sum(named.values())), named
 
     def step(self, action: Any):
         a, usable = self._check_action(action)

@@ -59,17 +59,18 @@ def feature_row(
     contact: np.ndarray,
 ) -> np.ndarray:
     """One row (F,) float32 from its parts (shapes as in the module table)."""
-    return np.concatenate(
-        [
-            np.ravel(kf_state),
-            np.ravel(p_b),
-            np.ravel(pdot_b),
-            np.ravel(accel_b),
-            np.ravel(alpha_b),
-            np.ravel(forces_w),
-            np.ravel(contact),
-        ]
-    ).astype(np.float32)
+    row = np.empty(N_FEATURES, dtype=np.float32)
+    for name, part in (
+        ("kf_state", kf_state),
+        ("foot_pos", p_b),
+        ("foot_vel", pdot_b),
+        ("imu_accel", accel_b),
+        ("imu_ang_accel", alpha_b),
+        ("forces", forces_w),
+        ("contact", contact),
+    ):
+        row[FEATURE_SLICES[name]] = np.ravel(part)
+    return row
 
 
 class FeatureWindow:

@@ -20,10 +20,13 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from optistate_env.rotations import euler_matrix_kernel
+
 __all__ = [
     "MEAS_TO_STATE",
     "predict",
     "predict_batch",
+    "predict_body",
     "step_batch",
     "transition_matrix",
     "update",
@@ -175,6 +178,40 @@ def _update(x, P, z, mask, Rm, meas_to_state):  # pragma: no cover - compiled
             P[i, j] = s
             P[j, i] = s
     return m
+
+
+@nb.njit(cache=True, fastmath=False)
+def _predict_body(x, P, I_b_inv, feet_b, com_b, f_w, inv_mass, dt, Q):  # pragma: no cover
+    """:func:`_predict` with its linearisation built here from the estimate's own angles:
+    ``w_R_b = R(θ̂)``, ``Î⁻¹ = w_R_b I_b⁻¹ w_R_bᵀ``, lever arms ``w_R_b (p_i − c_b)``."""
+    R = np.empty((3, 3))
+    euler_matrix_kernel(x[0], x[1], x[2], R)
+    Rt = np.ascontiguousarray(R.T)
+    RI = R @ I_b_inv
+    Iinv_w = RI @ Rt
+    lever = np.empty((4, 3))
+    for i in range(4):
+        d0, d1, d2 = feet_b[i, 0] - com_b[0], feet_b[i, 1] - com_b[1], feet_b[i, 2] - com_b[2]
+        for r in range(3):
+            lever[i, r] = R[r, 0] * d0 + R[r, 1] * d1 + R[r, 2] * d2
+    _predict(x, P, Rt, Iinv_w, lever, f_w, inv_mass, dt, Q)
+
+
+def predict_body(
+    x: np.ndarray,
+    P: np.ndarray,
+    inertia_b_inv: np.ndarray,
+    feet_b: np.ndarray,
+    com_b: np.ndarray,
+    f_w: np.ndarray,
+    mass: float,
+    dt: float,
+    Q: np.ndarray,
+) -> None:
+    """:func:`predict` linearised about the estimate itself (what the filter does each tick):
+    ``w_R_b = R(x̂[0:3])``, ``Î⁻¹ = w_R_b I_b⁻¹ w_R_bᵀ`` and lever arms ``w_R_b (p_i − c_b)``
+    from the body-frame inverse inertia (3, 3), feet (4, 3) and CoM (3,)."""
+    _predict_body(x, P, inertia_b_inv, feet_b, com_b, f_w, 1.0 / mass, dt, Q)
 
 
 def predict(

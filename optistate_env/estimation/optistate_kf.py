@@ -42,7 +42,7 @@ from optistate_env.estimation.odometry import (
 )
 from optistate_env.numerics import all_finite
 from optistate_env.robots.robot import Robot
-from optistate_env.rotations import euler_matrix_kernel, matrix_from_euler
+from optistate_env.rotations import euler_matrix_kernel
 from optistate_env.sim.world import SensorReading
 
 __all__ = ["MEAS_NAMES", "KFConfig", "OptiStateKF"]
@@ -278,13 +278,10 @@ class OptiStateKF(Estimator):
         self._initialised = True
 
     def _predict(self) -> None:
-        x = self.state
-        w_R_b = matrix_from_euler(x[:3])
-        Iinv_w = w_R_b @ self.inertia_b_inv @ w_R_b.T
-        lever_w = (self._p_prev - self.com_b) @ w_R_b.T
-        kf_core.predict(
-            x, self.cov, w_R_b, Iinv_w, lever_w, self._f_prev, self.mass, self.config.dt, self.Q
-        )
+        kf_core.predict_body(
+            self.state, self.cov, self.inertia_b_inv, np.ascontiguousarray(self._p_prev),
+            self.com_b, self._f_prev, self.mass, self.config.dt, self.Q,
+        )  # fmt: skip
 
     def _update(self, z: np.ndarray, mask: np.ndarray) -> None:
         gate = self.config.innovation_gate

@@ -23,7 +23,12 @@ import numpy as np
 
 from optistate_env.numerics import all_finite
 from optistate_env.robots.robot import Robot, load_robot
-from optistate_env.rotations import euler_from_matrix, matrix_from_quat_wxyz, unwrap_angle
+from optistate_env.rotations import (
+    euler_from_matrix,
+    matrix_euler_kernel,
+    matrix_from_quat_wxyz,
+    quat_matrix_kernel,
+)
 from optistate_env.sim.depth import DepthCamera, DepthConfig
 from optistate_env.sim.sensors import IMU, EncoderConfig, Encoders, IMUConfig, IMUReading
 from optistate_env.sim.terrain import Terrain, TerrainConfig, terrain_config
@@ -70,6 +75,23 @@ def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
     if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
         return slice(int(idx[0]), int(idx[0]) + len(idx))
     return idx
+
+
+@nb.njit(cache=True)
+def _true_state_kernel(qpos, qvel, a, b, prev_yaw, out):  # pragma: no cover - compiled
+    """The free joint's pose and twist as the state (12,), into ``out``; returns the yaw,
+    unwrapped to be within π of ``prev_yaw``. MuJoCo's free joint: position and quaternion
+    (w, x, y, z) at ``qpos[a:a+7]``; world linear and body angular velocity at ``qvel[b:b+6]``."""
+    R = np.empty((3, 3))
+    quat_matrix_kernel(qpos[a + 3 : a + 7], R)
+    matrix_euler_kernel(R, out[0:3])
+    d = out[2] - prev_yaw
+    out[2] = prev_yaw + (np.pi - ((np.pi - d) % (2.0 * np.pi)))
+    for k in range(3):
+        out[3 + k] = qpos[a + k]
+        out[6 + k] = R[k, 0] * qvel[b + 3] + R[k, 1] * qvel[b + 4] + R[k, 2] * qvel[b + 5]
+        out[9 + k] = qvel[b + k]
+    return out[2]
 
 
 @nb.njit(cache=True)
@@ -251,14 +273,10 @@ class World:
         """(12,) ground truth ``[θx, θy, θz, rx, ry, rz, ωx, ωy, ωz, vx, vy, vz]`` (DESIGN §3):
         ZYX Euler angles with unwrapped yaw; base origin position, angular and linear velocity,
         all in the world frame."""
-        r, R = self.base_pose()
-        theta = euler_from_matrix(R)
-        theta[2] = unwrap_angle(self._yaw, theta[2])
-        self._yaw = float(theta[2])
-        b = self.index.free_dof
-        v_w = self.data.qvel[b : b + 3]  # free joint: linear velocity in the world frame
-        w_w = R @ self.data.qvel[b + 3 : b + 6]  # angular velocity is in the body frame
-        return np.concatenate([theta, r, w_w, v_w])
+        out = np.empty(12)
+        a, b = self.index.free_qpos, self.index.free_dof
+        self._yaw = _true_state_kernel(self.data.qpos, self.data.qvel, a, b, self._yaw, out)
+        return out
 
     def fallen(self, state: np.ndarray | None = None) -> bool:
         """True when the trunk is too low above the ground or tilted past ``fall_tilt``.

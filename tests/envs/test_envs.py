@@ -207,3 +207,23 @@ def test_the_baseline_filter_can_feed_the_observation():
     assert np.all(err < 0.3)
     with pytest.raises(ValueError, match="estimator"):
         _make("OptiState/ClosedLoop-v0", estimator="ekf")
+
+
+def test_reward_kernel_matches_the_written_formula():
+    """−w_k Σ e² per 3-block, angles wrapped, non-finite components scored as errors of 1000."""
+    from optistate_env.envs.base import _reward_kernel
+    from optistate_env.rotations import wrap_angle
+
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        a, truth = rng.normal(0.0, 4.0, 12), rng.normal(0.0, 4.0, 12)
+        a[rng.random(12) < 0.1] = rng.choice([np.nan, np.inf, -np.inf])
+        w = rng.uniform(0.0, 2.0, 4)
+        e = a - truth
+        with np.errstate(invalid="ignore"):
+            e[:3] = wrap_angle(e[:3])
+        e = np.where(np.isfinite(e), e, 1e3)
+        expected = [-w[k] * np.sum(e[3 * k : 3 * k + 3] ** 2) for k in range(4)]
+        terms = np.empty(4)
+        _reward_kernel(a, truth, w, terms)
+        np.testing.assert_allclose(terms, expected, rtol=1e-12)

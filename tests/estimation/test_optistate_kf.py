@@ -70,6 +70,26 @@ def test_predict_matches_the_papers_dense_equations():
         np.testing.assert_allclose(P, P_ref, atol=1e-12)
 
 
+def test_predict_body_builds_the_linearisation_from_the_estimate():
+    """predict_body (the filter's per-tick call) = predict with w_R_b = R(θ̂), Î⁻¹ and the
+    lever arms written out in NumPy."""
+    rng = np.random.default_rng(8)
+    m, dt = 12.7, 0.005
+    Q = np.diag(rng.uniform(1e-6, 1e-3, 12))
+    I_b = np.diag([0.05, 0.2, 0.22]) + 0.01
+    for _ in range(20):
+        x, P, _, _, _, f = _random_problem(rng)
+        feet_b, com_b = rng.normal(0.0, 0.2, (4, 3)), rng.normal(0.0, 0.02, 3)
+        R_wb = matrix_from_euler(x[:3])
+        Iinv_w = R_wb @ np.linalg.inv(I_b) @ R_wb.T
+        lever = (feet_b - com_b) @ R_wb.T
+        x_ref, P_ref = x.copy(), P.copy()
+        kf_core.predict(x_ref, P_ref, R_wb, Iinv_w, lever, f, m, dt, Q)
+        kf_core.predict_body(x, P, np.linalg.inv(I_b), feet_b, com_b, f, m, dt, Q)
+        np.testing.assert_allclose(x, x_ref, atol=1e-13)
+        np.testing.assert_allclose(P, P_ref, atol=1e-13)
+
+
 def test_update_matches_dense_joseph_form_and_the_standard_form():
     rng = np.random.default_rng(3)
     H_full = np.zeros((10, 12))
