@@ -228,9 +228,18 @@ class ControllerConfig:
     gait: str = "trot"
     control_dt: float = 0.005  # s, one tick (200 Hz)
     mpc_every: int = 4  # ticks between re-plans (50 Hz)
+    # OSQP polishing off in the loop: it took 45 % of each solve (~250 µs) and changed no
+    # walk: velocity RMSE within 0.001 on every terrain, seeds 0-1, 30 s (docs/control.md);
+    # the applied force moves by 0.14 N median, 2.1 N at most in a walk (m·g = 125 N)
     mpc: MPCConfig = field(
         default_factory=lambda: MPCConfig(
-            horizon=10, dt=0.03, mu=0.15, fz_max=250.0, state_weights=_WEIGHTS, force_weight=2e-5
+            horizon=10,
+            dt=0.03,
+            mu=0.15,
+            fz_max=250.0,
+            state_weights=_WEIGHTS,
+            force_weight=2e-5,
+            polish=False,
         )
     )
     swing_height: float = 0.07  # m
