@@ -13,7 +13,9 @@ import numpy as np
 __all__ = ["bench_env", "bench_pipeline"]
 
 
-def _env_rate(steps: int, **kwargs: Any) -> float:
+def _env_rate(steps: int, repeats: int = 1, **kwargs: Any) -> float:
+    """Steps per second of one env (KF pass-through actions): the median over ``repeats``
+    consecutive runs of ``steps`` steps (a shared machine's hiccups hit single runs)."""
     import gymnasium as gym
 
     import optistate_env  # noqa: F401
@@ -22,24 +24,31 @@ def _env_rate(steps: int, **kwargs: Any) -> float:
     obs, _ = env.reset(seed=0)
     for _ in range(20):
         obs, *_ = env.step(obs["kf_state"])
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        obs, _, term, trunc, _ = env.step(obs["kf_state"])
-        if term or trunc:
-            obs, _ = env.reset()
-    rate = steps / (time.perf_counter() - t0)
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            obs, _, term, trunc, _ = env.step(obs["kf_state"])
+            if term or trunc:
+                obs, _ = env.reset()
+        rates.append(steps / (time.perf_counter() - t0))
     env.close()
-    return rate
+    return float(np.median(rates))
 
 
-def bench_env(steps: int = 1000) -> dict[str, Any]:
-    """Env steps per second on flat ground, one process, KF pass-through actions."""
-    plain = _env_rate(steps, terrain="flat", episode_seconds=60.0)
-    depth = _env_rate(max(steps // 4, 50), terrain="flat", episode_seconds=60.0, depth=True)
+def bench_env(steps: int = 1000, repeats: int = 5) -> dict[str, Any]:
+    """Env steps per second on flat ground, one process, KF pass-through actions (median of
+    ``repeats`` runs of ``steps`` steps; with depth: a quarter of the steps)."""
+    plain = _env_rate(steps, repeats, terrain="flat", episode_seconds=60.0)
+    depth = _env_rate(
+        max(steps // 4, 50), repeats, terrain="flat", episode_seconds=60.0, depth=True
+    )
     return {
         "steps_per_s": plain,
         "steps_per_s_with_depth": depth,
         "real_time_factor": plain * 0.005,
+        "runs": repeats,
+        "steps_per_run": steps,
         "target_steps_per_s": 2000.0,
     }
 
@@ -51,7 +60,7 @@ def bench_pipeline(seconds: float = 4.0) -> dict[str, Any]:
     from optistate_env.data.loaders import window_batches
 
     out: dict[str, Any] = {}
-    bare = _env_rate(round(seconds / 0.005), terrain="flat", episode_seconds=60.0)
+    bare = _env_rate(round(seconds / 0.005 / 3), 3, terrain="flat", episode_seconds=60.0)
     out["bare_env_steps_per_s"] = bare
     with tempfile.TemporaryDirectory() as tmp:
         for workers in (1, 2):

@@ -12,25 +12,32 @@ is in the root tensordict next to the observation it belongs to.
 from __future__ import annotations
 
 import torch
-from tensordict.nn import TensorDictModule
-from torch import nn
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 
-__all__ = ["POLICIES", "kf_policy", "learned_policy", "make_policy", "oracle_policy"]
-
-
-class _AsAction(nn.Module):
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x.to(torch.float32)
+__all__ = ["POLICIES", "PassThrough", "kf_policy", "learned_policy", "make_policy", "oracle_policy"]
 
 
-def kf_policy() -> TensorDictModule:
+class PassThrough(TensorDictModuleBase):
+    """``action = td[key]`` as float32: a TensorDict module without ``TensorDictModule``'s
+    per-call machinery (about 0.2 ms a call, as much as a tenth of the env's step)."""
+
+    def __init__(self, key: str) -> None:
+        super().__init__()
+        self.in_keys, self.out_keys = [key], ["action"]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return tensordict.set("action", tensordict.get(self.in_keys[0]).to(torch.float32))
+
+
+def kf_policy() -> PassThrough:
     """``action = kf_state``."""
-    return TensorDictModule(_AsAction(), in_keys=["kf_state"], out_keys=["action"])
+    return PassThrough("kf_state")
 
 
-def oracle_policy() -> TensorDictModule:
+def oracle_policy() -> PassThrough:
     """``action = true_state`` (needs the ``true_state`` info key in the tensordict)."""
-    return TensorDictModule(_AsAction(), in_keys=["true_state"], out_keys=["action"])
+    return PassThrough("true_state")
 
 
 def learned_policy(checkpoint: str) -> TensorDictModule:

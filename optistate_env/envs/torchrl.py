@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 
 __all__ = ["INFO_SPECS", "info_reader", "make_torchrl_env"]
@@ -35,6 +36,10 @@ def _all_specs() -> dict[str, tuple[tuple[int, ...], torch.dtype]]:
     return INFO_SPECS | {name: ((), torch.float64) for name in REWARD_TERMS}
 
 
+def _is_numpy(v: Any) -> bool:
+    return isinstance(v, (np.ndarray, np.generic))
+
+
 def info_reader(keys: list[str] | None = None):
     """A TorchRL info-dict reader for ``keys`` (default: all) with exact specs."""
     from torchrl.data import Unbounded
@@ -46,7 +51,23 @@ def info_reader(keys: list[str] | None = None):
     if unknown:
         raise ValueError(f"unknown info key(s) {unknown}: expected some of {list(specs)}")
     spec = {k: Unbounded(shape=specs[k][0], dtype=specs[k][1]) for k in keys}
-    return default_info_dict_reader(keys, spec=spec)
+
+    class InfoReader(default_info_dict_reader):
+        """TorchRL's default reader, with each value made a tensor before it is set:
+        ``TensorDict.set`` on a NumPy value walks the ABC registry to classify it (about 35 µs a
+        key, half a millisecond a step for the 15 keys), on a tensor it does not."""
+
+        def __call__(self, info_dict: dict[str, Any], tensordict):
+            for key in self.keys:
+                if key in info_dict:
+                    v = info_dict[key]  # the env's are NumPy: from_numpy is the cheap path
+                    t = torch.from_numpy(np.asarray(v)) if _is_numpy(v) else torch.as_tensor(v)
+                    tensordict.set(key, t)
+                else:  # as the default reader: a missing key is filled with zeros
+                    tensordict.set(key, self.info_spec[key].zero())
+            return tensordict
+
+    return InfoReader(keys, spec=spec)
 
 
 def make_torchrl_env(
