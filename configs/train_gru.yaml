@@ -19,6 +19,8 @@ model:
   relative_pose: false  # x̂'s r_x, r_y, θz as offsets from the window's last tick (residual all)
   normaliser: minmax  # minmax ([0, 1], the paper) | standard
   dropout: 0.0
+  mu_head: shared     # shared (the paper: one linear head) | mlp (own MLP, detached input)
+  mu_hidden: 64       # width of the mlp μ head
 optim:
   lr: 1.0e-05
   weight_decay: 1.0e-05
@@ -27,7 +29,9 @@ optim:
   scheduler: none     # none | cosine
   grad_clip: null     # max gradient norm
 loss:
-  mu_weight: 1.0      # MSE(x̄, x) + mu_weight * MSE(μ, |x̄ − x|.detach()), normalised units
+  mu: mse             # mse (the paper) | laplace (NLL |x̄ − x|/μ + log μ, x̄ detached)
+  mu_weight: 1.0      # MSE(x̄, x) + mu_weight * (μ term), normalised units
+  mu_calibration: 0.0 # last fraction of each training trajectory: windows train μ only
 logger:
   out: runs/train_gru # CSV logs in {out}/{exp_name}/, metrics.json in {out}
   exp_name: gru

@@ -9,6 +9,8 @@
 # - residual all (x̄ = x̂ + Δ): the KF's angles and angular rates are within a few mrad(/s);
 #   predicting them outright to ~1 % of their range is 10-30x worse (2000-step runs: held-out
 #   mean RMSE 0.157 with yaw-only residual, 0.037 with all residual; KF 0.079).
+# - mu_head mlp: held-out Spearman of μ with |x̄ − x| 0.16 / 0.02 (seeds 0 / 1) with the
+#   paper's shared head, 0.25 / 0.27 with its own MLP (runs/study/dataset, full, 1500 steps).
 # - standard normalisation: min/max lets a few outliers squeeze the residual targets (v_z
 #   held-out RMSE 0.107 with min/max, 0.040 standardised, after 2000 steps).
 seed: 0
@@ -27,6 +29,8 @@ model:
   relative_pose: false  # x̂'s r_x, r_y, θz as offsets from the window's last tick (residual all)
   normaliser: standard  # tuned (paper: minmax)
   dropout: 0.0
+  mu_head: mlp        # tuned (paper: shared): μ from its own MLP on the detached GRU output
+  mu_hidden: 64       # width of the mlp μ head
 optim:
   lr: 1.0e-03         # tuned (paper: 1e-5)
   weight_decay: 1.0e-05
@@ -35,7 +39,9 @@ optim:
   scheduler: cosine   # tuned (paper: none)
   grad_clip: 1.0      # tuned (paper: none)
 loss:
-  mu_weight: 1.0      # MSE(x̄, x) + mu_weight * MSE(μ, |x̄ − x|.detach()), normalised units
+  mu: mse             # mse (the paper) | laplace (NLL |x̄ − x|/μ + log μ, x̄ detached)
+  mu_weight: 1.0      # MSE(x̄, x) + mu_weight * (μ term), normalised units
+  mu_calibration: 0.0 # last fraction of each training trajectory: windows train μ only
 logger:
   out: runs/train_gru_tuned
   exp_name: gru

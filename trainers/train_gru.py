@@ -17,6 +17,7 @@ trajectory per terrain). Writes ``{checkpoint.dir or out}/{best,last}.pt``, the 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -42,6 +43,9 @@ from optistate_env.learning.metrics import (
 
 __all__ = [
     "DEFAULTS",
+    "MU_LOSSES",
+    "MU_ONLY_KEY",
+    "check_mu_loss",
     "gru_loss",
     "make_batches",
     "make_dataset",
@@ -52,9 +56,14 @@ __all__ = [
     "make_optimizer",
     "make_splits",
     "train",
+    "with_mu_calibration",
 ]
 
 log = logging.getLogger(__name__)
+
+MU_LOSSES = ("mse", "laplace")
+_MU_EPS = 1e-6  # floor on μ_n inside the Laplace NLL (normalised units)
+MU_ONLY_KEY = "mu_only"  # tick column: windows ending here train μ only (loss.mu_calibration)
 
 DEFAULTS: dict[str, Any] = {
     "seed": 0,
@@ -74,6 +83,8 @@ DEFAULTS: dict[str, Any] = {
         "relative_pose": False,
         "normaliser": "minmax",  # minmax | standard
         "dropout": 0.0,
+        "mu_head": "shared",  # shared (the paper: one linear head) | mlp (own MLP, detached input)
+        "mu_hidden": 64,
     },
     "optim": {
         "lr": 1.0e-5,
@@ -84,7 +95,11 @@ DEFAULTS: dict[str, Any] = {
         "grad_clip": None,  # max gradient norm, or None
     },
     "loss": {
-        "mu_weight": 1.0,  # MSE(x̄, x) + mu_weight · MSE(μ, |x̄ − x|.detach()), normalised units
+        "mu": "mse",  # mse (the paper) | laplace (NLL |x̄ − x|/μ + log μ, x̄ detached)
+        "mu_weight": 1.0,  # MSE(x̄, x) + mu_weight · (μ term), normalised units
+        # fraction of each training trajectory (its last ticks) whose windows train μ only: x̄
+        # never fits them, so μ learns out-of-sample errors (0: μ on the same windows as x̄)
+        "mu_calibration": 0.0,
     },
     "logger": {
         "out": "runs/train_gru",
@@ -112,6 +127,25 @@ def make_dataset(cfg: dict[str, Any]) -> Dataset:
 
 def _latent_dim(ds: Dataset) -> int:
     return int(ds.latents.shape[1]) if ds.latents is not None else 128
+
+
+def with_mu_calibration(ds: Dataset, fraction: float) -> Dataset:
+    """The dataset with a bool tick column ``mu_only``: the last ``fraction`` of the ticks of
+    every trajectory (by ``step``). Windows that end on such a tick train only μ
+    (``loss.mu_calibration``); only training windows are sampled, so the held-out split is
+    untouched. ``fraction=0``: the dataset unchanged."""
+    fraction = float(fraction)
+    if not 0.0 <= fraction < 1.0:
+        raise ValueError(f"loss.mu_calibration: expected a fraction in [0, 1), got {fraction!r}")
+    if fraction == 0.0:
+        return ds
+    ticks = ds.ticks.to_tensordict()
+    tid, step = ticks["traj_id"], ticks["step"]
+    length = torch.zeros(int(tid.max()) + 1, dtype=torch.int64).index_add_(
+        0, tid, torch.ones_like(tid)
+    )
+    ticks[MU_ONLY_KEY] = step >= torch.ceil((1.0 - fraction) * length[tid]).long()
+    return dataclasses.replace(ds, ticks=ticks)
 
 
 def make_model_config(cfg: dict[str, Any], ds: Dataset) -> GRUConfig:
@@ -174,6 +208,8 @@ def make_optimizer(
 def make_batches(cfg: dict[str, Any], ds: Dataset, mcfg: GRUConfig):
     """Random training windows (``SliceSampler``, never across a trajectory)."""
     keys = ["features", "true_state"] + ([LATENT_KEY] if mcfg.uses_vision else [])
+    if MU_ONLY_KEY in ds.ticks.keys():
+        keys.append(MU_ONLY_KEY)
     d = cfg["data"]
     return window_batches(
         ds,
@@ -193,22 +229,60 @@ def make_logger(cfg: dict[str, Any]):
     return CSVLogger(exp_name=str(lg["exp_name"]), log_dir=str(lg["out"]))
 
 
+def check_mu_loss(mu_loss: str) -> str:
+    """``mu_loss`` if it is one of :data:`MU_LOSSES`, else a ``ValueError`` naming them."""
+    if mu_loss not in MU_LOSSES:
+        raise ValueError(f"loss.mu: expected one of {MU_LOSSES}, got {mu_loss!r}")
+    return mu_loss
+
+
 def gru_loss(
     model: GRUEstimator,
     features: torch.Tensor,
     truth_last: torch.Tensor,
     latents: torch.Tensor | None,
     mu_weight: float = 1.0,
+    mu_loss: str = "mse",
+    mu_only: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, dict[str, float]]:
-    """MSE(x̄, x) + mu_weight · MSE(μ, |x̄ − x|.detach()), in normalised output units."""
+    """MSE(x̄, x) + mu_weight · (μ term), in normalised output units, with ``e = |y − t_n|``
+    detached (the μ term never pulls x̄):
+
+    - ``mse`` (the paper): ``MSE(μ_n, e)``;
+    - ``laplace``: the Laplace negative log-likelihood ``mean(e / μ_n + log μ_n)``.
+
+    Both are minimised by ``μ_n = E[e | window]`` (the paper's μ ≈ |x̄ − x|); the NLL weighs
+    every error by its own scale, so small-error windows and components count as much as large
+    ones. ``mu_only`` (B,) bool: windows that enter only the μ term (the others only the state
+    term); None: every window enters both.
+    """
+    check_mu_loss(mu_loss)
     y, mu_n = model.forward_normalised(features, latents)
     t_n = model.normalise_targets(targets(model.cfg, features[:, -1], truth_last))
-    est = torch.nn.functional.mse_loss(y, t_n)
-    mu = torch.nn.functional.mse_loss(mu_n, (y - t_n).abs().detach())
+    err = (y - t_n).abs().detach()
+    if mu_loss == "mse":
+        per_mu = (mu_n - err) ** 2
+    else:
+        m = mu_n + _MU_EPS
+        per_mu = err / m + torch.log(m)
+    per_est = (y - t_n) ** 2
+    if mu_only is None:
+        est, mu = per_est.mean(), per_mu.mean()
+    else:
+        est, mu = _masked_mean(per_est, ~mu_only), _masked_mean(per_mu, mu_only)
     return est + mu_weight * mu, {"loss_state": est.item(), "loss_mu": mu.item()}
 
 
-def _window_loss(model: GRUEstimator, w: dict[str, torch.Tensor], mu_weight: float) -> float:
+def _masked_mean(per: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+    """Mean of ``per`` (B, 12) over the rows ``rows`` (B,) bool; 0 (with a graph) if none."""
+    if not bool(rows.any()):
+        return per.sum() * 0.0
+    return per[rows].mean()
+
+
+def _window_loss(
+    model: GRUEstimator, w: dict[str, torch.Tensor], mu_weight: float, mu_loss: str = "mse"
+) -> float:
     was = model.training
     model.eval()
     with torch.no_grad():
@@ -221,6 +295,7 @@ def _window_loss(model: GRUEstimator, w: dict[str, torch.Tensor], mu_weight: flo
                 w["truth"][s : s + 4096],
                 None if lat is None else lat[s : s + 4096],
                 mu_weight,
+                mu_loss,
             )
             total += loss.item() * min(4096, n - s)
     model.train(was)
@@ -249,8 +324,9 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
 def _train(cfg: dict[str, Any]) -> dict[str, Any]:
     from tqdm import tqdm
 
+    mu_loss = check_mu_loss(cfg["loss"]["mu"])  # before any work
     torch.manual_seed(int(cfg["seed"]))
-    ds = make_dataset(cfg)
+    ds = with_mu_calibration(make_dataset(cfg), cfg["loss"]["mu_calibration"])
     mcfg = make_model_config(cfg, ds)
     train_ids, test_ids = make_splits(cfg, ds)
     norm = make_normaliser(mcfg, ds, train_ids)
@@ -284,7 +360,7 @@ def _train(cfg: dict[str, Any]) -> dict[str, Any]:
         val_w["features"].shape[0],
         steps,
     )
-    initial_train_loss = _window_loss(model, train_w, mu_w)
+    initial_train_loss = _window_loss(model, train_w, mu_w, mu_loss)
     batches = make_batches(cfg, ds, mcfg)
     bar = tqdm(
         range(start, steps),
@@ -299,7 +375,10 @@ def _train(cfg: dict[str, Any]) -> dict[str, Any]:
     for step in bar:
         td = next(batches)
         lat = td[LATENT_KEY] if mcfg.uses_vision else None
-        loss, parts = gru_loss(model, td["features"], td["true_state"][:, -1], lat, mu_w)
+        mu_only = td[MU_ONLY_KEY][:, -1] if MU_ONLY_KEY in td.keys() else None
+        loss, parts = gru_loss(
+            model, td["features"], td["true_state"][:, -1], lat, mu_w, mu_loss, mu_only
+        )
         opt.zero_grad()
         loss.backward()
         if clip:
@@ -316,7 +395,7 @@ def _train(cfg: dict[str, Any]) -> dict[str, Any]:
             running = []
         last = step + 1 == steps
         if (step + 1) % every == 0 or last:
-            val_loss = _window_loss(model, val_w, mu_w)
+            val_loss = _window_loss(model, val_w, mu_w, mu_loss)
             m = _evaluate(model, val_w)
             logger.log_scalar("val/loss", val_loss, step + 1)
             logger.log_scalar("val/rmse_mean", m["rmse_gru"]["mean"], step + 1)
@@ -337,7 +416,7 @@ def _train(cfg: dict[str, Any]) -> dict[str, Any]:
                 ckdir / "last.pt", model, cfg, step + 1, {**metrics, "best_val_loss": best}, state
             )
     wall = time.perf_counter() - t0
-    final_train_loss = _window_loss(model, train_w, mu_w)
+    final_train_loss = _window_loss(model, train_w, mu_w, mu_loss)
     result: dict[str, Any] = {
         "config": cfg,
         "steps": steps,

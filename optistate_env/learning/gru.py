@@ -16,8 +16,11 @@ Inputs per tick (the *input layout*, recorded by column name in every checkpoint
 ==========  ===  =============================================  =====================
 
 Network: ``nn.GRU`` (``layers`` × ``hidden``, paper 4 × 128) over the normalised window from a zero
-hidden state, then a linear head on the last step's output giving 24 numbers: the normalised
-estimate ``y`` (12) and the normalised error ``μ_n = softplus(·)`` (12, non-negative).
+hidden state, then a head on the last step's output giving the normalised estimate ``y`` (12) and
+the normalised error ``μ_n = softplus(·)`` (12, non-negative). ``mu_head``: ``"shared"`` (the
+paper: one linear layer gives all 24 numbers) or ``"mlp"`` (a linear layer gives ``y``; ``μ_n``
+comes from its own small MLP on the *detached* last output, so the μ loss cannot shape the GRU
+and the estimate).
 
 Outputs in physical units (DESIGN §3): ``x̄ = base + out_shift + out_scale · y`` and
 ``μ = out_scale · μ_n`` where ``base`` is x̂ at the window's last tick for the *residual*
@@ -52,6 +55,7 @@ from optistate_env.envs.features import FEATURE_NAMES, FEATURE_SLICES
 from optistate_env.estimation.noise import STATE_NAMES
 
 __all__ = [
+    "MU_HEADS",
     "NORMALISERS",
     "RESIDUALS",
     "VARIANTS",
@@ -67,6 +71,7 @@ __all__ = [
 ]
 
 VARIANTS = ("full", "no_kf", "no_vision")
+MU_HEADS = ("shared", "mlp")
 RESIDUALS = ("auto", "none", "yaw", "all")
 NORMALISERS = ("minmax", "standard")
 N_STATE = 12
@@ -96,6 +101,9 @@ class GRUConfig:
             ``residual="all"``).
         normaliser: ``minmax`` (to [0, 1], the paper) or ``standard`` (zero mean, unit std).
         dropout: between GRU layers.
+        mu_head: ``shared`` (the paper: one linear head for x̄ and μ) or ``mlp`` (μ from its own
+            MLP of ``mu_hidden`` units on the detached GRU output).
+        mu_hidden: width of the ``mlp`` μ head.
     """
 
     variant: str = "full"
@@ -108,6 +116,8 @@ class GRUConfig:
     relative_pose: bool = False
     normaliser: str = "minmax"
     dropout: float = 0.0
+    mu_head: str = "shared"
+    mu_hidden: int = 64
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
@@ -118,7 +128,9 @@ class GRUConfig:
             raise ValueError(
                 f"model.normaliser: expected one of {NORMALISERS}, got {self.normaliser!r}"
             )
-        for name in ("window", "hidden", "layers", "latent_dim"):
+        if self.mu_head not in MU_HEADS:
+            raise ValueError(f"model.mu_head: expected one of {MU_HEADS}, got {self.mu_head!r}")
+        for name in ("window", "hidden", "layers", "latent_dim", "mu_hidden"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"model.{name}: expected a positive int, got {v!r}")
@@ -154,7 +166,9 @@ class GRUConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> GRUConfig:
-        """Build from a mapping; unknown keys are refused (a config of another version)."""
+        """Build from a mapping; unknown keys are refused (a config of another version). Keys
+        added later (``mu_head``, ``mu_hidden``) take their defaults, which rebuild the network of
+        a checkpoint saved before them."""
         names = {f.name for f in fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:
@@ -363,7 +377,14 @@ class GRUEstimator(nn.Module):
             batch_first=True,
             dropout=float(cfg.dropout) if cfg.layers > 1 else 0.0,
         )
-        self.head = nn.Linear(cfg.hidden, 2 * N_STATE)
+        if cfg.mu_head == "shared":
+            self.head = nn.Linear(cfg.hidden, 2 * N_STATE)
+            self.mu_net = None
+        else:
+            self.head = nn.Linear(cfg.hidden, N_STATE)
+            self.mu_net = nn.Sequential(
+                nn.Linear(cfg.hidden, cfg.mu_hidden), nn.ELU(), nn.Linear(cfg.mu_hidden, N_STATE)
+            )
         for k in ("in_shift", "in_scale", "out_shift", "out_scale"):
             self.register_buffer(k, getattr(norm, k).to(torch.float32).clone())
         self.register_buffer("res_mask", residual_mask(cfg))
@@ -396,7 +417,9 @@ class GRUEstimator(nn.Module):
 
     def _head(self, h_last: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         out = self.head(h_last)
-        return out[..., :N_STATE], nn.functional.softplus(out[..., N_STATE:])
+        if self.mu_net is None:
+            return out[..., :N_STATE], nn.functional.softplus(out[..., N_STATE:])
+        return out, nn.functional.softplus(self.mu_net(h_last.detach()))
 
     def forward_normalised(
         self, features: torch.Tensor, latents: torch.Tensor | None = None

@@ -23,6 +23,7 @@ from optistate_env.rotations import wrap_angle
 __all__ = [
     "LATENT_KEY",
     "heldout_metrics",
+    "mu_spearman",
     "predict_windows",
     "split_windows",
     "with_latents",
@@ -109,25 +110,41 @@ def _errors(est: np.ndarray, truth: np.ndarray) -> np.ndarray:
     return e
 
 
+def mu_spearman(mu: np.ndarray, abs_err: np.ndarray) -> list[float]:
+    """Spearman rank correlation of μ with |x̄ − x| per component (both (T, 12)). A constant μ
+    ranks nothing and scores 0 (so it cannot drop out of a mean); a constant error leaves
+    nothing to rank and gives nan."""
+    from scipy.stats import spearmanr
+
+    rho = []
+    for j in range(mu.shape[1]):
+        if np.ptp(abs_err[:, j]) == 0.0:
+            rho.append(float("nan"))
+        elif np.ptp(mu[:, j]) == 0.0:
+            rho.append(0.0)
+        else:
+            r = spearmanr(mu[:, j], abs_err[:, j]).statistic
+            rho.append(float(r) if np.isfinite(r) else float("nan"))
+    return rho
+
+
 def heldout_metrics(
     xbar: np.ndarray, mu: np.ndarray, kf: np.ndarray, truth: np.ndarray
 ) -> dict[str, Any]:
     """Per-component RMSE of the KF and the GRU, percent improvement of the GRU over the KF,
-    and the Spearman correlation of μ with |x̄ − x| per component; ``mean`` over components."""
-    from scipy.stats import spearmanr
-
+    the Spearman correlation of μ with |x̄ − x| (:func:`mu_spearman`) and the fraction
+    of ticks with |x̄ − x| ≤ μ per component; ``mean`` over components (nan ones left out)."""
     e_gru, e_kf = _errors(xbar, truth), _errors(kf, truth)
     r_gru = np.sqrt(np.mean(e_gru**2, axis=0))
     r_kf = np.sqrt(np.mean(e_kf**2, axis=0))
     improve = 100.0 * (r_kf - r_gru) / np.maximum(r_kf, 1e-12)
-    rho = []
-    for j in range(12):
-        r = spearmanr(np.asarray(mu)[:, j], np.abs(e_gru[:, j])).statistic
-        rho.append(float(r) if np.isfinite(r) else float("nan"))
+    mu = np.asarray(mu, dtype=np.float64)
+    rho = mu_spearman(mu, np.abs(e_gru))
 
     def named(v: np.ndarray | list[float]) -> dict[str, float]:
         d = {n: float(x) for n, x in zip(STATE_NAMES, v, strict=True)}
-        d["mean"] = float(np.nanmean(v))
+        v = np.asarray(v, dtype=np.float64)
+        d["mean"] = float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
         return d
 
     return {
@@ -139,4 +156,5 @@ def heldout_metrics(
             "of_mean_rmse": float(100 * (r_kf.mean() - r_gru.mean()) / max(r_kf.mean(), 1e-12)),
         },
         "spearman_mu_abs_error": named(rho),
+        "within_mu": named(np.mean(np.abs(e_gru) <= mu, axis=0)),
     }

@@ -56,8 +56,7 @@ def evaluate_heldout(
 ) -> dict[str, Any]:
     """Evaluate every checkpoint (name → GRU checkpoint path) with the KF and the baseline on the
     held-out split; writes ``heldout.json`` and the plots into ``out``; returns the metrics."""
-    from scipy.stats import spearmanr
-
+    from optistate_env.learning.metrics import mu_spearman
     from optistate_env.learning.policy import LearnedEstimator
 
     out = Path(out)
@@ -116,9 +115,8 @@ def evaluate_heldout(
             metrics[key][name] = d
     for name, mu in mus.items():
         err = np.abs(_wrapped(est[name] - truth))
-        rho = [spearmanr(mu[:, j], err[:, j]).statistic for j in range(12)]
         metrics["mu"][name] = {
-            "spearman": _named(np.array([r if np.isfinite(r) else np.nan for r in rho])),
+            "spearman": _named(np.array(mu_spearman(mu, err))),
             "within_mu": _named(np.mean(err <= mu, axis=0)),
         }
     (out / "heldout.json").write_text(json.dumps(metrics, indent=1))

@@ -209,7 +209,8 @@ def _gru_cfg(study: Study, s: dict[str, Any], variant: str) -> dict[str, Any]:
     cfg["threads"] = 1
     # The tuned recipe of configs/train_gru_tuned.yaml (docs/learning.md): residual on the KF,
     # standardised inputs, cosine decay, clipping; relative pose so that nothing depends on
-    # where a trajectory started (it generalises; absolute pose learns this dataset's drift).
+    # where a trajectory started (it generalises; absolute pose learns this dataset's drift);
+    # μ from its own head on the detached GRU output (ranks held-out errors better).
     has_kf = variant != "no_kf"  # without x̂ there is nothing to add a residual to
     cfg["model"].update(
         {
@@ -217,6 +218,7 @@ def _gru_cfg(study: Study, s: dict[str, Any], variant: str) -> dict[str, Any]:
             "residual": "all" if has_kf else "none",
             "normaliser": "standard",
             "relative_pose": has_kf,
+            "mu_head": "mlp",
         }
     )
     cfg["optim"].update(
