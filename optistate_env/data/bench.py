@@ -13,9 +13,10 @@ import numpy as np
 __all__ = ["bench_env", "bench_pipeline"]
 
 
-def _env_rate(steps: int, repeats: int = 1, **kwargs: Any) -> float:
-    """Steps per second of one env (KF pass-through actions): the median over ``repeats``
-    consecutive runs of ``steps`` steps (a shared machine's hiccups hit single runs)."""
+def _env_rate(steps: int, repeats: int = 1, **kwargs: Any) -> dict[str, float]:
+    """Steps per second of one env (KF pass-through actions) over ``repeats`` consecutive runs
+    of ``steps`` steps: the median and best wall-clock rates, and the median rate per second
+    of this process's CPU time (a shared machine's other work moves the wall-clock ones)."""
     import gymnasium as gym
 
     import optistate_env  # noqa: F401
@@ -24,16 +25,21 @@ def _env_rate(steps: int, repeats: int = 1, **kwargs: Any) -> float:
     obs, _ = env.reset(seed=0)
     for _ in range(20):
         obs, *_ = env.step(obs["kf_state"])
-    rates = []
+    rates, cpu_rates = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(steps):
             obs, _, term, trunc, _ = env.step(obs["kf_state"])
             if term or trunc:
                 obs, _ = env.reset()
         rates.append(steps / (time.perf_counter() - t0))
+        cpu_rates.append(steps / (time.process_time() - c0))
     env.close()
-    return float(np.median(rates))
+    return {
+        "median": float(np.median(rates)),
+        "best": float(np.max(rates)),
+        "cpu_median": float(np.median(cpu_rates)),
+    }
 
 
 def bench_env(steps: int = 1000, repeats: int = 5) -> dict[str, Any]:
@@ -44,9 +50,11 @@ def bench_env(steps: int = 1000, repeats: int = 5) -> dict[str, Any]:
         max(steps // 4, 50), repeats, terrain="flat", episode_seconds=60.0, depth=True
     )
     return {
-        "steps_per_s": plain,
-        "steps_per_s_with_depth": depth,
-        "real_time_factor": plain * 0.005,
+        "steps_per_s": plain["median"],
+        "steps_per_s_best": plain["best"],
+        "steps_per_cpu_s": plain["cpu_median"],
+        "steps_per_s_with_depth": depth["median"],
+        "real_time_factor": plain["median"] * 0.005,
         "runs": repeats,
         "steps_per_run": steps,
         "target_steps_per_s": 2000.0,
@@ -61,6 +69,7 @@ def bench_pipeline(seconds: float = 4.0) -> dict[str, Any]:
 
     out: dict[str, Any] = {}
     bare = _env_rate(round(seconds / 0.005 / 3), 3, terrain="flat", episode_seconds=60.0)
+    bare = bare["median"]
     out["bare_env_steps_per_s"] = bare
     with tempfile.TemporaryDirectory() as tmp:
         for workers in (1, 2):
