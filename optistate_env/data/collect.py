@@ -52,9 +52,9 @@ def _env_fn(env_id: str, seed: int, **kwargs: Any):
     """A worker's env, seeded on creation: the collector's first reset then continues the
     seeded stream (``Collector.set_seed`` would come after that reset), so a collection is
     reproducible from its seed."""
-    from optistate_env.envs.torchrl import make_torchrl_env
+    from optistate_env.envs.torchrl import OptiStateTorchEnv
 
-    env = make_torchrl_env(env_id, **kwargs)
+    env = OptiStateTorchEnv(env_id, **kwargs)  # GymEnv's keys and values, less overhead
     env.set_seed(seed)
     return env
 

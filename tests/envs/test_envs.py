@@ -9,6 +9,7 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from gymnasium.utils.env_checker import check_env
 
 import optistate_env  # noqa: F401  (registers the ids)
@@ -150,6 +151,47 @@ def test_torchrl_parallel_env_runs():
     penv.set_seed(0)
     td = penv.rollout(5, break_when_any_done=False)
     assert td["next", "true_state"].shape == (2, 5, 12)
+    penv.close()
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_native_torchrl_env_equals_gymenv(env_id):
+    """OptiStateTorchEnv (what collect runs): check_env_specs passes, and its rollouts equal
+    GymEnv's key for key, value for value, dtype for dtype, across an episode reset."""
+    from torchrl.envs.utils import check_env_specs
+
+    from optistate_env.data.policies import kf_policy
+    from optistate_env.envs.torchrl import OptiStateTorchEnv, make_torchrl_env
+
+    native = OptiStateTorchEnv(env_id, terrain="rough", episode_seconds=0.5)
+    check_env_specs(native, seed=0)
+    wrapped = make_torchrl_env(env_id, terrain="rough", episode_seconds=0.5)
+    native.set_seed(3)
+    wrapped.set_seed(3)
+    a = native.rollout(130, kf_policy(), break_when_any_done=False)
+    b = wrapped.rollout(130, kf_policy(), break_when_any_done=False)
+    assert int(a["next", "done"].sum()) == 1  # the 100-tick episode ended and reset inside
+    assert set(a.keys(True, True)) == set(b.keys(True, True))
+    for key in b.keys(True, True):
+        assert a[key].dtype == b[key].dtype and torch.equal(a[key], b[key]), key
+    with pytest.raises(ValueError, match="unknown info key"):
+        OptiStateTorchEnv(env_id, info_keys=["true_state", "nope"])
+    native.close()
+    wrapped.close()
+
+
+def test_native_torchrl_env_in_parallel_env():
+    from torchrl.envs import ParallelEnv
+
+    from optistate_env.envs.torchrl import OptiStateTorchEnv
+
+    penv = ParallelEnv(
+        2, functools.partial(OptiStateTorchEnv, "OptiState/Estimation-v0", episode_seconds=1.0)
+    )
+    penv.set_seed(0)
+    td = penv.rollout(5, break_when_any_done=False)
+    assert td["next", "true_state"].shape == (2, 5, 12)
+    assert not torch.equal(td["true_state"][0], td["true_state"][1])  # seeded apart
     penv.close()
 
 
