@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -453,6 +454,8 @@ def _build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    # TorchRL logs to stdout unless told otherwise; stdout is for results (bench's JSON)
+    os.environ.setdefault("TORCHRL_CONSOLE_STREAM", "stderr")
     parser = _build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(

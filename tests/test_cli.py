@@ -100,3 +100,21 @@ def test_a_config_file_merges_group_by_group(tmp_path):
     path.write_text("model:\n  hiden: 64\n")
     with pytest.raises(ValueError, match=r"unknown setting 'model.hiden'"):
         with_config_file(defaults, {"config": str(path)})
+
+
+def test_bench_stdout_is_json_even_with_torchrl_logging():
+    """TorchRL logs to stdout by default (the collector bench section made it log there); once
+    the CLI has started, its log lines go to stderr and stdout stays parseable JSON."""
+    import subprocess
+    import sys
+
+    code = (
+        "from optistate_env.cli import main\n"
+        "rc = main(['bench', 'only=physics'])\n"
+        "from torchrl import torchrl_logger\n"  # first imported after main, as in the bench
+        "torchrl_logger.warning('a torchrl log line')\n"
+        "raise SystemExit(rc)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert "physics" in json.loads(out.stdout)
+    assert "a torchrl log line" in out.stderr
