@@ -61,15 +61,17 @@ def bench_env(steps: int = 1000, repeats: int = 5) -> dict[str, Any]:
     }
 
 
-def bench_pipeline(seconds: float = 4.0) -> dict[str, Any]:
-    """Collector frames per second (1 and 2 workers, no depth, KF policy; process start-up
-    excluded by timing from the first batch) and window-sample latency."""
+def bench_pipeline(seconds: float = 6.0) -> dict[str, Any]:
+    """Collector frames per second (1 and 2 workers, no depth, no baseline filter, KF policy;
+    process start-up excluded by timing from the first batch) against the bare env in the same
+    configuration, and window-sample latency. (``optistate collect`` runs the baseline filter
+    too by default; it costs both sides the same, so it is left out of the ratio.)"""
     from optistate_env.data.collect import collect
     from optistate_env.data.loaders import window_batches
 
     out: dict[str, Any] = {}
     bare = _env_rate(round(seconds / 0.005 / 3), 3, terrain="flat", episode_seconds=60.0)
-    bare = bare["median"]
+    bare = bare["median"]  # the env's default: no baseline filter
     out["bare_env_steps_per_s"] = bare
     with tempfile.TemporaryDirectory() as tmp:
         for workers in (1, 2):
@@ -77,7 +79,8 @@ def bench_pipeline(seconds: float = 4.0) -> dict[str, Any]:
             collect(
                 {"out": f"{tmp}/w{workers}", "terrains": "flat", "seconds": seconds,
                  "trajectories": workers, "workers": workers, "depth": False,
-                 "frames_per_batch": 100, "progress": False, "_timing": timing}
+                 "baseline": False, "frames_per_batch": 200, "progress": False,
+                 "_timing": timing}
             )  # fmt: skip
             out[f"collector_{workers}w_frames_per_s"] = timing["frames_per_s"]
             out[f"collector_{workers}w_over_bare_env"] = timing["frames_per_s"] / bare

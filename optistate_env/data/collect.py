@@ -48,13 +48,13 @@ COLLECT_DEFAULTS: dict[str, Any] = {
 }
 
 
-def _env_fn(env_id: str, seed: int, **kwargs: Any):
+def _env_fn(env_id: str, seed: int, info_keys: list[str] | None = None, **kwargs: Any):
     """A worker's env, seeded on creation: the collector's first reset then continues the
     seeded stream (``Collector.set_seed`` would come after that reset), so a collection is
     reproducible from its seed."""
     from optistate_env.envs.torchrl import OptiStateTorchEnv
 
-    env = OptiStateTorchEnv(env_id, **kwargs)  # GymEnv's keys and values, less overhead
+    env = OptiStateTorchEnv(env_id, info_keys, **kwargs)  # GymEnv's keys and values, cheaper
     env.set_seed(seed)
     return env
 
@@ -68,8 +68,14 @@ class _TrajectoryBuffer:
         self.n = 0
 
 
+# The info keys a dataset stores (the collector carries only these: each key costs per step).
+_INFO_KEYS = ["true_state", "command", "time", "depth_frame", "depth_new"]
+
+
 def _rows_of(batch: TensorDict, depth: bool, baseline: bool) -> TensorDict:
-    """Per-tick columns of a (T,) collector batch (root = the observation and its info)."""
+    """Per-tick columns of a (T,) collector batch (root = the observation and its info; the
+    collector keeps only reward and done flags under "next": ``fell`` is the transition's
+    ``terminated``, the env's only cause of termination)."""
     nxt = batch["next"]
     rows = TensorDict(
         {
@@ -80,7 +86,7 @@ def _rows_of(batch: TensorDict, depth: bool, baseline: bool) -> TensorDict:
             "command": batch["command"],
             "reward": nxt["reward"].reshape(-1),
             "time": batch["time"],
-            "fell": nxt["fell"],
+            "fell": nxt["terminated"].reshape(-1),
             "done": nxt["done"].reshape(-1),
             "depth_frame": batch["depth_frame"]
             if depth
@@ -150,13 +156,17 @@ def collect(cfg: dict[str, Any]) -> dict[str, Any]:
         if cfg["feedback"]:
             kwargs["feedback"] = cfg["feedback"]
         base_seed = int(cfg["seed"]) + 1000 * list(TERRAINS).index(terrain)
+        info_keys = _INFO_KEYS + (["baseline_state"] if cfg["baseline"] else [])
         fns = [
-            functools.partial(_env_fn, cfg["env"], base_seed + w, **kwargs) for w in range(workers)
+            functools.partial(_env_fn, cfg["env"], base_seed + w, info_keys=info_keys, **kwargs)
+            for w in range(workers)
         ]
         common = dict(
             frames_per_batch=fpb,
             total_frames=total_per_terrain,
             auto_register_policy_transforms=False,  # the policies are stateless
+            trust_policy=True,  # ours write "action" only; skips the per-step output checks
+            compact_obs=True,  # no ("next", obs) copies: the next root has them
         )
         if workers == 1:
             collector = Collector(fns[0], policy, **common)

@@ -195,6 +195,21 @@ def test_native_torchrl_env_in_parallel_env():
     penv.close()
 
 
+def test_termination_is_exactly_a_fall():
+    """collect stores ``fell`` from the transition's ``terminated``: the two must agree. A roll
+    estimate 0.4 rad off makes the MPC topple the robot."""
+    env = _make("OptiState/ClosedLoop-v0", terrain="flat", episode_seconds=3.0)
+    obs, info = env.reset(seed=0)
+    for _ in range(600):
+        a = info["true_state"].copy()
+        a[0] += 0.4
+        obs, _, term, trunc, info = env.step(a)
+        assert bool(info["fell"]) == bool(term)
+        if term or trunc:
+            break
+    assert term and not trunc
+
+
 def test_unknown_keywords_and_values_are_refused():
     with pytest.raises(ValueError, match=r"expected some of .*terrain"):
         gym.make("OptiState/Estimation-v0", terrian="flat")
