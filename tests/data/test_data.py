@@ -81,6 +81,32 @@ def test_a_dataset_window_equals_the_envs_sensor_window(dataset_dir):
         np.testing.assert_array_equal(frame["depth_mm"].numpy(), mm)
 
 
+def test_dataset_columns_equal_a_replay_in_a_fresh_env(dataset_dir):
+    """Every stored per-tick column of trajectory 0 against the same episode stepped by hand:
+    row k holds the observation and info before step k, its action, and step k's reward, done
+    and fall."""
+    ticks = open_dataset(dataset_dir).ticks
+    rows = ticks[ticks["traj_id"] == 0]
+    env = gym.make(
+        "OptiState/Estimation-v0", terrain="flat", episode_seconds=0.5, depth=True, baseline=True
+    )
+    env.reset(seed=SEED)
+    obs, info = env.reset()
+    for k in range(rows.shape[0]):
+        r = rows[k]
+        np.testing.assert_array_equal(r["true_state"].numpy(), info["true_state"])
+        np.testing.assert_array_equal(r["baseline_state"].numpy(), info["baseline_state"])
+        np.testing.assert_array_equal(r["command"].numpy(), info["command"])
+        np.testing.assert_array_equal(r["kf_cov"].numpy(), obs["kf_cov"])
+        assert float(r["time"]) == info["time"]
+        action = obs["kf_state"]
+        np.testing.assert_array_equal(r["action"].numpy(), action)
+        obs, reward, term, trunc, info = env.step(action)
+        assert float(r["reward"]) == np.float32(reward)
+        assert bool(r["fell"]) == term and bool(r["done"]) == (term or trunc)
+    assert trunc  # the stored trajectory is the whole episode
+
+
 def test_depth_frames_at_camera_rate(dataset_dir):
     ds = open_dataset(dataset_dir)
     # 0.5 s trajectories at 60 Hz: 30 frames each (the one at reset included)
