@@ -53,6 +53,7 @@ from torch import nn
 
 from optistate_env.envs.features import FEATURE_NAMES, FEATURE_SLICES
 from optistate_env.estimation.noise import STATE_NAMES
+from optistate_env.learning.fast_gru import FAST_MAX_BATCH, FastGRU
 
 __all__ = [
     "MU_HEADS",
@@ -388,6 +389,10 @@ class GRUEstimator(nn.Module):
         for k in ("in_shift", "in_scale", "out_shift", "out_scale"):
             self.register_buffer(k, getattr(norm, k).to(torch.float32).clone())
         self.register_buffer("res_mask", residual_mask(cfg))
+        # inference without autograd at small batch runs the compiled core (fast_gru.py);
+        # False: always nn.GRU
+        self.fast_inference = True
+        self._fast: FastGRU | None = None
 
     @torch.no_grad()
     def init_head(self, target_mean: torch.Tensor, gain: float = 0.01) -> None:
@@ -427,7 +432,14 @@ class GRUEstimator(nn.Module):
         """(y, μ_n), both (B, 12), in normalised output units (for the loss)."""
         if features.ndim != 3:
             raise ValueError(f"features: expected (B, N, 58), got {tuple(features.shape)}")
-        out, _ = self.gru(self.normalise_inputs(features, latents))
+        u = self.normalise_inputs(features, latents)
+        if self.fast_inference and not torch.is_grad_enabled() and u.shape[0] <= FAST_MAX_BATCH:
+            # inference at small batch: the compiled core (equal to nn.GRU, fast_gru.py)
+            if self._fast is None or not self._fast.matches(self.gru):
+                self._fast = FastGRU(self.gru)
+            h_last = torch.from_numpy(self._fast.last_output(u.detach().cpu().numpy()))
+            return self._head(h_last.to(u.dtype))
+        out, _ = self.gru(u)
         return self._head(out[:, -1])
 
     def to_physical(

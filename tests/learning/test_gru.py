@@ -207,3 +207,32 @@ def test_checkpoint_of_another_config_or_normaliser_refused(tmp_path):
     torch.save({"not": "a checkpoint"}, tmp_path / "x.pt")
     with pytest.raises(ValueError, match="schema tag"):
         load_checkpoint(tmp_path / "x.pt")
+
+
+@pytest.mark.parametrize("variant", ["full", "no_vision"])
+def test_fast_inference_core_equals_nn_gru(variant):
+    """Inference at small batch runs the compiled core (fast_gru.py); it equals nn.GRU's path,
+    follows weight changes, and training (autograd) still runs nn.GRU."""
+    m = _model(variant=variant, hidden=32, layers=3)
+    g = torch.Generator().manual_seed(1)
+    for batch in (1, 4):
+        w = torch.randn(batch, 10, F, generator=g)
+        lat = torch.randn(batch, 10, D, generator=g) if m.cfg.uses_vision else None
+        with torch.inference_mode():
+            fast = m(w, lat)
+            m.fast_inference = False
+            ref = m(w, lat)
+            m.fast_inference = True
+        for a, b in zip(fast, ref, strict=True):
+            torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-5)
+    assert m._fast is not None  # the compiled core did run
+    with torch.no_grad():
+        m.gru.weight_hh_l1.add_(0.05)  # an in-place change (what an optimiser step does)
+        changed = m(w, lat)
+        m.fast_inference = False
+        ref = m(w, lat)
+        m.fast_inference = True
+    torch.testing.assert_close(changed[0], ref[0], atol=1e-5, rtol=1e-5)
+    assert not torch.allclose(changed[0], fast[0])
+    y, _ = m.forward_normalised(w, lat)  # grad enabled: nn.GRU, differentiable
+    assert y.requires_grad
