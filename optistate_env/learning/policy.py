@@ -74,7 +74,8 @@ class LearnedEstimator:
                 f"variant {self.config.variant!r} needs the depth latents (..., N, "
                 f"{self.config.latent_dim}) of the window"
             )
-        xbar, mu = self._net(w, lat if self.config.uses_vision else None)
+        with torch.inference_mode():  # NumPy out: no tensor escapes
+            xbar, mu = self._net(w, lat if self.config.uses_vision else None)
         return xbar.numpy().astype(np.float64), mu.numpy().astype(np.float64)
 
     def policy(self) -> TensorDictModule:

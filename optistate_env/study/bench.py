@@ -6,9 +6,12 @@ How it is measured:
 
 - **One core.** The process is pinned to one CPU for the run (``os.sched_setaffinity``, so the
   Mesa renderer's threads, created inside, share it too) and torch runs one thread.
-- **The GRU as a robot would run it**: :class:`~optistate_env.learning.gru.GRUStreamer` in
-  ``"window"`` mode, one tick per call; its output equals the windowed model's on the env's
-  window (tested in ``tests/learning``), at about half the cost of recomputing the window.
+- **The GRU policy** on each tick's observation: the windowed model (window 10) on the env's
+  ``sensor_window`` and ``depth_latent`` through
+  :meth:`~optistate_env.learning.policy.LearnedEstimator.estimate`, which at batch 1 runs the
+  compiled recurrent core (``learning/fast_gru.py``). In this loop it measured about 0.8 ms a
+  tick against 1.0-1.8 ms for the exact streaming mode (``GRUStreamer("window")``, ten lanes of
+  ``nn.GRU``), whose output is the same.
 - **Untrained weights, KF-like output.** Timing does not depend on the weights, but the gait
   does: a GRU that outputs noise makes the robot fall and the env reset inside the timed loop.
   The bench's GRU predicts every component as a residual on x̂ with a near-zero head, so the
@@ -95,7 +98,7 @@ def bench_online(seconds: float = 2.0) -> dict[str, Any]:
     try:
         with tempfile.TemporaryDirectory() as tmp, one_core() as cpu:
             vit, gru = untrained_checkpoints(tmp)
-            streamer = LearnedEstimator.load(gru).streamer("window")
+            estimator = LearnedEstimator.load(gru)
             env = gym.make(
                 "OptiState/ClosedLoop-v0",
                 terrain="flat",
@@ -106,14 +109,11 @@ def bench_online(seconds: float = 2.0) -> dict[str, Any]:
             render, encode = _timed(base.world, "render_depth"), _timed(base.encoder, "encode")
 
             def gru_step(obs: dict[str, np.ndarray]) -> np.ndarray:
-                xbar, _ = streamer.step(
-                    torch.from_numpy(obs["sensor_window"][-1]),
-                    torch.from_numpy(obs["depth_latent"][-1]),
-                )
-                return xbar.numpy().astype(np.float64)
+                xbar, _ = estimator.estimate(obs["sensor_window"], obs["depth_latent"])
+                return xbar
 
             obs, info = env.reset(seed=0)
-            # the first 0.2 s fed by the truth (the robot settles; the GRU sees these ticks)
+            # the first 0.2 s fed by the truth (the robot settles)
             for _ in range(40):
                 gru_step(obs)
                 obs, _, _, _, info = env.step(info["true_state"])
@@ -131,7 +131,6 @@ def bench_online(seconds: float = 2.0) -> dict[str, Any]:
                 if term:
                     falls += 1
                     obs, info = env.reset(seed=falls)
-                    streamer.reset()
             wall = time.perf_counter() - t0
             env.close()
     finally:
