@@ -61,31 +61,41 @@ def bench_env(steps: int = 1000, repeats: int = 5) -> dict[str, Any]:
     }
 
 
-def bench_pipeline(seconds: float = 6.0) -> dict[str, Any]:
+def bench_pipeline(seconds: float = 6.0, repeats: int = 3) -> dict[str, Any]:
     """Collector frames per second (1 and 2 workers, no depth, no baseline filter, KF policy;
     process start-up excluded by timing from the first batch) against the bare env in the same
     configuration, and window-sample latency. (``optistate collect`` runs the baseline filter
-    too by default; it costs both sides the same, so it is left out of the ratio.)"""
+    too by default; it costs both sides the same, so it is left out of the ratio.)
+
+    The machine's speed drifts by ±15 % within a minute, so each collector run is paired with
+    a bare-env run just before it, ``repeats`` times, and the ratios are the medians of the
+    pairs' ratios."""
     from optistate_env.data.collect import collect
     from optistate_env.data.loaders import window_batches
 
     out: dict[str, Any] = {}
-    bare = _env_rate(round(seconds / 0.005 / 3), 3, terrain="flat", episode_seconds=60.0)
-    bare = bare["median"]  # the env's default: no baseline filter
-    out["bare_env_steps_per_s"] = bare
+    bare_all: list[float] = []
     with tempfile.TemporaryDirectory() as tmp:
         for workers in (1, 2):
-            timing: dict[str, float] = {}
-            collect(
-                {"out": f"{tmp}/w{workers}", "terrains": "flat", "seconds": seconds,
-                 "trajectories": workers, "workers": workers, "depth": False,
-                 "baseline": False, "frames_per_batch": 200, "progress": False,
-                 "_timing": timing}
-            )  # fmt: skip
-            out[f"collector_{workers}w_frames_per_s"] = timing["frames_per_s"]
-            out[f"collector_{workers}w_over_bare_env"] = timing["frames_per_s"] / bare
+            fps, ratios = [], []
+            for r in range(repeats):
+                bare = _env_rate(400, 3, terrain="flat", episode_seconds=60.0)["median"]
+                timing: dict[str, float] = {}
+                collect(
+                    {"out": f"{tmp}/w{workers}_{r}", "terrains": "flat", "seconds": seconds,
+                     "trajectories": workers, "workers": workers, "depth": False,
+                     "baseline": False, "frames_per_batch": 200, "progress": False,
+                     "_timing": timing}
+                )  # fmt: skip
+                bare_all.append(bare)
+                fps.append(timing["frames_per_s"])
+                ratios.append(timing["frames_per_s"] / bare)
+            out[f"collector_{workers}w_frames_per_s"] = float(np.median(fps))
+            out[f"collector_{workers}w_over_bare_env"] = float(np.median(ratios))
+            out[f"collector_{workers}w_over_bare_env_runs"] = ratios
+        out["bare_env_steps_per_s"] = float(np.median(bare_all))
         lat = []
-        it = window_batches(f"{tmp}/w2", batch_size=64, window=10, split="all", num_batches=60)
+        it = window_batches(f"{tmp}/w2_0", batch_size=64, window=10, split="all", num_batches=60)
         next(it)
         for _ in range(50):
             t0 = time.perf_counter()
