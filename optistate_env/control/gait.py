@@ -54,8 +54,11 @@ class GaitScheduler:
             gait = GAITS[gait]
         self.gait = gait
         self._offsets = np.asarray(gait.offsets)
-        self._phase_t: float | None = None  # one-entry cache: the controller and the env ask
-        self._phase: np.ndarray = np.zeros(4)  # for the same instant several times a tick
+        # one-entry caches: the controller and the env ask for the same instant several times
+        self._phase_t: float | None = None
+        self._phase: np.ndarray = np.zeros(4)
+        self._contact_t: float | None = None
+        self._contact: np.ndarray = np.zeros(4)
 
     @property
     def stance_time(self) -> float:
@@ -74,8 +77,12 @@ class GaitScheduler:
         return self._phase
 
     def contact(self, t: float) -> np.ndarray:
-        """(4,) reference contact (1 stance, 0 swing) at time ``t``."""
-        return (self.phase(t) < self.gait.duty).astype(float)
+        """(4,) reference contact (1 stance, 0 swing) at time ``t`` (a read-only array)."""
+        if t != self._contact_t:
+            c = (self.phase(t) < self.gait.duty).astype(float)
+            c.flags.writeable = False
+            self._contact_t, self._contact = t, c
+        return self._contact
 
     def plan(self, t: float, horizon: int, dt: float) -> np.ndarray:
         """(horizon, 4) contact plan for the steps starting at ``t + k dt``."""

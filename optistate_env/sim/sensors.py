@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
+import numba as nb
 import numpy as np
 
 from optistate_env.rotations import (
@@ -99,11 +100,39 @@ class IMUReading:
     accel_b: np.ndarray  # (3,) m/s², specific force
 
 
+@nb.njit(cache=True)
+def _imu_sample(n, sig, dt, yaw_error, yaw_rate, quat_true, gyro_true, accel_true, gyro_bias,
+                accel_bias, quat, euler, gyro, accel):  # fmt: skip  # pragma: no cover
+    """One IMU sample (the module's noise model) from the standard normals ``n`` (15,) and the
+    noise levels ``sig`` (gyro/accel bias walk, yaw walk, tilt, gyro/accel white noise):
+    updates the biases in place, writes the AHRS quaternion and Euler angles and the measured
+    rates and specific force, and returns the new yaw error."""
+    sq = np.sqrt(max(dt, 0.0))
+    for k in range(3):
+        gyro_bias[k] += sig[0] * sq * n[k]
+        accel_bias[k] += sig[1] * sq * n[3 + k]
+    yaw_error += yaw_rate * dt + sig[2] * sq * n[6]
+    R_err, R_true = np.empty((3, 3)), np.empty((3, 3))
+    euler_matrix_kernel(sig[3] * n[7], sig[3] * n[8], yaw_error, R_err)
+    quat_matrix_kernel(quat_true, R_true)
+    R = R_err @ R_true  # error applied in the world frame
+    for k in range(3):
+        gyro[k] = gyro_true[k] + gyro_bias[k] + sig[4] * n[9 + k]
+        accel[k] = accel_true[k] + accel_bias[k] + sig[5] * n[12 + k]
+    matrix_quat_kernel(R, quat)
+    matrix_euler_kernel(R, euler)
+    return yaw_error
+
+
 class IMU:
     """Noisy IMU over true site quantities (orientation, angular velocity, specific force)."""
 
     def __init__(self, config: IMUConfig, rng: np.random.Generator) -> None:
-        self.config = config
+        self.config = c = config
+        self._sigmas = np.array(
+            [c.gyro_bias_walk, c.accel_bias_walk, c.yaw_walk, c.tilt_noise, c.gyro_noise,
+             c.accel_noise]
+        )  # fmt: skip
         self.reset(rng)
 
     def reset(self, rng: np.random.Generator) -> None:
@@ -128,21 +157,15 @@ class IMU:
             return self._last
         c = self.config
         dt = 1.0 / c.rate_hz if self._last is None else t - self._last.time
-        sq = math.sqrt(max(dt, 0.0))
         # one draw per sample: bias walks (3 + 3), yaw walk, tilt (2), white noise (3 + 3)
         n = self.rng.standard_normal(15)
-        self.gyro_bias += (c.gyro_bias_walk * sq) * n[0:3]
-        self.accel_bias += (c.accel_bias_walk * sq) * n[3:6]
-        self.yaw_error += self.yaw_rate * dt + c.yaw_walk * sq * n[6]
-        R_err, R = np.empty((3, 3)), np.empty((3, 3))
-        euler_matrix_kernel(c.tilt_noise * n[7], c.tilt_noise * n[8], self.yaw_error, R_err)
-        quat_matrix_kernel(np.asarray(quat_wxyz, dtype=float), R)
-        R = R_err @ R  # error applied in the world frame
-        gyro = np.asarray(gyro_b) + self.gyro_bias + c.gyro_noise * n[9:12]
-        accel = np.asarray(accel_b) + self.accel_bias + c.accel_noise * n[12:15]
-        quat, euler = np.empty(4), np.empty(3)
-        matrix_quat_kernel(R, quat)
-        matrix_euler_kernel(R, euler)
+        quat, euler, gyro, accel = np.empty(4), np.empty(3), np.empty(3), np.empty(3)
+        self.yaw_error = _imu_sample(
+            n, self._sigmas, dt, self.yaw_error, self.yaw_rate,
+            np.asarray(quat_wxyz, dtype=float), np.asarray(gyro_b, dtype=float),
+            np.asarray(accel_b, dtype=float), self.gyro_bias, self.accel_bias,
+            quat, euler, gyro, accel,
+        )  # fmt: skip
         self._last = IMUReading(t, quat, euler, gyro, accel)
         return self._last
 

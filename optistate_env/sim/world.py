@@ -237,11 +237,14 @@ class World:
             raise ValueError("expected finite motor commands of shape (12,) each")
         m, d, lim = self.model, self.data, self._torque_limit
         qa, va, act = self._motor_slices
-        tau = np.empty(12)
+        # contiguous actuators: the torque is written straight into MjData's ctrl (a view)
+        direct = isinstance(act, slice)
+        tau = d.ctrl[act] if direct else np.empty(12)
         for k in range(n):
             # joint state views of MjData (copies if a robot's indices are not contiguous)
             _motor_torque(*args, d.qpos[qa], d.qvel[va], lim, tau)
-            d.ctrl[act] = tau
+            if not direct:
+                d.ctrl[act] = tau
             if k == 0 and self._forward_time == d.time and self.reuse_forward:
                 # read_sensors ran mj_forward at this instant: its position and velocity
                 # stages are what mj_step would compute first, so only the rest is run
