@@ -140,17 +140,20 @@ def test_vector_envs_run():
     venv.close()
 
 
-def test_torchrl_parallel_env_runs():
+@pytest.mark.parametrize("face", ["make_torchrl_env", "OptiStateTorchEnv"])
+def test_torchrl_parallel_env_runs(face):
+    """Both TorchRL faces of the env (GymEnv and the native one) run in ParallelEnv."""
     from torchrl.envs import ParallelEnv
 
-    from optistate_env.envs.torchrl import make_torchrl_env
+    from optistate_env.envs import torchrl as faces
 
     penv = ParallelEnv(
-        2, functools.partial(make_torchrl_env, "OptiState/Estimation-v0", episode_seconds=1.0)
+        2, functools.partial(getattr(faces, face), "OptiState/Estimation-v0", episode_seconds=1.0)
     )
     penv.set_seed(0)
     td = penv.rollout(5, break_when_any_done=False)
     assert td["next", "true_state"].shape == (2, 5, 12)
+    assert not torch.equal(td["true_state"][0], td["true_state"][1])  # seeded apart
     penv.close()
 
 
@@ -178,21 +181,6 @@ def test_native_torchrl_env_equals_gymenv(env_id):
         OptiStateTorchEnv(env_id, info_keys=["true_state", "nope"])
     native.close()
     wrapped.close()
-
-
-def test_native_torchrl_env_in_parallel_env():
-    from torchrl.envs import ParallelEnv
-
-    from optistate_env.envs.torchrl import OptiStateTorchEnv
-
-    penv = ParallelEnv(
-        2, functools.partial(OptiStateTorchEnv, "OptiState/Estimation-v0", episode_seconds=1.0)
-    )
-    penv.set_seed(0)
-    td = penv.rollout(5, break_when_any_done=False)
-    assert td["next", "true_state"].shape == (2, 5, 12)
-    assert not torch.equal(td["true_state"][0], td["true_state"][1])  # seeded apart
-    penv.close()
 
 
 def test_termination_is_exactly_a_fall():

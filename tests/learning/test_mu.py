@@ -14,9 +14,8 @@ from optistate_env.envs.features import FEATURE_NAMES
 from optistate_env.learning import GRUConfig, GRUEstimator, fit_normaliser, load_model
 from optistate_env.learning.gru import targets
 from optistate_env.learning.metrics import heldout_metrics
-from optistate_env.overrides import apply_overrides
+from tests.learning.configs import tiny_config
 from trainers.train_gru import (
-    DEFAULTS,
     MU_ONLY_KEY,
     gru_loss,
     train,
@@ -126,19 +125,9 @@ def test_mu_only_windows_train_mu_and_not_the_estimate():
 
 
 def tiny(dataset, out, **over) -> dict:
-    base = {
-        "data.dataset": str(dataset),
-        "model.variant": "no_vision",
-        "model.hidden": 16,
-        "model.layers": 1,
-        "optim.lr": 3e-3,
-        "optim.batch_size": 16,
-        "optim.steps": 6,
-        "logger.out": str(out),
-        "logger.progress": False,
-        "checkpoint.eval_every": 6,
-    }
-    return apply_overrides(DEFAULTS, {**base, **over})
+    """A 1 × 16 GRU for 6 steps (the μ options only need to run and round-trip)."""
+    small = {"model.hidden": 16, "model.layers": 1, "optim.batch_size": 16, "optim.steps": 6}
+    return tiny_config(dataset, out, **{**small, "checkpoint.eval_every": 6, **over})
 
 
 def test_mu_options_round_trip_through_checkpoints(small_dataset, tmp_path):

@@ -14,27 +14,13 @@ import yaml
 from optistate_env.cli import main
 from optistate_env.data.dataset import open_dataset, write_latents
 from optistate_env.learning import load_model
-from optistate_env.overrides import apply_overrides
+from tests.learning.configs import tiny_config
 from trainers.train_gru import DEFAULTS, train
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
-def tiny(dataset, out, **over) -> dict:
-    base = {
-        "data.dataset": str(dataset),
-        "model.variant": "no_vision",
-        "model.hidden": 32,
-        "model.layers": 2,
-        "optim.lr": 3e-3,
-        "optim.batch_size": 32,
-        "optim.steps": 80,
-        "logger.out": str(out),
-        "logger.log_every": 20,
-        "logger.progress": False,
-        "checkpoint.eval_every": 40,
-    }
-    return apply_overrides(DEFAULTS, {**base, **over})
+tiny = tiny_config
 
 
 def _keys(d: dict, prefix: str = "") -> set[str]:
