@@ -36,6 +36,7 @@ __all__ = [
     "skew",
     "unwrap_angle",
     "wrap_angle",
+    "wrap_angle_kernel",
 ]
 
 
@@ -202,6 +203,12 @@ def skew(v: np.ndarray) -> np.ndarray:
     """(3,) vector -> (3, 3) matrix ``[v]×`` with ``[v]× u = v × u``."""
     x, y, z = (float(a) for a in v)
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+@nb.njit(cache=True)
+def wrap_angle_kernel(a: float) -> float:  # pragma: no cover - compiled
+    """:func:`wrap_angle` of one angle, for compiled kernels (the same arithmetic)."""
+    return np.pi - (np.pi - a) % (2.0 * np.pi)
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:

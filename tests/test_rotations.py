@@ -89,4 +89,7 @@ def test_wrap_angle_float_path_equals_array_path():
     a = np.concatenate([rng.normal(0.0, 30.0, 2000), [np.pi, -np.pi, 3 * np.pi, 0.0, 1e9]])
     scalar = np.array([wrap_angle(float(v)) for v in a])
     np.testing.assert_array_equal(scalar, wrap_angle(a))
+    from optistate_env.rotations import wrap_angle_kernel  # the compiled kernels' copy
+
+    np.testing.assert_array_equal([wrap_angle_kernel(float(v)) for v in a], scalar)
     assert np.all((scalar > -np.pi) & (scalar <= np.pi))

@@ -22,6 +22,7 @@ from optistate_env.envs.features import N_FEATURES, FeatureWindow, feature_row
 from optistate_env.estimation.optistate_kf import OptiStateKF
 from optistate_env.numerics import all_finite
 from optistate_env.robots.robot import Robot, load_robot
+from optistate_env.rotations import wrap_angle_kernel
 from optistate_env.sim.commands import CommandConfig, CommandGenerator
 from optistate_env.sim.terrain import TERRAINS
 from optistate_env.sim.world import World
@@ -100,7 +101,7 @@ def _reward_kernel(a, truth, weights, terms):  # pragma: no cover - compiled
         for j in range(3 * k, 3 * k + 3):
             e = a[j] - truth[j]
             if k == 0:
-                e = np.pi - ((np.pi - e) % (2.0 * np.pi))
+                e = wrap_angle_kernel(e)
             if not np.isfinite(e):
                 e = 1e3
             s += e * e

@@ -42,7 +42,7 @@ from optistate_env.estimation.odometry import (
 )
 from optistate_env.numerics import all_finite
 from optistate_env.robots.robot import Robot
-from optistate_env.rotations import euler_matrix_kernel
+from optistate_env.rotations import euler_matrix_kernel, wrap_angle_kernel
 from optistate_env.sim.world import SensorReading
 
 __all__ = ["MEAS_NAMES", "KFConfig", "OptiStateKF"]
@@ -89,7 +89,7 @@ def _measure_kernel(
     if ok:
         z[0], z[1] = euler[0], euler[1]
         d = euler[2] - x[2]
-        z[2] = x[2] + (np.pi - ((np.pi - d) % (2.0 * np.pi)))
+        z[2] = x[2] + wrap_angle_kernel(d)
         mask[0:3] = True
         euler_matrix_kernel(euler[0], euler[1], euler[2], R_imu)
     else:

@@ -28,6 +28,7 @@ from optistate_env.rotations import (
     matrix_euler_kernel,
     matrix_from_quat_wxyz,
     quat_matrix_kernel,
+    wrap_angle_kernel,
 )
 from optistate_env.sim.depth import DepthCamera, DepthConfig
 from optistate_env.sim.sensors import IMU, EncoderConfig, Encoders, IMUConfig, IMUReading
@@ -86,7 +87,7 @@ def _true_state_kernel(qpos, qvel, a, b, prev_yaw, out):  # pragma: no cover - c
     quat_matrix_kernel(qpos[a + 3 : a + 7], R)
     matrix_euler_kernel(R, out[0:3])
     d = out[2] - prev_yaw
-    out[2] = prev_yaw + (np.pi - ((np.pi - d) % (2.0 * np.pi)))
+    out[2] = prev_yaw + wrap_angle_kernel(d)
     for k in range(3):
         out[3 + k] = qpos[a + k]
         out[6 + k] = R[k, 0] * qvel[b + 3] + R[k, 1] * qvel[b + 4] + R[k, 2] * qvel[b + 5]
