@@ -7,7 +7,8 @@
                  mu / ticks>,
      "closed_loop": {estimator: {terrain: {falls, trials, seconds, vel_rmse, est_rmse}}},
      "dataset": {trajectories, ticks, frames, falls},
-     "stage_seconds": {stage: s}}
+     "stage_seconds": {stage: s},
+     "versions": {"running": {package: version}, "untested": [[package, tested, running]]}}
 """
 
 from __future__ import annotations
@@ -16,8 +17,15 @@ import json
 from typing import Any
 
 from optistate_env.estimation.noise import STATE_NAMES
+from optistate_env.versions import mismatches, running_versions
 
-__all__ = ["heldout_section", "write_heldout_report", "write_report"]
+__all__ = [
+    "heldout_section",
+    "versions_doc",
+    "versions_section",
+    "write_heldout_report",
+    "write_report",
+]
 
 
 def _fmt(v: float) -> str:
@@ -83,12 +91,37 @@ def heldout_section(heldout: dict[str, Any]) -> list[str]:
     return L
 
 
+def versions_doc() -> dict[str, Any]:
+    """The running version of every package of the tested set, and those that differ."""
+    return {"running": running_versions(), "untested": [list(m) for m in mismatches()]}
+
+
+def versions_section(doc: dict[str, Any]) -> list[str]:
+    """Markdown: which versions ran, and whether they are the tested set."""
+    untested = doc["untested"]
+    verdict = (
+        "all packages at the tested versions (`optistate_env/constraints.txt`)."
+        if not untested
+        else "**differs from the tested set** in "
+        + ", ".join(f"{n} {r or 'missing'} (tested {t})" for n, t, r in untested)
+        + ": figures may differ in their last digits."
+    )
+    listing = ", ".join(f"{k} {v}" for k, v in doc["running"].items() if v is not None)
+    return ["## Versions", "", f"This run: {verdict}", "", listing, ""]
+
+
 def write_heldout_report(out, metrics: dict[str, Any], config: dict[str, Any]) -> None:
     """``report.md`` and ``metrics.json`` of ``optistate evaluate dataset=...``."""
-    doc = {"heldout": {k: v for k, v in metrics.items() if k != "plots"}, "config": config}
+    versions = versions_doc()
+    doc = {
+        "heldout": {k: v for k, v in metrics.items() if k != "plots"},
+        "config": config,
+        "versions": versions,
+    }
     (out / "metrics.json").write_text(json.dumps(doc, indent=1))
     L = ["# Held-out evaluation", "", f"Config: `{json.dumps(config)}`", ""]
-    (out / "report.md").write_text("\n".join(L + heldout_section(metrics)))
+    L += heldout_section(metrics) + versions_section(versions)
+    (out / "report.md").write_text("\n".join(L))
 
 
 def write_report(study) -> dict[str, Any]:
@@ -104,6 +137,7 @@ def write_report(study) -> dict[str, Any]:
         "closed_loop": closed,
         "dataset": st.get("collect", {}).get("result", {}),
         "stage_seconds": {k: v["seconds"] for k, v in st.items()},
+        "versions": versions_doc(),
     }
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
     total = sum(metrics["stage_seconds"].values())
@@ -125,5 +159,6 @@ def write_report(study) -> dict[str, Any]:
     gifs = st.get("video", {}).get("result", [])
     if gifs:
         L += ["## The robot", ""] + [f"![{g}]({g})" for g in gifs] + [""]
+    L += versions_section(metrics["versions"])
     (out / "report.md").write_text("\n".join(L))
     return {"report": "report.md", "metrics": "metrics.json"}

@@ -32,6 +32,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from optistate_env.versions import warn_if_untested
+
 __all__ = ["PROFILES", "STAGES", "STUDY_SCHEMA", "reproduce"]
 
 log = logging.getLogger(__name__)
@@ -326,6 +328,7 @@ def reproduce(cfg: dict[str, Any]) -> dict[str, Any]:
     cfg = {**REPRODUCE_DEFAULTS, **cfg}
     settings = settings_for(str(cfg["profile"]), int(cfg["seed"]))
     study = Study(Path(cfg["out"]), settings["profile"], settings)
+    warn_if_untested(f"reproduce profile={settings['profile']}")
     for name, fn in STAGES.items():
         if study.done(name):
             log.info("stage %s: done before, skipped", name)
