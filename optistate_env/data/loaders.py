@@ -1,12 +1,21 @@
-"""Windowed loaders over a dataset, for this project's trainers and for any other learner.
+"""Windowed loaders and normalisation statistics over a dataset, for this project's trainers and
+for any other learner.
 
-Two entry points, both yielding windows of ``window`` consecutive ticks of one trajectory (never
-across a trajectory boundary), with the targets of the window's last tick:
+- :func:`window_batches` — random windows as TensorDicts ``(batch, window)``, sampled by TorchRL's
+  ``SliceSampler``; for training loops;
+- :class:`WindowDataset` — every window of a split, a ``torch.utils.data.Dataset`` indexed by
+  int, slice or index tensor (deterministic, for ``DataLoader`` and evaluation);
+- :func:`column_stats` — per-column mean, std, min and max of tick columns over the given
+  trajectories (the training split), as a JSON-able dict; :func:`normalise` applies them;
+  :func:`shift_scale` is the formula (the GRU's normaliser uses the same one).
 
-- :func:`window_batches` — TorchRL ``SliceSampler`` batches as TensorDicts of shape
-  ``(batch, window)``; random windows, for training loops;
-- :class:`WindowDataset` — a ``torch.utils.data.Dataset`` of every valid window (deterministic
-  indexing, for ``DataLoader`` and evaluation).
+A window holds ``window`` = N consecutive ticks of one trajectory, oldest first, never across a
+trajectory boundary; targets are read at its last tick. By default windows are full: a trajectory
+of T ticks gives the T − N + 1 windows ending at ticks N − 1 … T − 1. With ``pad_start=True``
+windows end at every tick, the first N − 1 included, padded as the env pads its ``sensor_window``
+at reset (:class:`~optistate_env.envs.features.FeatureWindow`): the missing older rows are
+copies of the trajectory's first row (every column), and the bool column ``mask`` (N,) is True on
+the real rows; a trajectory of T ticks then gives T windows.
 
 Splits are by trajectory (:func:`split_trajectories`): a test trajectory never lends a tick to
 training. Example (no other project code needed)::
@@ -19,17 +28,33 @@ training. Example (no other project code needed)::
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import numbers
+from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 import torch
 from tensordict import TensorDict
 
 from optistate_env.data.dataset import Dataset, open_dataset
 
-__all__ = ["WindowDataset", "split_trajectories", "window_batches", "window_starts"]
+__all__ = [
+    "MASK_KEY",
+    "SCALE_FLOOR",
+    "SHIFT_SCALE_KINDS",
+    "WindowDataset",
+    "column_stats",
+    "normalise",
+    "shift_scale",
+    "split_trajectories",
+    "window_batches",
+    "window_starts",
+]
 
 SPLITS = ("train", "test", "all")
+MASK_KEY = "mask"  # (N,) bool in padded windows: True on real rows, False on the padding
+SCALE_FLOOR = 1e-8  # a scale at or below this (a constant column) is replaced by 1
+SHIFT_SCALE_KINDS = ("standard", "minmax")
 
 
 def split_trajectories(
@@ -51,16 +76,28 @@ def split_trajectories(
     return sorted(train), sorted(test)
 
 
+def _positive_int(name: str, value: Any) -> int:
+    if not isinstance(value, numbers.Integral) or isinstance(value, bool) or value < 1:
+        raise ValueError(f"{name}: expected a positive int, got {value!r}")
+    return int(value)
+
+
+def _open(dataset: str | Path | Dataset) -> Dataset:
+    return dataset if isinstance(dataset, Dataset) else open_dataset(dataset)
+
+
+def _rows(ds: Dataset, ids: torch.Tensor) -> TensorDict:
+    # Copied into memory: random indexing of memory-mapped tensors costs milliseconds per key.
+    return ds.ticks[torch.isin(ds.ticks["traj_id"], ids)].to_tensordict()
+
+
 def _select(ds: Dataset, split: str, test_per_terrain: int, seed: int) -> TensorDict:
     if split not in SPLITS:
         raise ValueError(f"split: expected one of {SPLITS}, got {split!r}")
-    # Copied into memory: random indexing of memory-mapped tensors costs milliseconds per key.
     if split == "all":
         return ds.ticks.to_tensordict()
     train, test = split_trajectories(ds, test_per_terrain, seed)
-    ids = torch.tensor(train if split == "train" else test, dtype=torch.int64)
-    mask = torch.isin(ds.ticks["traj_id"], ids)
-    return ds.ticks[mask].to_tensordict()
+    return _rows(ds, torch.tensor(train if split == "train" else test, dtype=torch.int64))
 
 
 def window_starts(traj_id: torch.Tensor, window: int) -> torch.Tensor:
@@ -74,6 +111,64 @@ def window_starts(traj_id: torch.Tensor, window: int) -> torch.Tensor:
     return starts[same]
 
 
+def _pad_starts(ticks: TensorDict, window: int) -> TensorDict:
+    """Each trajectory of ``ticks`` (n,) preceded by ``window − 1`` copies of its first row, with
+    the bool column ``mask`` (False on the copies): (n + n_traj · (window − 1),). A full window
+    of the result that starts on a copy is the env's ``sensor_window`` at an early tick."""
+    _, counts = torch.unique_consecutive(ticks["traj_id"], return_counts=True)
+    first = torch.cumsum(counts, 0) - counts
+    padded = counts + (window - 1)
+    traj = torch.repeat_interleave(torch.arange(counts.shape[0]), padded)
+    pos = torch.arange(int(padded.sum())) - (torch.cumsum(padded, 0) - padded)[traj]
+    out = ticks[first[traj] + torch.clamp(pos - (window - 1), min=0)]
+    out[MASK_KEY] = pos >= window - 1
+    return out
+
+
+def _window_table(
+    ds: Dataset,
+    window: int,
+    split: str,
+    test_per_terrain: int,
+    seed: int,
+    keys: Sequence[str] | None,
+    pad_start: bool,
+) -> TensorDict:
+    """The rows windows are cut from: the split, its ``keys`` (+ ``traj_id``), padded if asked.
+
+    Raises:
+        ValueError: unknown keys, an empty split, or (without padding) a window longer than
+            every trajectory of the split.
+    """
+    ticks = _select(ds, split, test_per_terrain, seed)
+    if keys is not None:
+        if isinstance(keys, str):
+            raise ValueError(f"keys: expected a list of tick column names, got the str {keys!r}")
+        wanted = [k for k in keys if not (pad_start and k == MASK_KEY)]
+        unknown = [k for k in wanted if k not in ticks.keys()]
+        if unknown:
+            raise ValueError(
+                f"keys: expected tick columns of dataset {ds.root} ({sorted(ticks.keys())}), "
+                f"got unknown {unknown}"
+            )
+        ticks = ticks.select(*dict.fromkeys([*wanted, "traj_id"]))
+    if ticks.shape[0] == 0:
+        raise ValueError(
+            f"split={split!r}: expected at least one trajectory in dataset {ds.root}, got none "
+            f"(split='test' needs a terrain with at least 2 trajectories; test_per_terrain="
+            f"{test_per_terrain})"
+        )
+    if pad_start:
+        return _pad_starts(ticks, window)
+    longest = int(torch.unique_consecutive(ticks["traj_id"], return_counts=True)[1].max())
+    if window > longest:
+        raise ValueError(
+            f"window: expected at most {longest} ticks (the longest trajectory of split "
+            f"{split!r}), got {window}; pad_start=True pads windows at trajectory starts"
+        )
+    return ticks
+
+
 def window_batches(
     dataset: str | Path | Dataset,
     batch_size: int = 64,
@@ -82,21 +177,40 @@ def window_batches(
     test_per_terrain: int = 1,
     seed: int = 0,
     num_batches: int | None = None,
-    keys: list[str] | None = None,
+    keys: Sequence[str] | None = None,
+    pad_start: bool = False,
 ) -> Iterator[TensorDict]:
-    """Random windows as TensorDicts ``(batch_size, window)`` with the tick columns (``keys``:
-    a subset), sampled by TorchRL's ``SliceSampler`` (``traj_key="traj_id"``,
-    ``strict_length=True``: windows never cross a trajectory boundary). ``num_batches=None``
-    iterates forever."""
+    """Random windows as TensorDicts ``(batch_size, window)`` of the tick columns (``keys``: a
+    subset; ``traj_id`` is always kept), sampled by TorchRL's ``SliceSampler``
+    (``traj_key="traj_id"``, ``strict_length=True``: windows never cross a trajectory boundary).
+
+    Args:
+        dataset: a dataset folder or an opened :class:`~optistate_env.data.dataset.Dataset`.
+        batch_size / window: B windows of N ticks each, oldest first.
+        split: ``train``, ``test`` (by :func:`split_trajectories` with ``test_per_terrain`` and
+            ``seed``) or ``all``.
+        num_batches: how many batches to yield; None iterates forever.
+        pad_start: also windows ending at the first N − 1 ticks of a trajectory, padded as the
+            env pads (module docstring), with the bool column ``mask`` (B, N).
+
+    Raises:
+        ValueError: (at the call, not at the first batch) a ``batch_size``, ``window`` or
+            ``num_batches`` that is not a positive int (``num_batches``: ≥ 0), an unknown split
+            or key, an empty split, or a window longer than every trajectory without padding.
+    """
     from torchrl.data import ReplayBuffer, TensorStorage
     from torchrl.data.replay_buffers.samplers import SliceSampler
 
-    ds = dataset if isinstance(dataset, Dataset) else open_dataset(dataset)
-    ticks = _select(ds, split, test_per_terrain, seed)
-    if keys is not None:
-        ticks = ticks.select(*set(keys) | {"traj_id"})
-    if len(window_starts(ticks["traj_id"], window)) == 0:
-        raise ValueError(f"split {split!r} has no trajectory of at least {window} ticks")
+    batch_size = _positive_int("batch_size", batch_size)
+    window = _positive_int("window", window)
+    if num_batches is not None and (
+        not isinstance(num_batches, numbers.Integral)
+        or isinstance(num_batches, bool)
+        or num_batches < 0
+    ):
+        raise ValueError(f"num_batches: expected None or an int >= 0, got {num_batches!r}")
+    ds = _open(dataset)
+    ticks = _window_table(ds, window, split, test_per_terrain, seed, keys, bool(pad_start))
     rb = ReplayBuffer(
         storage=TensorStorage(ticks),
         sampler=SliceSampler(
@@ -104,6 +218,12 @@ def window_batches(
         ),
         batch_size=batch_size * window,
     )
+    return _batches(rb, batch_size, window, num_batches)
+
+
+def _batches(
+    rb: Any, batch_size: int, window: int, num_batches: int | None
+) -> Iterator[TensorDict]:
     n = 0
     while num_batches is None or n < num_batches:
         yield rb.sample().reshape(batch_size, window)
@@ -111,10 +231,21 @@ def window_batches(
 
 
 class WindowDataset(torch.utils.data.Dataset):
-    """Every full window of a split; item ``i`` is a TensorDict ``(window,)`` of tick columns.
+    """Every window of a split (full ones, or with ``pad_start`` one ending at every tick).
 
-    Use ``torch.utils.data.DataLoader(ds, batch_size=64, shuffle=True,
+    ``ds[i]`` (an int, negative counts from the end) is a TensorDict ``(window,)`` of the tick
+    columns; ``ds[a:b]``, a sequence of ints, or an int or bool tensor gives the windows stacked,
+    ``(k, window)``. Windows are ordered by trajectory, then by last tick: with ``pad_start``,
+    window ``i`` of a dataset whose first trajectory has T ticks ends at its tick ``i`` for
+    ``i < T``. Use ``torch.utils.data.DataLoader(ds, batch_size=64, shuffle=True,
     collate_fn=torch.stack)`` for batches ``(64, window)``.
+
+    Args are those of :func:`window_batches`. Attributes: ``ticks`` (the split's rows, padded
+    with ``pad_start``), ``starts`` (row of ``ticks`` where each window starts), ``window``.
+
+    Raises:
+        ValueError: as :func:`window_batches` (a window longer than every trajectory of the
+            split, without padding, leaves no window and is refused).
     """
 
     def __init__(
@@ -124,19 +255,155 @@ class WindowDataset(torch.utils.data.Dataset):
         split: str = "train",
         test_per_terrain: int = 1,
         seed: int = 0,
-        keys: list[str] | None = None,
+        keys: Sequence[str] | None = None,
+        pad_start: bool = False,
     ) -> None:
-        ds = dataset if isinstance(dataset, Dataset) else open_dataset(dataset)
-        ticks = _select(ds, split, test_per_terrain, seed)
-        if keys is not None:
-            ticks = ticks.select(*set(keys) | {"traj_id"})
-        self.ticks = ticks
+        window = _positive_int("window", window)
+        ds = _open(dataset)
+        self.ticks = _window_table(ds, window, split, test_per_terrain, seed, keys, bool(pad_start))
         self.window = window
-        self.starts = window_starts(ticks["traj_id"], window)
+        self.pad_start = bool(pad_start)
+        self.starts = window_starts(self.ticks["traj_id"], window)
 
     def __len__(self) -> int:
         return int(self.starts.shape[0])
 
-    def __getitem__(self, i: int) -> TensorDict:
-        s = int(self.starts[i])
-        return self.ticks[s : s + self.window]
+    def __getitem__(self, index: int | slice | Sequence[int] | torch.Tensor) -> TensorDict:
+        if isinstance(index, numbers.Integral) and not isinstance(index, bool):
+            s = int(self.starts[int(index)])  # IndexError past the end (ends plain iteration)
+            return self.ticks[s : s + self.window]
+        if isinstance(index, slice):
+            starts = self.starts[index]
+        else:
+            idx = torch.as_tensor(index)
+            if idx.numel() == 0:
+                idx = idx.to(torch.int64)
+            if idx.ndim == 0 and idx.dtype != torch.bool and not idx.is_floating_point():
+                return self[int(idx)]
+            if idx.ndim != 1 or not (idx.dtype == torch.bool or not idx.is_floating_point()):
+                raise ValueError(
+                    "index: expected an int, a slice, or a 1-D sequence or tensor of ints or "
+                    f"bools, got {type(index).__name__} of dtype {idx.dtype} and shape "
+                    f"{tuple(idx.shape)}"
+                )
+            if idx.dtype == torch.bool and idx.shape[0] != len(self):
+                raise ValueError(
+                    f"index: expected a bool mask of length {len(self)} (the windows), got "
+                    f"length {idx.shape[0]}"
+                )
+            starts = self.starts[idx]
+        return self.ticks[starts[:, None] + torch.arange(self.window)]
+
+
+def shift_scale(x: torch.Tensor, kind: str = "standard") -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-column ``(shift, scale)`` over the rows of ``x`` (n, ...), both float64 of shape
+    ``x.shape[1:]``, so that ``(x − shift) / scale`` is normalised:
+
+    - ``standard``: the mean and the sample standard deviation (divisor n − 1; 0 for n = 1);
+    - ``minmax``: the minimum and max − min (to [0, 1], the paper's normalisation).
+
+    A scale ≤ :data:`SCALE_FLOOR` (a constant column) is replaced by 1, so that column normalises
+    to 0 instead of inf or NaN. The one formula of the project: the GRU's
+    :class:`~optistate_env.learning.gru.Normaliser` and :func:`column_stats` both use it.
+    """
+    if kind not in SHIFT_SCALE_KINDS:
+        raise ValueError(f"kind: expected one of {SHIFT_SCALE_KINDS}, got {kind!r}")
+    if x.ndim < 1 or x.shape[0] == 0:
+        raise ValueError(f"x: expected at least one row (n, ...), got shape {tuple(x.shape)}")
+    x = x.to(torch.float64)
+    if kind == "minmax":
+        lo, hi = x.min(0).values, x.max(0).values
+        shift, scale = lo, hi - lo
+    else:
+        shift = x.mean(0)
+        scale = x.std(0) if x.shape[0] > 1 else torch.zeros_like(shift)
+    scale = torch.where(scale > SCALE_FLOOR, scale, torch.ones_like(scale))
+    return shift, scale
+
+
+def column_stats(
+    dataset: str | Path | Dataset,
+    traj_ids: Sequence[int] | torch.Tensor,
+    columns: Sequence[str] = ("features", "true_state"),
+) -> dict[str, Any]:
+    """Normalisation statistics of tick ``columns`` over the rows of the trajectories
+    ``traj_ids`` only (pass the training split's, from :func:`split_trajectories`: statistics
+    fitted on all rows leak the test split into training).
+
+    Returns a JSON-able dict (``json.dumps`` it beside your model; ``json.loads`` gives it back
+    equal)::
+
+        {"columns": {name: {"mean": [...], "std": [...], "min": [...], "max": [...]}, ...},
+         "fitted_on": {"dataset": str, "traj_ids": [...], "n_rows": int}}
+
+    Each statistic is a float64 nested list of the column's per-tick shape (``features``: 58
+    floats, ``true_state``: 12, a scalar column: one float). ``std`` is the sample standard
+    deviation, floored as :func:`shift_scale` does (a constant column gets 1); ``min`` and ``max``
+    are raw. :func:`normalise` applies ``mean`` and ``std``.
+
+    Raises:
+        ValueError: no or unknown trajectory ids, fewer than 2 rows, an unknown column, or a
+            statistic that is not finite.
+    """
+    ds = _open(dataset)
+    if isinstance(columns, str):
+        raise ValueError(f"columns: expected a list of tick column names, got the str {columns!r}")
+    unknown = [c for c in columns if c not in ds.ticks.keys()]
+    if unknown or not columns:
+        raise ValueError(
+            f"columns: expected some tick columns of dataset {ds.root} "
+            f"({sorted(ds.ticks.keys())}), got {list(columns)}"
+        )
+    ids = torch.unique(torch.as_tensor(traj_ids, dtype=torch.int64).reshape(-1))
+    if ids.numel() == 0:
+        raise ValueError(
+            "traj_ids: expected at least one trajectory id (the training split), got none"
+        )
+    present = ds.trajectory_ids()
+    missing = ids[~torch.isin(ids, present)].tolist()
+    if missing:
+        raise ValueError(
+            f"traj_ids: expected ids of dataset {ds.root} ({present.tolist()}), got unknown "
+            f"{missing}"
+        )
+    rows = _rows(ds, ids)
+    if rows.shape[0] < 2:
+        raise ValueError(
+            f"traj_ids {ids.tolist()}: expected at least 2 rows to fit statistics on, got "
+            f"{rows.shape[0]}"
+        )
+    out: dict[str, dict[str, Any]] = {}
+    for c in columns:
+        x = rows[c]
+        mean, std = shift_scale(x, "standard")
+        lo, hi = x.to(torch.float64).min(0).values, x.to(torch.float64).max(0).values
+        stats = {"mean": mean, "std": std, "min": lo, "max": hi}
+        bad = [k for k, v in stats.items() if not bool(torch.isfinite(v).all())]
+        if bad:
+            raise ValueError(f"column {c!r}: expected finite statistics, got non-finite {bad}")
+        out[c] = {k: v.tolist() for k, v in stats.items()}
+    return {
+        "columns": out,
+        "fitted_on": {"dataset": str(ds.root), "traj_ids": ids.tolist(), "n_rows": rows.shape[0]},
+    }
+
+
+def normalise(x: torch.Tensor, stats: dict[str, Any], column: str) -> torch.Tensor:
+    """``(x − mean) / std`` with the :func:`column_stats` of ``column``; ``x`` (..., *shape)
+    where ``shape`` is the column's per-tick shape (e.g. windows ``(B, N, 58)`` of
+    ``features``). Computed in float64; returned in ``x``'s floating dtype (float32 for others).
+    """
+    cols = stats.get("columns", {}) if isinstance(stats, dict) else {}
+    if column not in cols:
+        raise ValueError(
+            f"column: expected one of the statistics' columns {sorted(cols)}, got {column!r}"
+        )
+    mean = torch.tensor(cols[column]["mean"], dtype=torch.float64)
+    std = torch.tensor(cols[column]["std"], dtype=torch.float64)
+    if mean.ndim and tuple(x.shape[x.ndim - mean.ndim :]) != tuple(mean.shape):
+        raise ValueError(
+            f"x: expected (..., {', '.join(map(str, mean.shape))}) for column {column!r}, got "
+            f"{tuple(x.shape)}"
+        )
+    dtype = x.dtype if x.is_floating_point() else torch.float32
+    return ((x.to(torch.float64) - mean) / std).to(dtype)

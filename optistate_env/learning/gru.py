@@ -51,6 +51,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from optistate_env.data.loaders import shift_scale
 from optistate_env.envs.features import FEATURE_NAMES, FEATURE_SLICES
 from optistate_env.estimation.noise import STATE_NAMES
 from optistate_env.learning.fast_gru import FAST_MAX_BATCH, FastGRU
@@ -298,13 +299,8 @@ class Normaliser:
 
 
 def _shift_scale(x: torch.Tensor, kind: str) -> tuple[torch.Tensor, torch.Tensor]:
-    x = x.to(torch.float64)
-    if kind == "minmax":
-        lo, hi = x.min(0).values, x.max(0).values
-        shift, scale = lo, hi - lo
-    else:
-        shift, scale = x.mean(0), x.std(0)
-    scale = torch.where(scale > 1e-8, scale, torch.ones_like(scale))  # constant column
+    # the data loaders' formula (one home: optistate_env.data.loaders.shift_scale), float32
+    shift, scale = shift_scale(x, kind)
     return shift.to(torch.float32), scale.to(torch.float32)
 
 
