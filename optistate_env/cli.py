@@ -1,17 +1,24 @@
 """The ``optistate`` command line: sub-commands taking ``key=value`` overrides.
 
-``optistate simulate``   a short simulated run on each terrain, and what it did
-``optistate walk``       trot under the MPC on each terrain, velocity-tracking RMSE per terrain
-``optistate bench``      benchmarks, JSON on stdout
-``optistate fit-noise``  fit the OptiState KF's Q and R from truth-fed logged runs
-``optistate evaluate``   every estimator on every terrain: RMSE tables (report.md, metrics.json)
-``optistate collect``    TorchRL collectors run an env with a policy into a dataset on disk
-``optistate train-gru``  train the GRU estimator (trainers/train_gru.py, configs/train_gru.yaml)
-``optistate train-vit``  train the ViT depth autoencoder on a dataset's depth frames
-``optistate encode``     attach a trained encoder's latents to every frame of a dataset
-``optistate closed-loop`` /
-``reproduce``            the study's stages (they arrive with the later milestones; until then
-                         they say so and exit with status 2)
+``optistate simulate``    a short simulated run on each terrain, and what it did
+``optistate walk``        trot under the MPC on each terrain, velocity-tracking RMSE per terrain
+``optistate bench``       benchmarks, JSON on stdout
+``optistate fit-noise``   fit the OptiState KF's Q and R from truth-fed logged runs
+``optistate evaluate``    every estimator on every terrain: RMSE tables (report.md, metrics.json)
+``optistate collect``     TorchRL collectors run an env with a policy into a dataset on disk
+``optistate train-gru``   train the GRU estimator (trainers/train_gru.py, configs/train_gru.yaml)
+``optistate train-vit``   train the ViT depth autoencoder on a dataset's depth frames
+``optistate encode``      attach a trained encoder's latents to every frame of a dataset
+``optistate closed-loop`` estimators feeding the MPC: falls, tracking and estimation errors
+``optistate reproduce``   the whole study in one command
+
+Every sub-command takes ``key=value`` settings and ``config=file.yaml`` (merged first); values
+are checked against the type of their default (:mod:`optistate_env.overrides`), and
+``optistate <command> --help`` lists the command's settings with their defaults and meaning
+(:func:`command_settings`; :func:`resolve_config` gives the settings a command line would run
+with, without running it). Bad input (a ``ValueError`` or a file-system ``OSError``) ends as one
+line on stderr and exit status 2; ``--debug`` (or ``OPTISTATE_DEBUG=1``) shows its traceback.
+Genuine bugs keep their traceback.
 """
 
 from __future__ import annotations
@@ -21,21 +28,19 @@ import json
 import logging
 import os
 import sys
+import textwrap
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from optistate_env.overrides import apply_overrides, parse_overrides, with_config_file
+from optistate_env.overrides import flat_settings, parse_overrides, with_config_file
 
-__all__ = ["main"]
+__all__ = ["COMMANDS", "command_settings", "main", "resolve_config"]
 
 log = logging.getLogger("optistate")
-
-# Sub-commands that belong to later milestones, and what each will do.
-_PLANNED: dict[str, str] = {}
 
 SIMULATE_DEFAULTS: dict[str, Any] = {
     "terrain": "all",  # a terrain name, or "all"
@@ -44,6 +49,14 @@ SIMULATE_DEFAULTS: dict[str, Any] = {
     "seed": 0,
     "depth": True,
     "out": None,  # folder for simulate.json (optional)
+}
+SIMULATE_HELP: dict[str, str] = {
+    "terrain": "a terrain (flat, slippery, incline, rough), or all",
+    "robot": "builtin, or a path to an MJCF quadruped",
+    "seconds": "simulated seconds per terrain, in (0, 3600]",
+    "seed": "seed of the terrain and of every sensor's noise",
+    "depth": "render the depth camera (60 Hz)",
+    "out": "folder for simulate.json (null: none)",
 }
 
 
@@ -70,7 +83,7 @@ def _cmd_simulate(overrides: dict[str, Any]) -> int:
     from optistate_env.robots import load_robot
     from optistate_env.sim import TERRAINS, World
 
-    cfg = _with_config_file(SIMULATE_DEFAULTS, overrides)
+    cfg = resolve_config("simulate", overrides)
     terrains = list(TERRAINS) if cfg["terrain"] == "all" else [cfg["terrain"]]
     seconds = float(cfg["seconds"])
     if not 0 < seconds <= 3600:
@@ -146,6 +159,14 @@ WALK_DEFAULTS: dict[str, Any] = {
     "command": "random",  # random | straight | [vx, vy, yaw_rate]
     "out": None,  # folder for walk.json (optional)
 }
+WALK_HELP: dict[str, str] = {
+    "terrain": "a terrain (flat, slippery, incline, rough), or all",
+    "robot": "builtin, or a path to an MJCF quadruped",
+    "seconds": "simulated seconds per terrain",
+    "seed": "seed of the terrain, the sensors and the random commands",
+    "command": "random | straight | [vx, vy, yaw_rate] (m/s, m/s, rad/s)",
+    "out": "folder for walk.json (null: none)",
+}
 
 
 def _cmd_walk(overrides: dict[str, Any]) -> int:
@@ -156,7 +177,7 @@ def _cmd_walk(overrides: dict[str, Any]) -> int:
     from optistate_env.sim import TERRAINS
     from optistate_env.sim.commands import CommandConfig
 
-    cfg = _with_config_file(WALK_DEFAULTS, overrides)
+    cfg = resolve_config("walk", overrides)
     terrains = list(TERRAINS) if cfg["terrain"] == "all" else [cfg["terrain"]]
     if isinstance(cfg["command"], list):
         command = CommandConfig(mode="fixed", fixed=tuple(float(v) for v in cfg["command"]))
@@ -192,6 +213,14 @@ FIT_NOISE_DEFAULTS: dict[str, Any] = {
     "seed": 100,  # fitting seeds are kept apart from the evaluation seeds (0, 1, ...)
     "out": "runs/noise",  # folder: noise_optistate_kf.json, fit.json, the logs recorded
 }
+FIT_NOISE_HELP: dict[str, str] = {
+    "robot": "builtin, or a path to an MJCF quadruped",
+    "logs": "comma-separated run logs (.npz); null: record fresh truth-fed runs",
+    "terrain": "terrains of the fresh runs: a name, a comma-separated list, or all",
+    "seconds": "seconds per fresh run",
+    "seed": "seed of the fresh runs (apart from the evaluation seeds 0, 1, ...)",
+    "out": "folder: noise_optistate_kf.json, fit.json and the logs recorded",
+}
 
 
 def _terrain_list(value: Any) -> list[str]:
@@ -207,7 +236,7 @@ def _cmd_fit_noise(overrides: dict[str, Any]) -> int:
     from optistate_env.estimation.runlog import RunLog
     from optistate_env.robots import load_robot
 
-    cfg = _with_config_file(FIT_NOISE_DEFAULTS, overrides)
+    cfg = resolve_config("fit-noise", overrides)
     robot = load_robot(cfg["robot"])
     out = Path(cfg["out"])
     if cfg["logs"]:
@@ -257,6 +286,19 @@ EVALUATE_DEFAULTS: dict[str, Any] = {
     "checkpoints": None,
     "split_seed": 0,
 }
+EVALUATE_HELP: dict[str, str] = {
+    "robot": "builtin, or a path to an MJCF quadruped",
+    "terrain": "a terrain, a comma-separated list, or all",
+    "estimators": "comma-separated estimators: optistate_kf, linear_kf",
+    "seconds": "seconds per run",
+    "seed": "seed of the runs",
+    "closed_loop": "also run each estimator feeding the MPC",
+    "plots": "write the PNG plots",
+    "out": "folder: report.md, metrics.json, plots",
+    "dataset": "held-out mode: a dataset folder (then the KFs and checkpoints are scored on it)",
+    "checkpoints": "held-out mode: GRU checkpoints, name=path,name=path (or one path)",
+    "split_seed": "held-out mode: seed of the train / held-out split",
+}
 
 
 def _cmd_evaluate_heldout(cfg: dict[str, Any]) -> int:
@@ -290,7 +332,7 @@ def _cmd_evaluate(overrides: dict[str, Any]) -> int:
     from optistate_env.estimation.noise import STATE_NAMES
     from optistate_env.robots import load_robot
 
-    cfg = _with_config_file(EVALUATE_DEFAULTS, overrides)
+    cfg = resolve_config("evaluate", overrides)
     if cfg["dataset"]:
         return _cmd_evaluate_heldout(cfg)
     terrains = _terrain_list(cfg["terrain"])
@@ -339,18 +381,30 @@ def _cmd_evaluate(overrides: dict[str, Any]) -> int:
 
 
 def _cmd_collect(overrides: dict[str, Any]) -> int:
-    from optistate_env.data.collect import COLLECT_DEFAULTS, collect
+    """Exit status 0, or 128 + the signal (130 for Ctrl-C, 143 for SIGTERM) when interrupted:
+    ``collect`` has then logged what it kept and how to resume; no traceback."""
+    import signal
+
+    from optistate_env.data.collect import COLLECT_DEFAULTS, CollectionInterrupted, collect
 
     cfg = _with_config_file(COLLECT_DEFAULTS, overrides)
-    written = collect(cfg)
+    try:
+        written = collect(cfg)
+    except CollectionInterrupted as e:
+        sys.stdout.write(json.dumps({"out": str(cfg["out"]), **e.written, "interrupted": True}))
+        sys.stdout.write("\n")
+        return 128 + int(e.signum)
+    except KeyboardInterrupt:  # before the collection started: nothing written
+        log.error("collect: interrupted before anything was written to %s", cfg["out"])
+        return 128 + int(signal.SIGINT)
     sys.stdout.write(json.dumps({"out": str(cfg["out"]), **written}) + "\n")
     return 0
 
 
 def _cmd_train_gru(overrides: dict[str, Any]) -> int:
-    from trainers.train_gru import DEFAULTS, train
+    from trainers.train_gru import train
 
-    cfg = _with_config_file(DEFAULTS, overrides)
+    cfg = resolve_config("train-gru", overrides)
     result = train(cfg)
     summary = {k: result[k] for k in ("steps", "wall_seconds", "train_loss_final", "best_val_loss")}
     sys.stdout.write(json.dumps({**summary, "heldout": result["heldout_last"]}) + "\n")
@@ -358,17 +412,17 @@ def _cmd_train_gru(overrides: dict[str, Any]) -> int:
 
 
 def _cmd_train_vit(overrides: dict[str, Any]) -> int:
-    from trainers.train_vit import make_config, train
+    from trainers.train_vit import train
 
-    summary = train(make_config(overrides))
+    summary = train(resolve_config("train-vit", overrides))
     sys.stdout.write(json.dumps(summary) + "\n")
     return 0
 
 
 def _cmd_encode(overrides: dict[str, Any]) -> int:
-    from optistate_env.perception.encode import ENCODE_DEFAULTS, encode_dataset
+    from optistate_env.perception.encode import encode_dataset
 
-    summary = encode_dataset(_with_config_file(ENCODE_DEFAULTS, overrides))
+    summary = encode_dataset(resolve_config("encode", overrides))
     sys.stdout.write(json.dumps(summary) + "\n")
     return 0
 
@@ -376,21 +430,33 @@ def _cmd_encode(overrides: dict[str, Any]) -> int:
 CLOSED_LOOP_DEFAULTS: dict[str, Any] = {
     "estimators": "truth,optistate_kf,linear_kf",  # add "learned" with checkpoint=
     "terrain": "all",
-    "seeds": "0,1",
+    "seeds": [0, 1],
     "seconds": 30.0,
     "checkpoint": None,  # GRU checkpoint for the learned estimator
     "encoder": None,  # ViT checkpoint, for a vision GRU
     "robot": None,
     "out": "runs/closed_loop",
 }
+CLOSED_LOOP_HELP: dict[str, str] = {
+    "estimators": "comma-separated: truth, optistate_kf, linear_kf, learned (with checkpoint=)",
+    "terrain": "a terrain, a comma-separated list, or all",
+    "seeds": "seeds, comma-separated (every estimator runs the same ones)",
+    "seconds": "seconds per trial",
+    "checkpoint": "GRU checkpoint of the learned estimator",
+    "encoder": "ViT checkpoint for a vision GRU (the one it was trained with)",
+    "robot": "null (the built-in robot), or a path to an MJCF quadruped",
+    "out": "folder: closed_loop.json, closed_loop.md, closed_loop.png",
+}
 
 
 def _cmd_closed_loop(overrides: dict[str, Any]) -> int:
-    from optistate_env.study.closed_loop import run_trials, write_trials
+    from optistate_env.study.closed_loop import check_learned, run_trials, write_trials
 
-    cfg = _with_config_file(CLOSED_LOOP_DEFAULTS, overrides)
-    seeds = [int(s) for s in str(cfg["seeds"]).split(",") if s != ""]
+    cfg = resolve_config("closed-loop", overrides)
+    seeds = list(cfg["seeds"])
     estimators = [e for e in str(cfg["estimators"]).split(",") if e]
+    if "learned" in estimators and cfg["checkpoint"]:
+        check_learned(cfg["checkpoint"], cfg["encoder"])  # before any trial runs
     metrics, rows = run_trials(
         estimators, _terrain_list(cfg["terrain"]), seeds, float(cfg["seconds"]),
         cfg["checkpoint"], cfg["encoder"], cfg["robot"],
@@ -402,9 +468,9 @@ def _cmd_closed_loop(overrides: dict[str, Any]) -> int:
 
 
 def _cmd_reproduce(overrides: dict[str, Any]) -> int:
-    from optistate_env.study.reproduce import REPRODUCE_DEFAULTS, reproduce
+    from optistate_env.study.reproduce import reproduce
 
-    cfg = _with_config_file(REPRODUCE_DEFAULTS, overrides)
+    cfg = resolve_config("reproduce", overrides)
     doc = reproduce(cfg)
     out = Path(cfg["out"])
     sys.stdout.write((out / "report.md").read_text() + "\n")
@@ -413,12 +479,16 @@ def _cmd_reproduce(overrides: dict[str, Any]) -> int:
 
 
 BENCH_DEFAULTS: dict[str, Any] = {"only": None}
+BENCH_HELP: dict[str, str] = {
+    "only": "comma-separated sections (physics,depth,mpc,closed_loop,kf,env,pipeline,vit,gru,"
+    "online); null: all",
+}
 
 
 def _cmd_bench(overrides: dict[str, Any]) -> int:
     from optistate_env.bench import run_bench
 
-    cfg = apply_overrides(BENCH_DEFAULTS, overrides)
+    cfg = resolve_config("bench", overrides)
     only = cfg["only"]
     if isinstance(only, str):
         only = [s for s in only.split(",") if s]
@@ -426,34 +496,197 @@ def _cmd_bench(overrides: dict[str, Any]) -> int:
     return 0
 
 
+# What `optistate collect --help` and `optistate reproduce --help` say about each setting (their
+# defaults live in optistate_env/data/collect.py and optistate_env/study/reproduce.py).
+COLLECT_HELP: dict[str, str] = {
+    "out": "dataset folder",
+    "env": "env id: OptiState/Estimation-v0 or OptiState/ClosedLoop-v0",
+    "terrains": "comma-separated terrains, or all",
+    "trajectories": "trajectories per terrain",
+    "seconds": "seconds per trajectory (the episode length)",
+    "policy": "kf | oracle | learned (with checkpoint=)",
+    "checkpoint": "GRU checkpoint for policy=learned",
+    "feedback": "what the MPC sees: truth | kf | action (null: the env's default)",
+    "command": "paper (straight on slippery and incline, random elsewhere) | random | straight",
+    "depth": "store depth frames (60 Hz)",
+    "baseline": "also run the baseline filter and store its estimate (baseline_state)",
+    "workers": "collector workers per terrain",
+    "frames_per_batch": "frames per collector batch, per worker",
+    "seed": "seed of the collection (trajectory k of terrain t: seed + 1000·t + k)",
+    "append": "add the target as a new shard to an existing dataset",
+    "resume": "collect only the trajectories of the target that the dataset lacks",
+    "progress": "show a progress bar",
+}
+REPRODUCE_HELP: dict[str, str] = {
+    "profile": "tiny | quick | paper (data sizes: optistate_env/study/reproduce.py, PROFILES)",
+    "out": "study folder: empty, missing, or a study of the same profile and settings (resumed)",
+    "seed": "seed of the whole study",
+}
+
+
+def command_settings(command: str) -> tuple[dict[str, Any], dict[str, str], dict[str, Any]]:
+    """A sub-command's settings: (defaults, one-line meaning by dotted key, optional settings:
+    those that may be null, each with an example value of its type).
+
+    Raises:
+        ValueError: an unknown sub-command.
+    """
+    if command == "simulate":
+        return SIMULATE_DEFAULTS, SIMULATE_HELP, {}
+    if command == "walk":
+        return WALK_DEFAULTS, WALK_HELP, {}
+    if command == "fit-noise":
+        return FIT_NOISE_DEFAULTS, FIT_NOISE_HELP, {}
+    if command == "evaluate":
+        return EVALUATE_DEFAULTS, EVALUATE_HELP, {}
+    if command == "closed-loop":
+        return CLOSED_LOOP_DEFAULTS, CLOSED_LOOP_HELP, {}
+    if command == "bench":
+        return BENCH_DEFAULTS, BENCH_HELP, {}
+    if command == "collect":
+        from optistate_env.data.collect import COLLECT_DEFAULTS
+
+        return COLLECT_DEFAULTS, COLLECT_HELP, {}
+    if command == "reproduce":
+        from optistate_env.study.reproduce import REPRODUCE_DEFAULTS
+
+        return REPRODUCE_DEFAULTS, REPRODUCE_HELP, {}
+    if command == "encode":
+        from optistate_env.perception.encode import ENCODE_DEFAULTS, ENCODE_HELP
+
+        return ENCODE_DEFAULTS, ENCODE_HELP, {}
+    if command == "train-gru":
+        from trainers.train_gru import DEFAULTS, OPTIONAL, SETTINGS_HELP
+
+        return DEFAULTS, SETTINGS_HELP, OPTIONAL
+    if command == "train-vit":
+        from trainers.train_vit import TRAIN_VIT_DEFAULTS, TRAIN_VIT_HELP, TRAIN_VIT_OPTIONAL
+
+        return TRAIN_VIT_DEFAULTS, TRAIN_VIT_HELP, TRAIN_VIT_OPTIONAL
+    raise ValueError(f"unknown sub-command {command!r}: expected one of {list(COMMANDS)}")
+
+
+def resolve_config(command: str, overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """The settings ``optistate <command> key=value ...`` runs with: the defaults, then
+    ``config=file.yaml``, then the overrides, every value checked against its default's type.
+    Nothing runs (the docs tests check every documented command line with it).
+
+    Raises:
+        ValueError: an unknown sub-command or setting, a value of the wrong type, a missing or
+            malformed config file.
+    """
+    if command == "train-vit":
+        from trainers.train_vit import make_config  # also takes flat keys (lr=...)
+
+        return make_config(overrides)
+    defaults, _, optional = command_settings(command)
+    return with_config_file(defaults, overrides, optional)
+
+
+def _shown(value: Any) -> str:
+    """A default as it would be typed on the command line."""
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)) and all(not isinstance(v, (list, dict)) for v in value):
+        return ",".join(_shown(v) for v in value)
+    if isinstance(value, str):
+        return value if value else '""'
+    return json.dumps(value) if isinstance(value, dict) else str(value)
+
+
+def settings_help(command: str) -> str:
+    """The settings part of ``optistate <command> --help``: every key, its default, its
+    meaning."""
+    defaults, meanings, _ = command_settings(command)
+    rows = [
+        (f"  {k}={_shown(v)}", meanings.get(k, ""))
+        for k, v in flat_settings(defaults).items()
+        if not k.startswith("_")  # internal (set by code, not by users)
+    ]
+    col = min(max(len(left) for left, _ in rows) + 2, 40)
+    lines = [
+        "settings, shown as key=default (config=FILE.yaml is merged first, the key=value",
+        "settings over it):",
+    ]
+    for left, meaning in rows:
+        wrapped = textwrap.wrap(meaning, width=max(100 - col, 40)) or [""]
+        if len(left) + 2 > col:
+            lines.append(left)
+            lines += [" " * col + w for w in wrapped]
+        else:
+            lines.append(left.ljust(col) + wrapped[0])
+            lines += [" " * col + w for w in wrapped[1:]]
+    if command == "train-vit":
+        lines.append("a key that only one group has may be given without the group (lr=1e-4)")
+    return "\n".join(lines)
+
+
+class _SettingsHelp(argparse.Action):
+    """``-h/--help`` of a sub-command: its usage, then its settings (collected on demand, so
+    that ``optistate --help`` imports nothing heavy)."""
+
+    def __init__(self, option_strings: list[str], command: str, **kwargs: Any) -> None:
+        self.command = command
+        kwargs.setdefault("help", "show the settings of this command, their defaults and meaning")
+        kwargs.update(dest=argparse.SUPPRESS, default=argparse.SUPPRESS, nargs=0)
+        super().__init__(option_strings, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        parser.epilog = settings_help(self.command)
+        parser.print_help()
+        parser.exit(0)
+
+
+# Sub-commands: one-line summary and the function that runs it on the parsed overrides.
+COMMANDS: dict[str, tuple[str, Callable[[dict[str, Any]], int]]] = {
+    "simulate": ("a short simulated run on each terrain, and what it did", _cmd_simulate),
+    "walk": ("trot under MPC on each terrain; velocity-tracking RMSE", _cmd_walk),
+    "bench": ("benchmarks, JSON on stdout (only=physics,depth,...)", _cmd_bench),
+    "collect": ("run an env with an estimator policy into a dataset on disk", _cmd_collect),
+    "reproduce": ("the whole study in one command (profile=tiny|quick|paper)", _cmd_reproduce),
+    "closed-loop": ("estimators feeding the MPC: falls, tracking and errors", _cmd_closed_loop),
+    "fit-noise": ("fit the OptiState KF's Q and R from truth-fed runs", _cmd_fit_noise),
+    "evaluate": ("estimators vs truth on each terrain: report.md, metrics.json", _cmd_evaluate),
+    "train-vit": ("train the ViT depth autoencoder (dataset=... out=...)", _cmd_train_vit),
+    "encode": ("attach depth latents to a dataset (dataset=... checkpoint=...)", _cmd_encode),
+    "train-gru": ("train the GRU estimator from a dataset (config=..., key=value)", _cmd_train_gru),
+}
+
+
 def _build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="optistate",
         description="optistate-env: legged-robot state estimation in simulation (OptiState).",
+        epilog="optistate COMMAND --help lists the command's settings.",
     )
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND")
-    sub.add_parser("simulate", help="a short simulated run on each terrain, and what it did")
-    sub.add_parser("walk", help="trot under MPC on each terrain; velocity-tracking RMSE")
-    sub.add_parser("bench", help="benchmarks, JSON on stdout (only=physics,depth,...)")
-    sub.add_parser("collect", help="run an env with an estimator policy into a dataset on disk")
-    sub.add_parser("reproduce", help="the whole study in one command (profile=tiny|quick|paper)")
-    sub.add_parser("closed-loop", help="estimators feeding the MPC: falls, tracking and errors")
-    sub.add_parser("fit-noise", help="fit the OptiState KF's Q and R from truth-fed runs")
-    sub.add_parser("evaluate", help="estimators vs truth on each terrain: report.md, metrics.json")
-    sub.add_parser("train-vit", help="train the ViT depth autoencoder (dataset=... out=...)")
-    sub.add_parser("encode", help="attach depth latents to a dataset (dataset=... checkpoint=...)")
-    sub.add_parser(
-        "train-gru", help="train the GRU estimator from a dataset (config=..., key=value)"
+    p.add_argument(
+        "--debug",
+        action="store_true",
+        help="show the traceback of a refused input too (also: OPTISTATE_DEBUG=1)",
     )
-    for name, what in _PLANNED.items():
-        sub.add_parser(name, help=what)
-    for action in sub.choices.values():
-        action.add_argument("overrides", nargs="*", metavar="key=value")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (summary, _) in COMMANDS.items():
+        cmd = sub.add_parser(
+            name,
+            help=summary,
+            description=summary,
+            add_help=False,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        cmd.add_argument("-h", "--help", action=_SettingsHelp, command=name)
+        cmd.add_argument("overrides", nargs="*", metavar="key=value", help="settings (below)")
     return p
 
 
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``optistate`` with ``argv``; returns the exit status (2: refused input)."""
     # TorchRL logs to stdout unless told otherwise; stdout is for results (bench's JSON)
     os.environ.setdefault("TORCHRL_CONSOLE_STREAM", "stderr")
     parser = _build_parser()
@@ -467,40 +700,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
+    debug = args.debug or os.environ.get("OPTISTATE_DEBUG", "") not in ("", "0")
     try:
         overrides = parse_overrides(args.overrides)
-        if args.command == "simulate":
-            return _cmd_simulate(overrides)
-        if args.command == "bench":
-            return _cmd_bench(overrides)
-        if args.command == "walk":
-            return _cmd_walk(overrides)
-        if args.command == "collect":
-            return _cmd_collect(overrides)
-        if args.command == "reproduce":
-            return _cmd_reproduce(overrides)
-        if args.command == "closed-loop":
-            return _cmd_closed_loop(overrides)
-        if args.command == "fit-noise":
-            return _cmd_fit_noise(overrides)
-        if args.command == "evaluate":
-            return _cmd_evaluate(overrides)
-        if args.command == "train-vit":
-            return _cmd_train_vit(overrides)
-        if args.command == "encode":
-            return _cmd_encode(overrides)
-        if args.command == "train-gru":
-            return _cmd_train_gru(overrides)
-    except ValueError as exc:
-        log.error("%s", exc)
+        return COMMANDS[args.command][1](overrides)
+    except (ValueError, OSError) as exc:  # bad input: one line, no traceback
+        if debug:
+            raise
+        log.error("%s", _one_line(exc))
         return 2
-    log.error(
-        "'optistate %s' (%s) is not available yet in this version: it arrives with a later "
-        "milestone (see README, 'Status').",
-        args.command,
-        _PLANNED[args.command],
-    )
-    return 2
 
 
 if __name__ == "__main__":

@@ -12,7 +12,10 @@ weight decay 1e-5, batch 64), ``loss``, ``logger`` (TorchRL ``CSVLogger``), ``ch
 (:func:`~optistate_env.data.loaders.window_batches`) from the training split; the normaliser is
 fitted on the training split only; validation runs on every window of the held-out split (one
 trajectory per terrain). Writes ``{checkpoint.dir or out}/{best,last}.pt``, the CSV logs under
-``{out}/{exp_name}/`` and ``{out}/metrics.json`` (held-out RMSE per component, GRU vs KF).
+``{out}/{exp_name}/`` and ``{out}/metrics.json`` (held-out RMSE per component, GRU vs KF). A
+vision variant's checkpoints also record the encoder that made the dataset's latents
+(``encoder``: its checkpoint path and sha256). Settings out of range (``optim.steps=-1``) are
+refused before any work (:func:`check_config`); :data:`SETTINGS_HELP` says what each one means.
 """
 
 from __future__ import annotations
@@ -40,11 +43,15 @@ from optistate_env.learning.metrics import (
     split_windows,
     with_latents,
 )
+from optistate_env.overrides import check_range
 
 __all__ = [
     "DEFAULTS",
     "MU_LOSSES",
     "MU_ONLY_KEY",
+    "OPTIONAL",
+    "SETTINGS_HELP",
+    "check_config",
     "check_mu_loss",
     "gru_loss",
     "make_batches",
@@ -56,6 +63,7 @@ __all__ = [
     "make_optimizer",
     "make_splits",
     "train",
+    "trained_with_encoder",
     "with_mu_calibration",
 ]
 
@@ -115,6 +123,68 @@ DEFAULTS: dict[str, Any] = {
     },
 }
 
+# Settings that may be null, with an example of the type they take otherwise.
+OPTIONAL: dict[str, Any] = {
+    "threads": 1,
+    "optim.grad_clip": 1.0,
+    "checkpoint.eval_max_windows": 1,
+}
+
+# One line per setting: `optistate train-gru --help` prints these beside the defaults.
+SETTINGS_HELP: dict[str, str] = {
+    "seed": "seed of the weights' initialisation and of the window sampling",
+    "threads": "torch intra-op threads (null: torch's default)",
+    "data.dataset": "dataset folder (optistate collect; vision variants need optistate encode)",
+    "data.window": "N ticks per input window (the paper: 10)",
+    "data.test_per_terrain": "held-out trajectories per terrain (the paper: 1)",
+    "data.split_seed": "seed of the train / held-out split",
+    "model.variant": "full (KF estimate and depth latents) | no_kf | no_vision",
+    "model.hidden": "GRU hidden units",
+    "model.layers": "GRU layers",
+    "model.contact": "also feed the gait's reference contact (4 columns)",
+    "model.residual": "predict an offset from the KF estimate: auto | none | yaw | all",
+    "model.relative_pose": "KF position and yaw as offsets from the window's last tick",
+    "model.normaliser": "input/output scaling fitted on the training split: minmax | standard",
+    "model.dropout": "dropout between GRU layers, in [0, 1)",
+    "model.mu_head": "shared (the paper: one linear head for x̄ and μ) | mlp (μ's own head)",
+    "model.mu_hidden": "width of the mlp μ head",
+    "optim.lr": "Adam learning rate (the paper: 1e-5)",
+    "optim.weight_decay": "Adam weight decay (the paper: 1e-5)",
+    "optim.batch_size": "windows per optimiser step (the paper: 64)",
+    "optim.steps": "optimiser steps in all (at least 1; more than a resumed checkpoint's)",
+    "optim.scheduler": "learning-rate schedule: none | cosine",
+    "optim.grad_clip": "max gradient norm (null: no clipping)",
+    "loss.mu": "μ's loss: mse (the paper) | laplace (negative log-likelihood)",
+    "loss.mu_weight": "weight of μ's term beside the state MSE",
+    "loss.mu_calibration": "fraction in [0, 1) of each trajectory's last ticks that train μ only",
+    "logger.out": "output folder: checkpoints, CSV logs, metrics.json",
+    "logger.exp_name": "CSV logger experiment name (logs under {out}/{exp_name}/)",
+    "logger.log_every": "steps between logged training losses",
+    "logger.progress": "show a progress bar",
+    "checkpoint.dir": "folder for best.pt and last.pt (null: logger.out)",
+    "checkpoint.eval_every": "steps between validations (and checkpoints)",
+    "checkpoint.eval_max_windows": "held-out windows scored per validation (null: all)",
+    "checkpoint.resume": "a last.pt to continue from (same config, data and normaliser)",
+}
+
+
+def check_config(cfg: dict[str, Any]) -> None:
+    """Refuse settings outside their range before any work (``ValueError`` naming the key, the
+    range expected and the value that came)."""
+    o, ck = cfg["optim"], cfg["checkpoint"]
+    check_range("optim.steps", o["steps"], at_least=1)
+    check_range("optim.batch_size", o["batch_size"], at_least=1)
+    check_range("optim.lr", o["lr"], above=0.0)
+    check_range("optim.weight_decay", o["weight_decay"], at_least=0.0)
+    check_range("optim.grad_clip", o["grad_clip"], above=0.0, nullable=True)
+    check_range("data.window", cfg["data"]["window"], at_least=1)
+    check_range("data.test_per_terrain", cfg["data"]["test_per_terrain"], at_least=1)
+    check_range("loss.mu_weight", cfg["loss"]["mu_weight"], at_least=0.0)
+    check_range("model.dropout", cfg["model"]["dropout"], at_least=0.0, below=1.0)
+    check_range("checkpoint.eval_every", ck["eval_every"], at_least=1)
+    check_range("checkpoint.eval_max_windows", ck["eval_max_windows"], at_least=1, nullable=True)
+    check_range("logger.log_every", cfg["logger"]["log_every"], at_least=1)
+
 
 def make_dataset(cfg: dict[str, Any]) -> Dataset:
     """Open the dataset (with per-tick latents for vision variants, or the "encode first"
@@ -146,6 +216,17 @@ def with_mu_calibration(ds: Dataset, fraction: float) -> Dataset:
     )
     ticks[MU_ONLY_KEY] = step >= torch.ceil((1.0 - fraction) * length[tid]).long()
     return dataclasses.replace(ds, ticks=ticks)
+
+
+def trained_with_encoder(ds: Dataset) -> dict[str, Any]:
+    """``{"encoder": ...}``: the encoder that made the dataset's latents, as ``optistate encode``
+    recorded it (checkpoint path, sha256, ...), for a vision GRU's checkpoint to carry; ``{}``
+    where the dataset does not record one. ``optistate closed-loop`` names it when a vision GRU
+    comes without ``encoder=``."""
+    meta = (ds.meta.get("latents") or {}).get("encoder")
+    if isinstance(meta, dict):
+        meta = {k: v for k, v in meta.items() if k in ("checkpoint", "sha256")}
+    return {"encoder": meta} if meta else {}
 
 
 def make_model_config(cfg: dict[str, Any], ds: Dataset) -> GRUConfig:
@@ -324,7 +405,8 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
 def _train(cfg: dict[str, Any]) -> dict[str, Any]:
     from tqdm import tqdm
 
-    mu_loss = check_mu_loss(cfg["loss"]["mu"])  # before any work
+    check_config(cfg)  # before any work
+    mu_loss = check_mu_loss(cfg["loss"]["mu"])
     torch.manual_seed(int(cfg["seed"]))
     ds = with_mu_calibration(make_dataset(cfg), cfg["loss"]["mu_calibration"])
     mcfg = make_model_config(cfg, ds)
@@ -344,8 +426,14 @@ def _train(cfg: dict[str, Any]) -> dict[str, Any]:
         if "optimizer" in doc:
             opt.load_state_dict(doc["optimizer"])
         start, best = int(doc["step"]), float(doc["metrics"].get("best_val_loss", math.inf))
+        if int(cfg["optim"]["steps"]) <= start:
+            raise ValueError(
+                f"optim.steps: expected more than the {start} steps of the resumed checkpoint "
+                f"{ck['resume']}, got {cfg['optim']['steps']}"
+            )
         log.info("resumed from %s at step %d", ck["resume"], start)
     logger = make_logger(cfg)
+    encoder_record = trained_with_encoder(ds) if mcfg.uses_vision else {}
     val_w = split_windows(split_rows(ds, test_ids), mcfg.window, ck["eval_max_windows"])
     train_w = split_windows(split_rows(ds, train_ids), mcfg.window, 4096)
     mu_w = float(cfg["loss"]["mu_weight"])
@@ -400,7 +488,7 @@ def _train(cfg: dict[str, Any]) -> dict[str, Any]:
             logger.log_scalar("val/loss", val_loss, step + 1)
             logger.log_scalar("val/rmse_mean", m["rmse_gru"]["mean"], step + 1)
             logger.log_scalar("val/rmse_kf_mean", m["rmse_kf"]["mean"], step + 1)
-            state = {"optimizer": opt.state_dict()}
+            state = {"optimizer": opt.state_dict(), **encoder_record}
             metrics = {"val_loss": val_loss, "val_rmse_mean": m["rmse_gru"]["mean"]}
             if val_loss < best:
                 best = val_loss

@@ -9,7 +9,9 @@ or from Python::
 Settings (:data:`TRAIN_VIT_DEFAULTS`, mirrored by ``configs/train_vit.yaml``) come in groups
 ``data``, ``model``, ``optim``, ``loss``, ``logger``, ``checkpoint`` plus top-level ``seed``,
 ``out``, ``threads``, ``device``. Overrides are dotted (``optim.lr=1e-4``) or flat (``lr=1e-4``)
-where the name belongs to one group only; ``config=file.yaml`` is merged first.
+where the name belongs to one group only; ``config=file.yaml`` is merged first. Values of the
+wrong type or out of range are refused before any work (:func:`check_config`);
+:data:`TRAIN_VIT_HELP` says what each setting means.
 
 Outputs in ``out``: ``best.pt`` (lowest validation loss) and ``last.pt`` checkpoints
 (:func:`optistate_env.perception.save_checkpoint`), ``loss_curve.png``,
@@ -32,7 +34,7 @@ import torch
 
 from optistate_env.data.dataset import Dataset, open_dataset
 from optistate_env.data.loaders import split_trajectories
-from optistate_env.overrides import with_config_file
+from optistate_env.overrides import check_range, with_config_file
 from optistate_env.perception.encoder import (
     DEFAULT_MAX_RANGE,
     load_checkpoint,
@@ -43,7 +45,10 @@ from optistate_env.perception.vit import AugmentConfig, ViTAutoencoder, ViTConfi
 
 __all__ = [
     "TRAIN_VIT_DEFAULTS",
+    "TRAIN_VIT_HELP",
+    "TRAIN_VIT_OPTIONAL",
     "FrameSplit",
+    "check_config",
     "make_augment",
     "make_config",
     "make_logger",
@@ -92,6 +97,50 @@ TRAIN_VIT_DEFAULTS: dict[str, Any] = {
     "checkpoint": {"best": "best.pt", "last": "last.pt"},
 }
 
+# Settings that may be null, with an example of the type they take otherwise.
+TRAIN_VIT_OPTIONAL: dict[str, Any] = {"threads": 1, "optim.max_steps": 1, "optim.grad_clip": 1.0}
+
+# One line per setting: `optistate train-vit --help` prints these beside the defaults.
+TRAIN_VIT_HELP: dict[str, str] = {
+    "seed": "seed of the weights, the batches and the augmentation",
+    "out": "output folder: best.pt, last.pt, plots, summary.json, logs/",
+    "threads": "torch intra-op threads (null: torch's default)",
+    "device": "torch device (cpu, cuda)",
+    "data.dataset": "dataset folder with depth frames (optistate collect depth=true); required",
+    "data.test_per_terrain": "validation trajectories held out per terrain",
+    "data.split_seed": "seed of the train / validation split",
+    "data.batch_size": "frames per optimiser step",
+    "data.max_range": "depth in m mapped to 1.0 (missing pixels stay 0)",
+    "data.augment": "random rotation, flip and zoom of the training frames",
+    "data.rotation_deg": "largest rotation of the augmentation (degrees)",
+    "data.flip_p": "probability of a horizontal flip",
+    "data.zoom": "zoom range of the augmentation (low,high)",
+    "data.val_max_frames": "validation frames (evenly spaced) scored each epoch",
+    "model.img_size": "input image side (pixels)",
+    "model.patch_size": "patch side (pixels); divides img_size",
+    "model.in_chans": "input channels (1: grayscale depth)",
+    "model.embed_dim": "encoder width = the latent's dimension",
+    "model.depth": "encoder blocks",
+    "model.num_heads": "encoder attention heads",
+    "model.mlp_ratio": "MLP width / embedding width",
+    "model.decoder_embed_dim": "decoder width",
+    "model.decoder_depth": "decoder blocks",
+    "model.decoder_num_heads": "decoder attention heads",
+    "optim.lr": "AdamW learning rate (the paper: 4e-4)",
+    "optim.weight_decay": "AdamW weight decay on weight matrices (the paper: 0.1)",
+    "optim.betas": "AdamW betas (the paper: 0.9,0.95)",
+    "optim.epochs": "passes over the training frames (at least 1)",
+    "optim.max_steps": "stop after this many optimiser steps (null: no limit)",
+    "optim.grad_clip": "max gradient norm (null: no clipping)",
+    "loss.type": "reconstruction loss: mse (the paper's)",
+    "logger.exp_name": "CSV logger experiment name",
+    "logger.log_every": "steps between logged training losses",
+    "logger.progress": "show a progress bar",
+    "logger.recon_frames": "validation frames in reconstructions.png",
+    "checkpoint.best": "file name of the lowest-validation-loss checkpoint in out",
+    "checkpoint.last": "file name of the last checkpoint in out",
+}
+
 
 # -- configuration --------------------------------------------------------------------------
 def _leaves(d: Mapping[str, Any], prefix: str = "") -> list[str]:
@@ -119,10 +168,31 @@ def make_config(overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Defaults, then ``config=file.yaml`` (nested groups), then ``key=value`` overrides.
 
     Raises:
-        ValueError: an unknown or ambiguous key, a missing config file.
+        ValueError: an unknown or ambiguous key, a value of the wrong type, a missing or
+            malformed config file.
     """
     overrides = {k if k == "config" else _dotted(k): v for k, v in (overrides or {}).items()}
-    return with_config_file(TRAIN_VIT_DEFAULTS, overrides)
+    return with_config_file(TRAIN_VIT_DEFAULTS, overrides, TRAIN_VIT_OPTIONAL)
+
+
+def check_config(cfg: dict[str, Any]) -> None:
+    """Refuse settings outside their range before any work (``ValueError`` naming the key, the
+    range expected and the value that came)."""
+    d, o = cfg["data"], cfg["optim"]
+    if not d["dataset"]:
+        raise ValueError("train-vit: dataset=... is required (a folder made by optistate collect)")
+    check_range("data.batch_size", d["batch_size"], at_least=1)
+    check_range("data.test_per_terrain", d["test_per_terrain"], at_least=1)
+    check_range("data.max_range", d["max_range"], above=0.0)
+    check_range("data.flip_p", d["flip_p"], at_least=0.0, at_most=1.0)
+    check_range("data.val_max_frames", d["val_max_frames"], at_least=1)
+    check_range("optim.epochs", o["epochs"], at_least=1)
+    check_range("optim.max_steps", o["max_steps"], at_least=1, nullable=True)
+    check_range("optim.lr", o["lr"], above=0.0)
+    check_range("optim.weight_decay", o["weight_decay"], at_least=0.0)
+    check_range("optim.grad_clip", o["grad_clip"], above=0.0, nullable=True)
+    check_range("logger.log_every", cfg["logger"]["log_every"], at_least=1)
+    check_range("logger.recon_frames", cfg["logger"]["recon_frames"], at_least=1)
 
 
 # -- factories ------------------------------------------------------------------------------
@@ -248,6 +318,7 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
     """Train per ``cfg`` (from :func:`make_config`); returns the run's summary."""
     from tqdm import tqdm
 
+    check_config(cfg)
     if cfg["threads"]:
         torch.set_num_threads(int(cfg["threads"]))
     torch.manual_seed(int(cfg["seed"]))

@@ -16,7 +16,7 @@ from typing import Any
 
 import torch
 
-__all__ = ["ENCODE_DEFAULTS", "encode_dataset"]
+__all__ = ["ENCODE_DEFAULTS", "ENCODE_HELP", "encode_dataset"]
 
 log = logging.getLogger(__name__)
 
@@ -28,13 +28,23 @@ ENCODE_DEFAULTS: dict[str, Any] = {
     "progress": True,
 }
 
+# One line per setting: `optistate encode --help` prints these beside the defaults.
+ENCODE_HELP: dict[str, str] = {
+    "dataset": "dataset folder with depth frames (optistate collect depth=true); required",
+    "checkpoint": "ViT checkpoint (optistate train-vit), e.g. runs/vit/best.pt; required",
+    "batch_size": "frames per encoder call",
+    "precision": "auto (bf16 on CPUs with native bfloat16) | fp32 | bf16",
+    "progress": "show a progress bar",
+}
+
 
 def encode_dataset(cfg: dict[str, Any]) -> dict[str, Any]:
     """Encode every frame of ``cfg["dataset"]`` with ``cfg["checkpoint"]`` and attach the
     latents. Returns a summary (frames, latent_dim, sha256).
 
     Raises:
-        ValueError: a missing setting, an unknown one, or a dataset/checkpoint refused on load.
+        ValueError: a missing setting, an unknown one, a dataset without depth frames, or a
+            dataset/checkpoint refused on load.
     """
     from tqdm import tqdm
 
@@ -54,6 +64,11 @@ def encode_dataset(cfg: dict[str, Any]) -> dict[str, Any]:
     if bs < 1:
         raise ValueError(f"encode: batch_size: expected at least 1, got {bs}")
     ds = open_dataset(cfg["dataset"])
+    if ds.frames.shape[0] == 0:
+        raise ValueError(
+            f"encode: dataset {ds.root} has no depth frames, nothing to encode: collect it with "
+            "depth=true (optistate collect depth=true ...)"
+        )
     ckpt_path = Path(cfg["checkpoint"]).resolve()
     encoder = load_encoder(ckpt_path, precision=str(cfg["precision"]))
     frames = ds.frames["depth_mm"]

@@ -16,6 +16,8 @@ from __future__ import annotations
 import itertools
 import logging
 import re
+import xml.etree.ElementTree as ET
+from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -269,7 +271,7 @@ def _is_descendant(model: mujoco.MjModel, body: int, ancestor: int) -> bool:
 def load_robot(
     path: str | Path | None = None,
     *,
-    leg_map: dict[str, dict[str, object]] | None = None,
+    leg_map: Mapping[str, str | Mapping[str, object]] | None = None,
     imu_site: str | None = None,
     camera: str | None = None,
 ) -> Robot:
@@ -277,31 +279,42 @@ def load_robot(
 
     Args:
         path: MJCF file.
-        leg_map: explicit legs, overriding name and geometry detection:
-            ``{"FL": {"joints": ["j1", "j2", "j3"], "foot": "geom_name"}, ...}`` for all four
-            legs, joints listed hip to knee (``"foot"`` is optional).
+        leg_map: explicit legs, overriding name and geometry detection, for all four legs
+            (FL, FR, RL, RR). Each value is either the name of the leg's first body (the one
+            hanging off the base; the three hinge joints in its subtree are the leg's, ordered
+            from the base, and its sphere is the foot), ``{"FL": "LF_HIP", ...}``, or the
+            joints and optionally the foot geom,
+            ``{"FL": {"joints": ["j1", "j2", "j3"], "foot": "geom_name"}, ...}`` (joints
+            listed hip to knee).
         imu_site: name of an existing site to use as the IMU (default: a site named ``imu``,
             else one is added at the base origin).
         camera: name of an existing camera to use as the depth camera (default: a camera named
             ``depth``, else one is added at the front of the base pointing 45° down).
 
     Raises:
-        ValueError: the file is missing or not valid MJCF, or the model is not a quadruped of
-            this kind (free base, 4 legs × 3 hinges, a foot geom per leg); the message names what
-            was expected and what was found.
+        ValueError: the file is missing, a URDF, or not valid MJCF, or the model is not a
+            quadruped of this kind (free base, 4 legs × 3 hinges, a foot geom per leg); the
+            message names what was expected and what was found.
     """
     if path is None or str(path) == BUILTIN_ROBOT:
         path = builtin_robot_path()
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"robot MJCF not found: expected a file, got {str(path)!r}")
+    if _is_urdf(path):
+        raise ValueError(
+            f"robot {str(path)!r} is a URDF: simulation needs an MJCF (MuJoCo XML) whose trunk "
+            "body has a free joint, and URDF is not supported yet; convert it (load it with "
+            "mujoco.MjModel.from_xml_path, save it with mujoco.mj_saveLastXML) and add "
+            "<freejoint/> to the trunk body"
+        )
     try:
         spec = mujoco.MjSpec.from_file(str(path))
         model = spec.compile()
     except Exception as exc:  # mujoco raises ValueError / mujoco.FatalError variants
         raise ValueError(f"could not parse robot MJCF {str(path)!r}: {exc}") from exc
 
-    base = _find_base(model)
+    base = _find_base(model, path)
     legs = _find_legs(model, base, leg_map)
     joint_names = [name for leg in legs for name in leg.joints]
     torque_limit = _torque_limits(model, joint_names)
@@ -340,10 +353,31 @@ def _jid(model: mujoco.MjModel, name: str) -> int:
     return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
 
 
-def _find_base(model: mujoco.MjModel) -> int:
+def _is_urdf(path: Path) -> bool:
+    """A ``.urdf`` file, or XML whose root element is URDF's ``<robot>`` (MJCF's is
+    ``<mujoco>``)."""
+    if path.suffix.lower() == ".urdf":
+        return True
+    try:
+        for _, elem in ET.iterparse(path, events=("start",)):
+            return elem.tag == "robot"
+    except ET.ParseError:
+        return False  # MuJoCo's parser reports the problem
+    return False
+
+
+def _find_base(model: mujoco.MjModel, path: Path | None = None) -> int:
     free = [j for j in range(model.njnt) if model.jnt_type[j] == _FREE]
     if len(free) != 1:
-        raise ValueError(f"expected exactly one free joint (the floating base), found {len(free)}")
+        where = f" in {str(path)!r}" if path is not None else ""
+        hint = (
+            ": add <freejoint/> to the trunk body (a fixed-base model cannot walk)"
+            if not free
+            else ": one robot per file"
+        )
+        raise ValueError(
+            f"expected exactly one free joint (the floating base), found {len(free)}{where}{hint}"
+        )
     return int(model.jnt_bodyid[free[0]])
 
 
@@ -361,7 +395,7 @@ def _leg_from_name(name: str) -> str | None:
 
 
 def _find_legs(
-    model: mujoco.MjModel, base: int, leg_map: dict[str, dict[str, object]] | None
+    model: mujoco.MjModel, base: int, leg_map: Mapping[str, str | Mapping[str, object]] | None
 ) -> list[LegSpec]:
     mujoco_data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, mujoco_data)
@@ -373,7 +407,7 @@ def _find_legs(
             "slide/ball joints"
         )
     if leg_map is not None:
-        return _legs_from_map(model, leg_map)
+        return _legs_from_map(model, base, leg_map)
     if len(hinges) != 12:
         raise ValueError(f"expected 12 hinge joints (4 legs × 3), found {len(hinges)}")
 
@@ -421,24 +455,80 @@ def _find_legs(
     return [legs[n] for n in LEG_NAMES]
 
 
-def _legs_from_map(model: mujoco.MjModel, leg_map: dict[str, dict[str, object]]) -> list[LegSpec]:
+_LEG_MAP_FORMS = (
+    'the name of the leg\'s first body ("FL": "LF_HIP") or its joints and foot '
+    '("FL": {"joints": [hip, thigh, knee], "foot": geom})'
+)
+
+
+def _legs_from_map(
+    model: mujoco.MjModel, base: int, leg_map: Mapping[str, str | Mapping[str, object]]
+) -> list[LegSpec]:
+    if not isinstance(leg_map, Mapping):
+        raise ValueError(
+            f"leg_map: expected a mapping of {LEG_NAMES} to {_LEG_MAP_FORMS}, got "
+            f"{type(leg_map).__name__}"
+        )
     if set(leg_map) != set(LEG_NAMES):
         raise ValueError(f"leg_map: expected keys {LEG_NAMES}, got {sorted(leg_map)}")
     out = []
     for leg in LEG_NAMES:
         entry = leg_map[leg]
-        names = list(entry.get("joints", []))  # type: ignore[arg-type]
-        if len(names) != 3:
-            raise ValueError(f"leg_map[{leg!r}]: expected 3 joint names, got {names}")
-        joints = []
-        for n in names:
-            j = _jid(model, str(n))
-            if j < 0 or model.jnt_type[j] != _HINGE:
-                raise ValueError(f"leg_map[{leg!r}]: {n!r} is not a hinge joint of the model")
-            joints.append(j)
-        foot = _find_foot(model, joints[-1], entry.get("foot"))  # type: ignore[arg-type]
+        if isinstance(entry, str):
+            joints, foot_name = _leg_of_body(model, base, leg, entry), None
+        elif isinstance(entry, Mapping):
+            extra = sorted(set(entry) - {"joints", "foot"})
+            if extra:
+                raise ValueError(
+                    f"leg_map[{leg!r}]: unknown key(s) {extra}: expected 'joints' and optionally "
+                    "'foot'"
+                )
+            names = entry.get("joints", [])
+            if isinstance(names, str) or not isinstance(names, (list, tuple)) or len(names) != 3:
+                raise ValueError(
+                    f"leg_map[{leg!r}]['joints']: expected 3 joint names (hip to knee), "
+                    f"got {names!r}"
+                )
+            joints = []
+            for n in names:
+                j = _jid(model, str(n))
+                if j < 0 or model.jnt_type[j] != _HINGE:
+                    raise ValueError(f"leg_map[{leg!r}]: {n!r} is not a hinge joint of the model")
+                joints.append(j)
+            foot_name = entry.get("foot")
+        else:
+            raise ValueError(
+                f"leg_map[{leg!r}]: expected {_LEG_MAP_FORMS}, got {type(entry).__name__} {entry!r}"
+            )
+        foot = _find_foot(model, joints[-1], foot_name)  # type: ignore[arg-type]
         out.append(_leg_spec(model, leg, joints, foot))
     return out
+
+
+def _leg_of_body(model: mujoco.MjModel, base: int, leg: str, body_name: str) -> list[int]:
+    """The three hinge joints in the subtree of the body named ``body_name``, from the base."""
+    b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body_name)
+    if b < 0:
+        tops = [
+            mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, i)
+            for i in range(model.nbody)
+            if int(model.body_parentid[i]) == base and i != base
+        ]
+        raise ValueError(
+            f"leg_map[{leg!r}]: {body_name!r} is not a body of the model: expected the name of "
+            f"the leg's first body, one of {tops}"
+        )
+    joints = [
+        j
+        for j in range(model.njnt)
+        if model.jnt_type[j] == _HINGE and _is_descendant(model, int(model.jnt_bodyid[j]), b)
+    ]
+    if len(joints) != 3:
+        raise ValueError(
+            f"leg_map[{leg!r}]: body {body_name!r} holds {len(joints)} hinge joints in its "
+            "subtree, expected 3 (hip abduction, hip flexion, knee)"
+        )
+    return sorted(joints, key=lambda j: _depth(model, int(model.jnt_bodyid[j])))
 
 
 def _depth(model: mujoco.MjModel, body: int) -> int:

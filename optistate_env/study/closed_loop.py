@@ -30,7 +30,14 @@ from optistate_env.rotations import wrap_angle
 from optistate_env.sim.commands import paper_command_mode
 from optistate_env.sim.terrain import terrain_list
 
-__all__ = ["TRIAL_ESTIMATORS", "plot_trials", "run_trial", "run_trials", "write_trials"]
+__all__ = [
+    "TRIAL_ESTIMATORS",
+    "check_learned",
+    "plot_trials",
+    "run_trial",
+    "run_trials",
+    "write_trials",
+]
 
 log = logging.getLogger(__name__)
 
@@ -56,11 +63,60 @@ def _policy(estimator: str, checkpoint: str | None):
     keys = [k for k in module.in_keys if isinstance(k, str)]
 
     def act(obs, info):
+        missing = [k for k in keys if k not in obs]
+        if missing:
+            raise ValueError(_missing_inputs(checkpoint, missing))
         td = TensorDict({k: torch.from_numpy(np.asarray(obs[k])) for k in keys}, [])
         with torch.no_grad():
             return module(td)["action"].numpy()
 
     return act
+
+
+def check_learned(checkpoint: str, encoder: str | None) -> None:
+    """Refuse, before any trial runs, a vision GRU checkpoint given without ``encoder``.
+
+    Raises:
+        ValueError: an invalid checkpoint, or a vision one without an encoder (the message names
+            the encoder it was trained with where the checkpoint or its dataset records it).
+    """
+    from optistate_env.learning.checkpoint import load_checkpoint
+    from optistate_env.learning.gru import GRUConfig
+
+    doc = load_checkpoint(checkpoint)
+    if GRUConfig.from_dict(doc["model_config"]).uses_vision and not encoder:
+        raise ValueError(_missing_inputs(checkpoint, ["depth_latent"], doc))
+
+
+def _missing_inputs(checkpoint: str, missing: list[str], doc: dict | None = None) -> str:
+    if "depth_latent" not in missing:
+        return f"GRU checkpoint {checkpoint}: the observation lacks its input(s) {missing}"
+    if doc is None:
+        from optistate_env.learning.checkpoint import load_checkpoint
+
+        doc = load_checkpoint(checkpoint)
+    variant = doc["model_config"].get("variant")
+    return (
+        f"GRU checkpoint {checkpoint} is a vision variant (model.variant={variant!r}) and reads "
+        f"depth latents: give the ViT encoder it was trained with, encoder=PATH "
+        f"({_trained_encoder(doc)})"
+    )
+
+
+def _trained_encoder(doc: dict[str, Any]) -> str:
+    """Where the checkpoint (or its training dataset's meta.json) records the encoder."""
+    rec = doc.get("encoder")
+    if rec is None:
+        dataset = (doc.get("config") or {}).get("data", {}).get("dataset")
+        try:
+            meta = json.loads((Path(str(dataset)) / "meta.json").read_text())
+            rec = (meta.get("latents") or {}).get("encoder")
+        except (OSError, ValueError, TypeError, AttributeError):
+            rec = None
+    if isinstance(rec, dict) and rec.get("checkpoint"):
+        sha = f", sha256 {str(rec['sha256'])[:12]}" if rec.get("sha256") else ""
+        return f"it was trained with {rec['checkpoint']}{sha}"
+    return "the checkpoint does not record which encoder it was trained with"
 
 
 def run_trial(
