@@ -1,4 +1,5 @@
-"""The command line: sub-commands listed, overrides checked, simulate and bench run."""
+"""The command line: sub-commands listed, overrides checked, every setting in --help, simulate
+and bench run."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import json
 
 import pytest
 
-from optistate_env.cli import main
+from optistate_env.cli import COMMANDS, main
 from optistate_env.overrides import apply_overrides, parse_overrides
 
 
@@ -118,3 +119,34 @@ def test_bench_stdout_is_json_even_with_torchrl_logging():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert "physics" in json.loads(out.stdout)
     assert "a torchrl log line" in out.stderr
+
+
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_each_command_help_lists_every_setting_with_default_and_meaning(command, capsys):
+    from optistate_env.cli import _shown, command_settings
+    from optistate_env.overrides import flat_settings
+
+    with pytest.raises(SystemExit) as exc:
+        main([command, "--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    defaults, meanings, _ = command_settings(command)
+    keys = [k for k in flat_settings(defaults) if not k.startswith("_")]
+    undescribed = [k for k in keys if not meanings.get(k)]
+    assert not undescribed, f"{command}: add a one-line meaning for {undescribed}"
+    if command != "collect":  # COLLECT_HELP may lead data/collect.py's defaults by a commit
+        assert set(meanings) <= set(keys), f"{command}: meanings of no setting"
+    lines = out.splitlines()
+    for key in keys:
+        shown = f"  {key}={_shown(flat_settings(defaults)[key])}"
+        line = next((i for i, s in enumerate(lines) if s.startswith(shown)), None)
+        assert line is not None, f"{command} --help lacks {shown.strip()!r}"
+        first_word = meanings[key].split()[0]
+        assert first_word in lines[line] or first_word in lines[line + 1]
+
+
+def test_help_does_not_run_the_command(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["simulate", f"out={tmp_path / 'x'}", "--help"])
+    assert not (tmp_path / "x").exists()
+    assert "seconds=3.0" in capsys.readouterr().out
