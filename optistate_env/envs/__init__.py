@@ -6,9 +6,17 @@
 
 from __future__ import annotations
 
-from optistate_env.envs.base import ENV_KWARGS, FEEDBACKS, REWARD_TERMS, OptiStateBaseEnv
+from optistate_env.envs.base import (
+    ENV_KWARGS,
+    FEEDBACKS,
+    REWARD_TERMS,
+    ActionSubstitutedWarning,
+    OptiStateBaseEnv,
+)
 from optistate_env.envs.estimation import ClosedLoopEnv, EstimationEnv
 from optistate_env.envs.features import FEATURE_NAMES, FEATURE_SLICES, N_FEATURES
+from optistate_env.envs.readings import READING_KEYS
+from optistate_env.envs.render import RENDER_MODES
 
 __all__ = [
     "ENV_IDS",
@@ -17,7 +25,10 @@ __all__ = [
     "FEATURE_SLICES",
     "FEEDBACKS",
     "N_FEATURES",
+    "READING_KEYS",
+    "RENDER_MODES",
     "REWARD_TERMS",
+    "ActionSubstitutedWarning",
     "ClosedLoopEnv",
     "EstimationEnv",
     "OptiStateBaseEnv",

@@ -4,21 +4,28 @@ One :meth:`step` is one estimator tick (5 ms by default): the MPC (re-planning a
 acts on the feedback state, the world advances at 1 kHz under the motor drivers, the sensors are
 read, the OptiState KF steps, the camera renders when a frame is due (60 Hz), and the window of
 features moves by one row. The task layers (:mod:`optistate_env.envs.estimation`) choose the
-default feedback and how a bad action is handled.
+default feedback and how a non-finite action is handled; an action outside the action ``Box``
+that would feed the MPC is replaced by the env's own filter estimate for that tick, counted and
+warned about (:class:`ActionSubstitutedWarning`, once an episode).
 """
 
 from __future__ import annotations
 
 import math
+import os
+import warnings
 from typing import Any, ClassVar
 
 import gymnasium as gym
 import numba as nb
 import numpy as np
 from gymnasium import spaces
+from gymnasium.error import ResetNeeded
 
 from optistate_env.control.locomotion import LocomotionController
 from optistate_env.envs.features import N_FEATURES, FeatureWindow, feature_row
+from optistate_env.envs.readings import READING_KEYS, RawReadings
+from optistate_env.envs.render import RENDER_MODES, HumanViewer, TrackingCamera, display_available
 from optistate_env.estimation.optistate_kf import OptiStateKF
 from optistate_env.numerics import all_finite
 from optistate_env.robots.robot import Robot, load_robot
@@ -27,7 +34,14 @@ from optistate_env.sim.commands import CommandConfig, CommandGenerator
 from optistate_env.sim.terrain import TERRAINS
 from optistate_env.sim.world import World
 
-__all__ = ["ENV_KWARGS", "FEEDBACKS", "REWARD_TERMS", "OptiStateBaseEnv", "UnknownKeywordError"]
+__all__ = [
+    "ENV_KWARGS",
+    "FEEDBACKS",
+    "REWARD_TERMS",
+    "ActionSubstitutedWarning",
+    "OptiStateBaseEnv",
+    "UnknownKeywordError",
+]
 
 FEEDBACKS = ("truth", "kf", "action")
 # The reward's named terms and the state components each one scores.
@@ -53,8 +67,11 @@ ENV_KWARGS: dict[str, Any] = {
     "baseline": False,
     "reward_weights": (1.0, 1.0, 1.0, 1.0),
     "render_mode": None,
+    "render_width": 640,
+    "render_height": 480,
 }
 OBS_BOUND = 1e6  # observations are finite and clipped to ±OBS_BOUND
+ERROR_CAP = 1e3  # the reward's per-component error cap (a non-finite component scores it)
 _ACTION_BOUND = np.array(
     [10.0, 10.0, 1e4, 1e4, 1e4, 100.0, 100.0, 100.0, 100.0, 50.0, 50.0, 50.0], dtype=np.float32
 )
@@ -81,7 +98,7 @@ def _command_config(command: Any) -> CommandConfig:
         return CommandConfig(mode=command)
     try:
         fixed = tuple(float(v) for v in command)
-    except TypeError:
+    except (TypeError, ValueError):
         fixed = ()
     if len(fixed) != 3 or not all(math.isfinite(v) for v in fixed):
         raise ValueError(
@@ -94,8 +111,9 @@ def _command_config(command: Any) -> CommandConfig:
 @nb.njit(cache=True)
 def _reward_kernel(a, truth, weights, terms):  # pragma: no cover - compiled
     """The reward's four terms (REWARD_TERMS: the state's consecutive 3-blocks) into
-    ``terms``: ``−w_k Σ e²`` with ``e = a − truth``, angle errors wrapped to (−π, π], and a
-    non-finite component scored as an error of 1000."""
+    ``terms``: ``−w_k Σ e²`` with ``e = a − truth``, angle errors wrapped to (−π, π], each
+    error capped at ±1000 and a non-finite component scored as an error of 1000 (so the reward
+    is always finite)."""
     for k in range(4):
         s = 0.0
         for j in range(3 * k, 3 * k + 3):
@@ -104,14 +122,30 @@ def _reward_kernel(a, truth, weights, terms):  # pragma: no cover - compiled
                 e = wrap_angle_kernel(e)
             if not np.isfinite(e):
                 e = 1e3
+            e = min(abs(e), 1e3)
             s += e * e
         terms[k] = -weights[k] * s
+
+
+@nb.njit(cache=True)
+def _in_box(a, lo, hi):  # pragma: no cover - compiled
+    """Whether ``lo <= a <= hi`` everywhere (False for NaN)."""
+    for i in range(a.size):
+        if not (lo[i] <= a[i] <= hi[i]):
+            return False
+    return True
 
 
 def _bounded(a: np.ndarray, lo: float, hi: float) -> np.ndarray:
     """``np.clip(a, lo, hi)`` as two ufunc calls (``np.clip``'s wrapper costs several µs)."""
     out = np.maximum(a, lo)
     return np.minimum(out, hi, out=out)
+
+
+class ActionSubstitutedWarning(UserWarning):
+    """An action that would feed the MPC was outside the action ``Box`` or non-finite; the MPC
+    got the env's own filter estimate for that tick instead (``info["action_fallbacks"]``
+    counts every such tick; the warning comes once an episode)."""
 
 
 class UnknownKeywordError(ValueError, TypeError):
@@ -123,7 +157,10 @@ class UnknownKeywordError(ValueError, TypeError):
 class OptiStateBaseEnv(gym.Env):
     """Base of ``OptiState/Estimation-v0`` and ``OptiState/ClosedLoop-v0`` (see their manuals)."""
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["depth_array"], "render_fps": 60}
+    # Every mode the env implements (so ``gym.make`` hands "human" to the env, which refuses it
+    # clearly where there is no display, instead of wrapping it in Gymnasium's pygame
+    # HumanRendering). An instance's ``metadata`` lists the modes usable on this machine.
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": list(RENDER_MODES), "render_fps": 200}
     default_feedback = "kf"
     _robot_cache: ClassVar[dict[str, Robot]] = {}
 
@@ -141,6 +178,10 @@ class OptiStateBaseEnv(gym.Env):
         self.config = cfg
         self.render_mode = cfg["render_mode"]
         self.dt = float(cfg["dt"])
+        self.metadata = {
+            "render_modes": [m for m in RENDER_MODES if m != "human" or display_available()],
+            "render_fps": 1.0 / self.dt,
+        }
         self.robot = self._load_robot(cfg["robot"])
         self.world = World(robot=self.robot, terrain=cfg["terrain"], seed=0)
         self.n_sub = max(1, round(self.dt / self.world.dt))
@@ -157,12 +198,15 @@ class OptiStateBaseEnv(gym.Env):
             self.baseline = _make_filter(other, self.robot)
         self.command_config = _command_config(cfg["command"])
         self.window = FeatureWindow(int(cfg["window"]))
+        self.readings = RawReadings(OBS_BOUND)
         self.encoder = None
         if cfg["encoder"] is not None:
             self.encoder = self._load_encoder(cfg["encoder"])
         self._camera_on = bool(cfg["depth"]) or self.encoder is not None
         self._reward_w = np.asarray(cfg["reward_weights"], dtype=float)
         self.max_steps = round(float(cfg["episode_seconds"]) / self.dt)
+        self._tracking: TrackingCamera | None = None
+        self._viewer: HumanViewer | None = None
 
         n, dc = self.window.n, self.world.config.depth
         obs = {
@@ -170,6 +214,10 @@ class OptiStateBaseEnv(gym.Env):
             "kf_cov": spaces.Box(0.0, OBS_BOUND, (12,), np.float32),
             "sensor_window": spaces.Box(-OBS_BOUND, OBS_BOUND, (n, N_FEATURES), np.float32),
         }
+        for key, (_, size) in READING_KEYS.items():
+            lo = 0.0 if key == "readings_valid" else -OBS_BOUND
+            hi = 1.0 if key == "readings_valid" else OBS_BOUND
+            obs[key] = spaces.Box(lo, hi, (size,), np.float32)
         if self.encoder is not None:
             obs["depth_latent"] = spaces.Box(
                 -OBS_BOUND, OBS_BOUND, (n, self.encoder.latent_dim), np.float32
@@ -178,37 +226,69 @@ class OptiStateBaseEnv(gym.Env):
             obs["depth"] = spaces.Box(0.0, dc.max_range * 2, (dc.height, dc.width), np.float32)
         self.observation_space = spaces.Dict(obs)
         self.action_space = spaces.Box(-_ACTION_BOUND, _ACTION_BOUND, dtype=np.float32)
+        self._action_lo = self.action_space.low.astype(float)
+        self._action_hi = self.action_space.high.astype(float)
         self._steps = 0
+        self._needs_reset = True  # until the first reset, and again once an episode has ended
 
     # -- construction helpers ---------------------------------------------------------------
     @staticmethod
     def _validate(cfg: dict[str, Any]) -> None:
-        if cfg["terrain"] not in TERRAINS:
-            raise ValueError(f"terrain: expected one of {list(TERRAINS)}, got {cfg['terrain']!r}")
-        if cfg["estimator"] not in FILTERS:
-            raise ValueError(f"estimator: expected one of {FILTERS}, got {cfg['estimator']!r}")
-        if cfg["feedback"] not in FEEDBACKS:
-            raise ValueError(f"feedback: expected one of {FEEDBACKS}, got {cfg['feedback']!r}")
+        def is_number(v: Any) -> bool:
+            return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(
+                v, (bool, np.bool_)
+            )
+
+        def is_int(v: Any) -> bool:
+            return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+        for key, names in (("terrain", TERRAINS), ("estimator", FILTERS), ("feedback", FEEDBACKS)):
+            if not isinstance(cfg[key], str) or cfg[key] not in names:
+                raise ValueError(f"{key}: expected one of {list(names)}, got {cfg[key]!r}")
         es = cfg["episode_seconds"]
-        if not (isinstance(es, (int, float)) and math.isfinite(es) and 0 < es <= 3600):
+        if not (is_number(es) and math.isfinite(es) and 0 < es <= 3600):
             raise ValueError(f"episode_seconds: expected a number in (0, 3600], got {es!r}")
-        if not isinstance(cfg["baseline"], bool):
-            raise ValueError(f"baseline: expected True or False, got {cfg['baseline']!r}")
-        if not isinstance(cfg["depth"], bool):
-            raise ValueError(f"depth: expected True or False, got {cfg['depth']!r}")
+        dt = cfg["dt"]
+        if not (is_number(dt) and math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt: expected a positive number of seconds, got {dt!r}")
+        for key in ("baseline", "depth"):
+            if not isinstance(cfg[key], bool):
+                raise ValueError(f"{key}: expected True or False, got {cfg[key]!r}")
         w = cfg["window"]
-        if not (isinstance(w, int) and 1 <= w <= 1000):
+        if not (is_int(w) and 1 <= w <= 1000):
             raise ValueError(f"window: expected an int in [1, 1000], got {w!r}")
-        rw = np.asarray(cfg["reward_weights"], dtype=float)
-        if rw.shape != (4,) or not np.isfinite(rw).all() or np.any(rw < 0):
+        for key in ("robot", "encoder"):
+            v = cfg[key]
+            ok = (
+                v is None
+                or isinstance(v, (str, os.PathLike))
+                or (key == "robot" and isinstance(v, Robot))
+            )
+            if not ok:
+                raise ValueError(f"{key}: expected None or a file path, got {v!r}")
+        try:
+            rw = np.asarray(cfg["reward_weights"], dtype=float)
+        except (TypeError, ValueError):
+            rw = np.full(0, np.nan)
+        if rw.shape != (4,) or not np.isfinite(rw).all() or np.any(rw < 0) or np.any(rw > 1e6):
             raise ValueError(
-                "reward_weights: expected 4 non-negative numbers (orientation, position, angular "
+                "reward_weights: expected 4 numbers in [0, 1e6] (orientation, position, angular "
                 f"velocity, linear velocity), got {cfg['reward_weights']!r}"
             )
-        if cfg["render_mode"] not in (None, "depth_array"):
+        mode = cfg["render_mode"]
+        if mode is not None and (not isinstance(mode, str) or mode not in RENDER_MODES):
             raise ValueError(
-                f"render_mode: expected None or 'depth_array', got {cfg['render_mode']!r}"
+                f"render_mode: expected None or one of {list(RENDER_MODES)}, got {mode!r}"
             )
+        if mode == "human" and not display_available():
+            raise ValueError(
+                "render_mode='human': expected a display (DISPLAY or WAYLAND_DISPLAY set), found "
+                "none; render_mode='rgb_array' draws the same tracking view offscreen"
+            )
+        for key in ("render_width", "render_height"):
+            v = cfg[key]
+            if not (is_int(v) and 1 <= v <= 4096):
+                raise ValueError(f"{key}: expected an int in [1, 4096] pixels, got {v!r}")
         _command_config(cfg["command"])
 
     @classmethod
@@ -221,7 +301,7 @@ class OptiStateBaseEnv(gym.Env):
         return cls._robot_cache[key]
 
     def _load_encoder(self, path: Any):
-        from optistate_env.perception import load_encoder  # arrives with the learning stage
+        from optistate_env.perception import load_encoder
 
         return load_encoder(path)
 
@@ -237,8 +317,11 @@ class OptiStateBaseEnv(gym.Env):
         )
         self.controller.reset()
         self.window.reset()
+        self.readings.reset()
         self._steps = 0
+        self._needs_reset = False
         self.action_fallbacks = 0
+        self._warned_substitution = False
         self._frame = None
         self._frame_index = -1
         self._next_frame_t = 0.0
@@ -254,6 +337,8 @@ class OptiStateBaseEnv(gym.Env):
         self._p = self.robot.kinematics.foot_positions(self.robot.stand_pose)
         self._pdot = np.zeros((4, 3))
         self._sense(np.zeros(12))
+        if self.render_mode == "human":
+            self.render()
         return self._observation(), self._info()
 
     def _sense(self, forces_w: np.ndarray) -> None:
@@ -261,6 +346,7 @@ class OptiStateBaseEnv(gym.Env):
         w = self.world
         t = w.time
         self._reading = reading = w.read_sensors()
+        self.readings.update(reading)
         self._contact = self.controller.gait.contact(t)
         self._forces = np.asarray(forces_w, dtype=float)
         self.kf.step(reading, self._forces, self._contact)
@@ -278,8 +364,9 @@ class OptiStateBaseEnv(gym.Env):
         if not all_finite(accel):
             accel = np.nan_to_num(accel)
         row = feature_row(
-            self.kf.state, self._p, self._pdot, accel, alpha, self._forces, self._contact
-        )
+            self.kf.state, self._p, self._pdot, accel, alpha, self._forces, self._contact,
+            OBS_BOUND,
+        )  # fmt: skip
         self.window.push(row)
         self._new_frame = False
         if self._camera_on and t >= self._next_frame_t - 1e-9:
@@ -297,8 +384,9 @@ class OptiStateBaseEnv(gym.Env):
         obs = {
             "kf_state": _bounded(self.kf.state, -b, b).astype(np.float32),
             "kf_cov": _bounded(np.diag(self.kf.cov), 0.0, b).astype(np.float32),
-            "sensor_window": _bounded(self.window.array(), -b, b),
+            "sensor_window": self.window.array(),  # rows are clipped to ±b when made
         }
+        obs |= self.readings.observation()
         if self._latents is not None:
             obs["depth_latent"] = _bounded(self._latents.array(), -b, b)
         if self.config["depth"]:
@@ -328,12 +416,38 @@ class OptiStateBaseEnv(gym.Env):
 
     # -- stepping ---------------------------------------------------------------------------
     def _check_action(self, action: Any) -> tuple[np.ndarray, bool]:
-        """(action as float64 (12,), whether it is usable). Subclasses decide what to do with a
-        non-finite one; a wrong shape is always an error."""
-        a = np.asarray(action, dtype=float)
+        """(action as float64 (12,), whether it lies in the action ``Box``: finite and within
+        the bounds). Subclasses decide what a non-finite one does; a wrong shape (or something
+        that is not numbers) is always an error."""
+        try:
+            a = np.asarray(action, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(
+                f"action: expected a state estimate of shape (12,), got {type(action).__name__}"
+                f" ({exc})"
+            ) from exc
         if a.shape != (12,):
             raise ValueError(f"action: expected a state estimate of shape (12,), got {a.shape}")
-        return a, bool(np.isfinite(a).all())
+        return a, bool(_in_box(a, self._action_lo, self._action_hi))
+
+    def _substitute(self, a: np.ndarray) -> np.ndarray:
+        """The state the MPC gets in place of an unusable action: the env's own filter estimate
+        at this observation's time (``obs["kf_state"]``); counted, warned about once."""
+        self.action_fallbacks += 1
+        if not self._warned_substitution:
+            self._warned_substitution = True
+            what = "non-finite" if not np.isfinite(a).all() else "outside the action Box"
+            name = self.spec.id if self.spec is not None else type(self).__name__
+            warnings.warn(
+                f"{name}: the action at t = {self.world.time:.3f} s is {what} (expected a finite "
+                f"state estimate within action_space, got {np.array2string(a, precision=3)}); "
+                f"the MPC acts on the env's own {self.config['estimator']} estimate for that "
+                "tick. Every such tick is counted in info['action_fallbacks']; this warning "
+                "comes once an episode.",
+                ActionSubstitutedWarning,
+                stacklevel=3,
+            )
+        return self.kf.state
 
     def _reward(self, a: np.ndarray) -> tuple[float, dict[str, float]]:
         terms = np.empty(4)
@@ -342,7 +456,17 @@ class OptiStateBaseEnv(gym.Env):
         return float(sum(named.values())), named
 
     def step(self, action: Any):
-        a, usable = self._check_action(action)
+        if self._needs_reset:
+            raise ResetNeeded(
+                "step: expected reset() first: "
+                + (
+                    "the env has not been reset yet"
+                    if self._steps == 0
+                    else f"the episode ended (terminated or truncated) at t = "
+                    f"{self.world.time:.3f} s"
+                )
+            )
+        a, in_box = self._check_action(action)
         reward, terms = self._reward(a)
         fb = self.config["feedback"]
         if fb == "truth":
@@ -350,9 +474,7 @@ class OptiStateBaseEnv(gym.Env):
         elif fb == "kf":
             x_fb = self.kf.state
         else:
-            x_fb = a
-            if not usable:
-                self.action_fallbacks += 1
+            x_fb = a if in_box else self._substitute(a)
         t = self.world.time
         self._command = self.commands(t)
         mc = self.controller.act(
@@ -366,12 +488,35 @@ class OptiStateBaseEnv(gym.Env):
         info = self._info(terms)
         info["fell"] = np.bool_(fell)
         truncated = (self._steps >= self.max_steps) and not fell
+        self._needs_reset = fell or truncated
+        if self.render_mode == "human":
+            self.render()
         return self._observation(), reward, fell, truncated, info
 
     def render(self):
-        if self.render_mode == "depth_array":
+        """The frame of :attr:`render_mode`: ``"rgb_array"``, (render_height, render_width, 3)
+        uint8 from the tracking camera; ``"depth_array"``, the depth camera's noise-free
+        (224, 224) float32 image, m, 0 = missing; ``"human"``, draws in MuJoCo's viewer (called
+        by reset and step) and returns None; ``None``: nothing."""
+        mode = self.render_mode
+        if mode == "rgb_array":
+            if self._tracking is None:
+                cfg = self.config
+                self._tracking = TrackingCamera(
+                    self.world, cfg["render_width"], cfg["render_height"]
+                )
+            return self._tracking.rgb()
+        if mode == "depth_array":
             return self.world.render_depth(noisy=False)
+        if mode == "human":
+            if self._viewer is None:
+                self._viewer = HumanViewer(self.world)
+            self._viewer.show()
         return None
 
     def close(self) -> None:
+        for r in (self._tracking, self._viewer):
+            if r is not None:
+                r.close()
+        self._tracking = self._viewer = None
         self.world.close()

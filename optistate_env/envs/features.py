@@ -19,6 +19,7 @@ Columns (F = 58), in this order, all float32:
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 
 from optistate_env.estimation.noise import STATE_NAMES
@@ -47,6 +48,35 @@ FEATURE_SLICES = {
     "contact": slice(54, 58),
 }
 assert N_FEATURES == 58
+_SIZES = [sl.stop - sl.start for sl in FEATURE_SLICES.values()]
+assert [sl.start for sl in FEATURE_SLICES.values()] == list(np.cumsum([0, *_SIZES[:-1]]))
+
+
+_F32_MAX = float(np.finfo(np.float32).max)
+
+
+@nb.njit(cache=True)
+def _put(a, row, at, bound):  # pragma: no cover - compiled
+    """``a``'s entries (any shape, row-major) clipped to ±bound into ``row[at:]``; returns the
+    count written so far (past ``row``'s end nothing is written, only counted). NaN stays NaN
+    (the inputs are finite by their producers' contracts)."""
+    for v in a.flat:
+        if at < row.size:
+            row[at] = min(max(v, -bound), bound)
+        at += 1
+    return at
+
+
+@nb.njit(cache=True)
+def _row_kernel(kf, p, pdot, accel, alpha, forces, contact, bound, row):  # pragma: no cover
+    """The parts, in the table's order, into ``row``; returns how many entries they had."""
+    at = _put(kf, row, 0, bound)
+    at = _put(p, row, at, bound)
+    at = _put(pdot, row, at, bound)
+    at = _put(accel, row, at, bound)
+    at = _put(alpha, row, at, bound)
+    at = _put(forces, row, at, bound)
+    return _put(contact, row, at, bound)
 
 
 def feature_row(
@@ -57,19 +87,21 @@ def feature_row(
     alpha_b: np.ndarray,
     forces_w: np.ndarray,
     contact: np.ndarray,
+    bound: float = _F32_MAX,
 ) -> np.ndarray:
-    """One row (F,) float32 from its parts (shapes as in the module table)."""
+    """One row (F,) float32 from its parts (shapes as in the module table), each entry clipped
+    to ±``bound`` (by default float32's largest, so the cast never overflows).
+
+    Raises:
+        ValueError: the parts do not add up to the table's F entries.
+    """
+    parts = [np.asarray(a, dtype=np.float64) for a in
+             (kf_state, p_b, pdot_b, accel_b, alpha_b, forces_w, contact)]  # fmt: skip
     row = np.empty(N_FEATURES, dtype=np.float32)
-    for name, part in (
-        ("kf_state", kf_state),
-        ("foot_pos", p_b),
-        ("foot_vel", pdot_b),
-        ("imu_accel", accel_b),
-        ("imu_ang_accel", alpha_b),
-        ("forces", forces_w),
-        ("contact", contact),
-    ):
-        row[FEATURE_SLICES[name]] = np.ravel(part)
+    if _row_kernel(*parts, float(bound), row) != N_FEATURES:
+        raise ValueError(
+            f"feature row: expected parts of sizes {_SIZES}, got {[a.size for a in parts]}"
+        )
     return row
 
 

@@ -13,7 +13,7 @@ import torch
 from gymnasium.utils.env_checker import check_env
 
 import optistate_env  # noqa: F401  (registers the ids)
-from optistate_env.envs import ENV_IDS, FEATURE_SLICES, REWARD_TERMS
+from optistate_env.envs import ENV_IDS, FEATURE_SLICES, REWARD_TERMS, ActionSubstitutedWarning
 from optistate_env.sim import TERRAINS
 
 # The one warning we accept: gymnasium recommends a [-1, 1] action Box, but the action is a
@@ -36,10 +36,14 @@ def _make(env_id, **kw):
     return gym.make(env_id, **kw)
 
 
+# check_env renders every mode the instance lists; small frames keep the software GL quick
+_SMALL_FRAMES = {"render_width": 64, "render_height": 48}
+
+
 @pytest.mark.parametrize("terrain", TERRAINS)
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_gymnasium_check_env(env_id, terrain):
-    env = _make(env_id, terrain=terrain)
+    env = _make(env_id, terrain=terrain, **_SMALL_FRAMES)
     check_env(env.unwrapped)
     env.close()
 
@@ -196,6 +200,8 @@ def test_termination_is_exactly_a_fall():
         if term or trunc:
             break
     assert term and not trunc
+    with pytest.raises(gym.error.ResetNeeded, match="episode ended"):
+        env.step(a)
 
 
 def test_unknown_keywords_and_values_are_refused():
@@ -218,14 +224,18 @@ def test_bad_actions():
         env.step(np.zeros(11))
     with pytest.raises(ValueError, match="finite"):
         env.step(np.full(12, np.nan))
+    with pytest.raises(ValueError, match=r"shape \(12,\)"):
+        env.step("twelve numbers")
     cl = _make("OptiState/ClosedLoop-v0")
     obs, info = cl.reset(seed=0)
     with pytest.raises(ValueError, match=r"shape \(12,\)"):
         cl.step(np.zeros(3))
-    for k in range(20):
-        a = np.full(12, np.nan) if k % 4 == 0 else info["true_state"]
-        obs, r, term, _trunc, info = cl.step(a)
-        assert np.isfinite(r) and np.all(np.isfinite(obs["sensor_window"]))
+    with pytest.warns(ActionSubstitutedWarning, match="non-finite") as caught:
+        for k in range(20):
+            a = np.full(12, np.nan) if k % 4 == 0 else info["true_state"]
+            obs, r, term, _trunc, info = cl.step(a)
+            assert np.isfinite(r) and np.all(np.isfinite(obs["sensor_window"]))
+    assert len(caught) == 1  # once an episode
     assert info["action_fallbacks"] == 5
     assert not term
 
@@ -255,19 +265,20 @@ def test_the_baseline_filter_can_feed_the_observation():
 
 
 def test_reward_kernel_matches_the_written_formula():
-    """−w_k Σ e² per 3-block, angles wrapped, non-finite components scored as errors of 1000."""
+    """−w_k Σ e² per 3-block, angles wrapped, errors capped at 1000 and non-finite components
+    scored as the cap."""
     from optistate_env.envs.base import _reward_kernel
     from optistate_env.rotations import wrap_angle
 
     rng = np.random.default_rng(0)
     for _ in range(50):
         a, truth = rng.normal(0.0, 4.0, 12), rng.normal(0.0, 4.0, 12)
-        a[rng.random(12) < 0.1] = rng.choice([np.nan, np.inf, -np.inf])
+        a[rng.random(12) < 0.1] = rng.choice([np.nan, np.inf, -np.inf, 1e300, -3e3])
         w = rng.uniform(0.0, 2.0, 4)
         e = a - truth
         with np.errstate(invalid="ignore"):
             e[:3] = wrap_angle(e[:3])
-        e = np.where(np.isfinite(e), e, 1e3)
+        e = np.minimum(np.abs(np.where(np.isfinite(e), e, 1e3)), 1e3)
         expected = [-w[k] * np.sum(e[3 * k : 3 * k + 3] ** 2) for k in range(4)]
         terms = np.empty(4)
         _reward_kernel(a, truth, w, terms)
