@@ -455,8 +455,10 @@ def _cmd_closed_loop(overrides: dict[str, Any]) -> int:
     cfg = resolve_config("closed-loop", overrides)
     seeds = list(cfg["seeds"])
     estimators = [e for e in str(cfg["estimators"]).split(",") if e]
-    if "learned" in estimators and cfg["checkpoint"]:
-        check_learned(cfg["checkpoint"], cfg["encoder"])  # before any trial runs
+    if "learned" in estimators:  # refused before any trial runs, not after the others
+        if not cfg["checkpoint"]:
+            raise ValueError("estimators=learned: expected checkpoint=PATH (a GRU checkpoint)")
+        check_learned(cfg["checkpoint"], cfg["encoder"])
     metrics, rows = run_trials(
         estimators, _terrain_list(cfg["terrain"]), seeds, float(cfg["seconds"]),
         cfg["checkpoint"], cfg["encoder"], cfg["robot"],

@@ -211,6 +211,9 @@ def test_a_vision_gru_without_an_encoder_is_refused_naming_it(datasets, tmp_path
     assert f"GRU checkpoint {ckpt} is a vision variant (model.variant='full')" in caplog.text
     assert "encoder=PATH (it was trained with /x/vit/best.pt, sha256 abababababab)" in caplog.text
     assert not (tmp_path / "cl").exists()  # refused before any trial
+    args = ["closed-loop", "estimators=learned", f"checkpoint={ckpt}", "encoder=/nope/vit.pt"]
+    assert main(args) == 2
+    assert "encoder: expected a ViT checkpoint file, got '/nope/vit.pt'" in caplog.text
 
     # the policy itself refuses an observation without latents (no KeyError)
     act = _policy("learned", str(ckpt))
@@ -224,6 +227,11 @@ def test_a_vision_gru_without_an_encoder_is_refused_naming_it(datasets, tmp_path
     torch.save(doc, tmp_path / "old.pt")
     assert main(["closed-loop", "estimators=learned", f"checkpoint={tmp_path / 'old.pt'}"]) == 2
     assert "it was trained with /x/vit/best.pt" in caplog.text.splitlines()[-1]
+
+
+def test_closed_loop_refuses_learned_without_a_checkpoint_before_the_other_trials(caplog):
+    assert main(["closed-loop", "estimators=truth,learned", "seconds=0.1"]) == 2
+    assert "estimators=learned: expected checkpoint=PATH" in caplog.text
 
 
 # -- robots ----------------------------------------------------------------------------------

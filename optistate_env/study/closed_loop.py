@@ -77,8 +77,9 @@ def check_learned(checkpoint: str, encoder: str | None) -> None:
     """Refuse, before any trial runs, a vision GRU checkpoint given without ``encoder``.
 
     Raises:
-        ValueError: an invalid checkpoint, or a vision one without an encoder (the message names
-            the encoder it was trained with where the checkpoint or its dataset records it).
+        ValueError: an invalid checkpoint, a vision one without an encoder (the message names
+            the encoder it was trained with where the checkpoint or its dataset records it), an
+            encoder path that is not a file.
     """
     from optistate_env.learning.checkpoint import load_checkpoint
     from optistate_env.learning.gru import GRUConfig
@@ -86,6 +87,8 @@ def check_learned(checkpoint: str, encoder: str | None) -> None:
     doc = load_checkpoint(checkpoint)
     if GRUConfig.from_dict(doc["model_config"]).uses_vision and not encoder:
         raise ValueError(_missing_inputs(checkpoint, ["depth_latent"], doc))
+    if encoder and not Path(encoder).is_file():
+        raise ValueError(f"encoder: expected a ViT checkpoint file, got {str(encoder)!r}")
 
 
 def _missing_inputs(checkpoint: str, missing: list[str], doc: dict | None = None) -> str:
