@@ -10,7 +10,9 @@ the default (values are converted to it where that loses nothing):
 - ``float``: any finite number, also ``1e-5`` (which YAML reads as text), e.g. ``lr=1e-5``;
 - a list of one type: a YAML list or comma-separated items, each checked, e.g. ``seeds=0,1,2``;
 - a group (mapping): a mapping of that group's keys (from a config file);
-- ``str`` or ``None``: anything (the command checks the value itself), e.g. ``robot=a.xml``.
+- ``str``: text (a number is taken as its text), or whatever else the command checks itself
+  (``command=[0.3, 0, 0]``), e.g. ``robot=a.xml``;
+- ``None``: anything (the command checks the value itself).
 
 ``optional`` names settings that may also be ``null`` (None), with an example value of the type
 they take otherwise (``{"optim.grad_clip": 1.0}``): a ``None`` default gets a type this way.
@@ -243,7 +245,11 @@ def check_value(key: str, default: Any, value: Any, *, nullable: bool = False) -
         ValueError: ``"{key}: expected <type>, got <value>"``.
     """
     null = " (or null)" if nullable else ""
-    if default is None or isinstance(default, str):
+    if default is None:
+        return value
+    if isinstance(default, str):
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return str(value)  # robot=123 is the file name "123"
         return value
     if isinstance(default, bool):
         if isinstance(value, bool):

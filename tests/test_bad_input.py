@@ -82,6 +82,8 @@ def test_values_are_converted_to_the_type_of_their_default():
     assert resolve_config("closed-loop", {"seeds": "0,1,2"})["seeds"] == [0, 1, 2]
     assert resolve_config("closed-loop", {"seeds": 3})["seeds"] == [3]
     assert resolve_config("simulate", {"seconds": 2})["seconds"] == 2.0
+    assert resolve_config("simulate", {"robot": 123})["robot"] == "123"
+    assert resolve_config("walk", {"command": [0.3, 0, 0]})["command"] == [0.3, 0, 0]
     assert resolve_config("train-gru", {"optim.grad_clip": None})["optim"]["grad_clip"] is None
     assert resolve_config("train-vit", {"grad_clip": None})["optim"]["grad_clip"] is None
     with pytest.raises(ValueError, match=r"^seeds: expected a list of integers .*, got 'a,b'$"):
