@@ -100,10 +100,10 @@ def _command_config(command: Any) -> CommandConfig:
         fixed = tuple(float(v) for v in command)
     except (TypeError, ValueError):
         fixed = ()
-    if len(fixed) != 3 or not all(math.isfinite(v) for v in fixed):
+    if len(fixed) != 3 or not all(math.isfinite(v) and abs(v) <= 3.0 for v in fixed):
         raise ValueError(
-            f"command: expected 'random', 'straight' or a finite (vx, vy, yaw_rate), "
-            f"got {command!r}"
+            f"command: expected 'random', 'straight' or a finite (vx, vy, yaw_rate) within ±3 "
+            f"(m/s, rad/s), got {command!r}"
         )
     return CommandConfig(mode="fixed", fixed=fixed)
 
@@ -188,7 +188,8 @@ class OptiStateBaseEnv(gym.Env):
         self.controller = LocomotionController(self.robot)
         if abs(self.controller.config.control_dt - self.dt) > 1e-12:
             raise ValueError(
-                f"dt: the controller runs at {self.controller.config.control_dt} s; got {self.dt}"
+                f"dt: expected the controller's tick, {self.controller.config.control_dt} s, got "
+                f"{self.dt}"
             )
         self.kf = _make_filter(cfg["estimator"], self.robot)
         # optionally the other filter too, on the same inputs, reported in info["baseline_state"]

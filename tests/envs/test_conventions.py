@@ -58,6 +58,8 @@ def test_rgb_and_depth_renderers_coexist():
 def test_bad_render_settings_are_refused():
     with pytest.raises(ValueError, match="render_mode: expected None or one of"):
         EstimationEnv(render_mode="ansi")  # (gym.make would first warn about the mode)
+    with pytest.raises(ValueError, match="render_mode: expected None or one of"):
+        EstimationEnv(render_mode=b"rgb_array")
     with pytest.raises(ValueError, match="render_width"):
         _make(render_width=0)
 
