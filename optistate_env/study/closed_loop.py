@@ -9,7 +9,13 @@ slippery and incline, random elsewhere) and the same seeds for every estimator.
 Metrics (``closed_loop.json``)::
 
     {estimator: {terrain: {"falls": int, "trials": int, "seconds": [..], "vel_rmse": [vx, vy, wz],
-                           "est_rmse": {component: rmse, "mean": ...}}}}
+                           "est_rmse": {component: rmse, "mean": ...},
+                           "substituted_ticks": int, "failures": int}}}
+
+A substituted tick is one whose action the env did not pass to the MPC (outside the action Box
+or non-finite; the env's own filter estimate stood in, ``info["action_fallbacks"]``). Every such
+tick counts as a failure of the estimator that produced it: ``failures`` = falls + substituted
+ticks, so an estimator rescued by the env's filter never looks sound.
 
 Velocity RMSE compares the true body-frame (vx, vy) and yaw rate with the controller's ramped
 command after the first command starts; estimation RMSE compares the action with the true state
@@ -178,7 +184,8 @@ def run_trial(
         "seconds": float(info["time"]),
         "vel_rmse": vel.tolist(),
         "est_rmse": dict(zip(STATE_NAMES, est.tolist(), strict=True)) | {"mean": float(est.mean())},
-        "action_fallbacks": int(info["action_fallbacks"]),
+        # ticks whose action the env replaced by its filter's estimate: each one a failure
+        "substituted_ticks": int(info["action_fallbacks"]),
         "mpc_fallbacks": int(info["mpc_fallbacks"]),
     }
 
@@ -211,8 +218,12 @@ def run_trials(
         for t in terrains:
             rs = [r for r in rows if r["estimator"] == e and r["terrain"] == t]
             est = {k: float(np.mean([r["est_rmse"][k] for r in rs])) for k in rs[0]["est_rmse"]}
+            falls = sum(r["fell"] for r in rs)
+            substituted = sum(r["substituted_ticks"] for r in rs)
             metrics[e][t] = {
-                "falls": sum(r["fell"] for r in rs),
+                "falls": falls,
+                "substituted_ticks": substituted,
+                "failures": falls + substituted,
                 "trials": len(rs),
                 "seconds": [r["seconds"] for r in rs],
                 "vel_rmse": np.mean([r["vel_rmse"] for r in rs], axis=0).tolist(),
@@ -229,14 +240,16 @@ def write_trials(out: Path, metrics: dict[str, Any], rows: list[dict[str, Any]])
         json.dumps({"metrics": metrics, "trials": rows}, indent=1)
     )
     lines = [
-        "| estimator | terrain | falls / trials | vx RMSE | vy RMSE | wz RMSE | est. mean RMSE |",
-        "|---|---|---|---|---|---|---|",
+        "| estimator | terrain | falls / trials | substituted ticks | failures | vx RMSE | vy RMSE "
+        "| wz RMSE | est. mean RMSE |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for e, by_t in metrics.items():
         for t, m in by_t.items():
             v = m["vel_rmse"]
             lines.append(
-                f"| {e} | {t} | {m['falls']} / {m['trials']} | {v[0]:.3f} | {v[1]:.3f} | "
+                f"| {e} | {t} | {m['falls']} / {m['trials']} | {m['substituted_ticks']} | "
+                f"{m['failures']} | {v[0]:.3f} | {v[1]:.3f} | "
                 f"{v[2]:.3f} | {m['est_rmse']['mean']:.4f} |"
             )
     (out / "closed_loop.md").write_text("\n".join(lines) + "\n")
