@@ -18,6 +18,9 @@ Sections (select with ``only=physics,depth``):
   latency (both modes), the NumPy helper, windowed throughput at batch 64.
 - ``vit``: the depth encoder's latency per frame (batch 1, median; target 5 ms) and per frame in
   a batch, and one autoencoder training step, on an untrained model with the paper's config.
+- ``soak`` (opt-in, not in the default run: about 6-10 minutes): one simulated hour of
+  ``ClosedLoop-v0`` on flat ground with the KF fed to the MPC; memory at minute 5 and 60 and its
+  growth, falls, non-finite observations (:mod:`optistate_env.study.soak`).
 
 Later sections (KF, env, learning) register themselves in :data:`SECTIONS`.
 """
@@ -187,6 +190,13 @@ def bench_online_section() -> dict[str, Any]:
     return bench_online()
 
 
+def bench_soak_section() -> dict[str, Any]:
+    """One simulated hour of ClosedLoop-v0 (flat, KF feedback): memory growth, falls, finiteness."""
+    from optistate_env.study.soak import bench_soak
+
+    return bench_soak()
+
+
 SECTIONS: dict[str, Callable[[], dict[str, Any]]] = {
     "physics": bench_physics,
     "depth": bench_depth,
@@ -198,12 +208,15 @@ SECTIONS: dict[str, Callable[[], dict[str, Any]]] = {
     "online": bench_online_section,
     "gru": bench_gru_section,
     "vit": bench_vit_section,
+    "soak": bench_soak_section,
 }
+OPT_IN = ("soak",)  # run only when named in ``only=``
 
 
 def run_bench(only: list[str] | None = None) -> dict[str, Any]:
-    """Run the selected sections (default: all) and return one JSON-ready dict."""
-    names = list(SECTIONS) if not only else only
+    """Run the selected sections (default: all but :data:`OPT_IN`) and return one JSON-ready
+    dict."""
+    names = [n for n in SECTIONS if n not in OPT_IN] if not only else only
     unknown = [n for n in names if n not in SECTIONS]
     if unknown:
         raise ValueError(f"unknown bench section(s) {unknown}: expected some of {list(SECTIONS)}")

@@ -483,7 +483,7 @@ def _cmd_reproduce(overrides: dict[str, Any]) -> int:
 BENCH_DEFAULTS: dict[str, Any] = {"only": None}
 BENCH_HELP: dict[str, str] = {
     "only": "comma-separated sections (physics,depth,mpc,closed_loop,kf,env,pipeline,vit,gru,"
-    "online); null: all",
+    "online, and soak: one simulated hour, run only when named); null: all but soak",
 }
 
 
