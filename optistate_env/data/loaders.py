@@ -155,8 +155,8 @@ def _window_table(
     if ticks.shape[0] == 0:
         raise ValueError(
             f"split={split!r}: expected at least one trajectory in dataset {ds.root}, got none "
-            f"(split='test' needs a terrain with at least 2 trajectories; test_per_terrain="
-            f"{test_per_terrain})"
+            f"(split='test' is empty with test_per_terrain=0, here {test_per_terrain}, or when "
+            "every terrain has a single trajectory seed)"
         )
     if pad_start:
         return _pad_starts(ticks, window)
