@@ -91,7 +91,8 @@ _MANUAL = """
      terrain             "flat", "slippery", "incline" or "rough" (drawn from the seed)
      robot               None (built-in Go1-class robot) or a path to an MJCF quadruped
      feedback            what the MPC acts on: "truth", "kf" or "action"
-     command             "random" (piecewise constant), "straight", or (vx, vy, yaw_rate)
+     command             "random" (piecewise constant), "straight", or a fixed
+                         (vx, vy, yaw_rate) within ±3 (m/s, m/s, rad/s)
      episode_seconds     episode length, s (default 30)
      encoder             None or a ViT checkpoint path (adds ``depth_latent``)
      depth               include the raw depth image (default False)
