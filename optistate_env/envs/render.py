@@ -99,6 +99,7 @@ class HumanViewer:
         self._model: mujoco.MjModel | None = None
         self._closed_by_user = False
         self._clock = (0.0, 0.0)  # (wall time, sim time) when pacing (re)started
+        self._last_time = 0.0  # sim time of the last frame (it goes back at a reset)
 
     def show(self) -> None:
         model = self.world.model
@@ -130,10 +131,12 @@ class HumanViewer:
         self._handle.sync()
         wall0, sim0 = self._clock
         ahead = (self.world.time - sim0) - (time.perf_counter() - wall0)
-        if ahead > 0:
-            time.sleep(ahead)
-        elif ahead < -0.5:  # far behind (a slow machine, or the user paused): do not race
+        if self.world.time < self._last_time or ahead < -0.5:
+            # a new episode, or far behind (a slow machine, a paused user): pace from now
             self._clock = (time.perf_counter(), self.world.time)
+        elif ahead > 0:
+            time.sleep(ahead)
+        self._last_time = self.world.time
 
     def close(self) -> None:
         if self._handle is not None:
