@@ -1,28 +1,69 @@
 """Collection: TorchRL collectors run an env with an estimator policy into a dataset on disk.
 
-One collector per terrain (``Collector`` with one worker, ``MultiSyncCollector`` with several),
-each worker an env of that terrain seeded apart. Every batch is split by trajectory; a trajectory
-is written (contiguously, with its depth frames) when it ends, and the rest when the run ends.
+**Exact counts.** ``trajectories=T seconds=S`` writes exactly ``T`` trajectories per terrain,
+each a whole episode of ``S`` seconds (``round(S / dt)`` ticks) or shorter where the robot fell
+(``fell`` on its last tick); ``done`` is true on the last tick of each and nowhere else. The
+counts do not depend on ``workers``, ``frames_per_batch`` or the terrain list.
+
+**One seed per trajectory.** Trajectory ``k`` (``0 ≤ k < T``) of terrain ``t`` has the seed
+:func:`trajectory_seed` ``= seed + 1000·TERRAINS.index(t) + k`` and is one episode of an env
+reset with ``reset(seed=that)``: it depends on its seed and the settings only, never on the
+worker count, the batch size or the trajectories run before it in the same worker (tested bit
+for bit). Each terrain runs one collector (``Collector`` for one worker, ``MultiSyncCollector``
+for more); the terrain's seeds are dealt round-robin to its workers, and each worker's env
+resets with the next seed of its list at the start of every episode. A worker whose list is
+exhausted idles (cheap steps that repeat its last observation, marked ``traj_seed = -1`` and
+discarded) until the others finish; the collector is stopped once every trajectory is written.
+
+**Resume, append and duplicates.** Every trajectory's (seed, terrain, policy, settings key) is
+recorded in the dataset (:mod:`optistate_env.data.dataset`). The settings are what determines
+the data besides seed, terrain and policy (:func:`collect_settings`: env id, seconds, command,
+feedback, depth, baseline, the env's fixed rates and filter, the learned policy's checkpoint
+digest). ``resume=true`` collects only the trajectories of the target (same settings, same
+seeds) that are not in the dataset yet, so an interrupted then resumed collection holds the
+same trajectories, bit for bit, as an uninterrupted one. ``append=true`` adds the whole target
+as a new shard and is refused if any of its trajectories is already there (a repeat would be
+bit-identical and could land in both splits).
+
+**Interrupts.** Ctrl-C (SIGINT) or SIGTERM during a collection stops it cleanly: the workers
+ignore SIGINT (the main process alone handles it), every complete trajectory is kept, the one in
+progress is dropped, the shard is closed marked interrupted, one log line says what was kept and
+how to resume, and :class:`CollectionInterrupted` is raised (``optistate collect`` exits 130 for
+SIGINT, 143 for SIGTERM, without a traceback).
 """
 
 from __future__ import annotations
 
 import functools
+import hashlib
 import logging
+import os
+import signal
+import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from tensordict import TensorDict
 
-from optistate_env.data.dataset import DatasetWriter
+from optistate_env.data.dataset import DatasetWriter, open_dataset, settings_key
 from optistate_env.data.policies import make_policy
 from optistate_env.envs.base import ENV_KWARGS
+from optistate_env.envs.torchrl import OptiStateTorchEnv
 from optistate_env.sim.commands import paper_command_mode
 from optistate_env.sim.terrain import TERRAINS, terrain_list
 
-__all__ = ["COLLECT_DEFAULTS", "collect"]
+__all__ = [
+    "COLLECT_DEFAULTS",
+    "CollectionInterrupted",
+    "collect",
+    "collect_settings",
+    "trajectory_seed",
+]
 
 log = logging.getLogger(__name__)
 
@@ -41,22 +82,201 @@ COLLECT_DEFAULTS: dict[str, Any] = {
     "baseline": True,  # also run the baseline filter and store its estimate (baseline_state)
     "workers": 2,
     "frames_per_batch": 400,  # per worker
-    "seed": 0,
-    "append": False,  # add a shard to an existing dataset
+    "seed": 0,  # trajectory k of terrain t: seed + 1000·t + k (trajectory_seed)
+    "append": False,  # add the target as a new shard to an existing dataset
+    "resume": False,  # collect only the trajectories of the target the dataset lacks
     "progress": True,
     "_timing": None,  # a dict to receive frames_per_s after the first batch (benchmarks)
+    "_on_trajectory": None,  # a callable(terrain, seed) after each trajectory is written (tests)
 }
 
+# Collection settings that do not change the data (how it is run or where it goes).
+_RUN_ONLY = ("out", "workers", "frames_per_batch", "append", "resume", "progress")
 
-def _env_fn(env_id: str, seed: int, info_keys: list[str] | None = None, **kwargs: Any):
-    """A worker's env, seeded on creation: the collector's first reset then continues the
-    seeded stream (``Collector.set_seed`` would come after that reset), so a collection is
-    reproducible from its seed."""
-    from optistate_env.envs.torchrl import OptiStateTorchEnv
 
-    env = OptiStateTorchEnv(env_id, info_keys, **kwargs)  # GymEnv's keys and values, cheaper
-    env.set_seed(seed)
-    return env
+def trajectory_seed(seed: int, terrain: str, k: int) -> int:
+    """The seed of trajectory ``k`` of ``terrain`` in a collection with base ``seed``:
+    ``seed + 1000·TERRAINS.index(terrain) + k`` (the env is reset with it)."""
+    return int(seed) + 1000 * list(TERRAINS).index(terrain) + int(k)
+
+
+def _file_digest(path: str | os.PathLike[str]) -> str:
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"checkpoint: expected a file, got {str(path)!r} (not found)")
+    return "sha256:" + hashlib.sha256(p.read_bytes()).hexdigest()[:16]
+
+
+def collect_settings(cfg: dict[str, Any]) -> dict[str, Any]:
+    """The settings of a collection that determine its data besides seed, terrain and policy
+    (their :func:`~optistate_env.data.dataset.settings_key` is recorded per trajectory)."""
+    cfg = {**COLLECT_DEFAULTS, **cfg}
+    return {
+        "env": str(cfg["env"]),
+        "seconds": float(cfg["seconds"]),
+        "command": cfg["command"],
+        "feedback": cfg["feedback"],
+        "depth": bool(cfg["depth"]),
+        "baseline": bool(cfg["baseline"]),
+        "robot": ENV_KWARGS["robot"],
+        "estimator": ENV_KWARGS["estimator"],
+        "dt": ENV_KWARGS["dt"],
+        "window": ENV_KWARGS["window"],
+        "checkpoint": _file_digest(cfg["checkpoint"]) if cfg["policy"] == "learned" else None,
+    }
+
+
+class CollectionInterrupted(KeyboardInterrupt):
+    """A collection stopped by SIGINT (Ctrl-C) or SIGTERM; what it wrote is kept.
+
+    Attributes:
+        signum: the signal (``signal.SIGINT`` also for a plain ``KeyboardInterrupt``).
+        written: the counts written by this run (as :func:`collect` returns them).
+    """
+
+    def __init__(self, signum: int, written: dict[str, Any]) -> None:
+        super().__init__(f"collection interrupted by signal {signum}")
+        self.signum = signum
+        self.written = written
+
+
+class _Stop(KeyboardInterrupt):
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+class _Signals:
+    """SIGINT and SIGTERM raise :class:`_Stop` in the main process; inside :meth:`critical`
+    (a trajectory being written) they are held until its end."""
+
+    def __init__(self) -> None:
+        self.held: int | None = None
+        self._critical = False
+
+    def handler(self, signum: int, frame: Any) -> None:
+        if self._critical:
+            self.held = signum
+            return
+        raise _Stop(signum)
+
+    @contextmanager
+    def installed(self) -> Iterator[None]:
+        if threading.current_thread() is not threading.main_thread():
+            yield  # signals reach the main thread only; a plain KeyboardInterrupt still works
+            return
+        old = {s: signal.signal(s, self.handler) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            yield
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+
+    @contextmanager
+    def critical(self) -> Iterator[None]:
+        self._critical = True
+        try:
+            yield
+        finally:
+            self._critical = False
+        if self.held is not None:
+            raise _Stop(self.held)
+
+
+_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+
+@contextmanager
+def _signals_deferred() -> Iterator[None]:
+    """SIGINT and SIGTERM blocked (held pending) for the duration: OSQP, built with its
+    interrupt listener, swaps in its own SIGINT handler during every solve; a Ctrl-C then would
+    abort the MPC's solve (an MPC fallback in the data) and be swallowed. Blocked, the signal
+    reaches the collection's handler right after the step, at the cost of two syscalls."""
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+class _SeededEnv(OptiStateTorchEnv):
+    """A worker's env: one episode per seed of ``seeds``, each from ``reset(seed=s)``, with the
+    seed in the observation as ``traj_seed``; after the last, idle steps (``traj_seed = -1``)
+    that repeat the last observation without simulating."""
+
+    def __init__(self, env_id: str, info_keys: list[str], seeds: list[int], **kwargs: Any) -> None:
+        from torchrl.data import Composite, Unbounded
+
+        super().__init__(env_id, info_keys, **kwargs)
+        specs = dict(self.observation_spec.items())
+        specs["traj_seed"] = Unbounded(shape=(), dtype=torch.int64)
+        self.observation_spec = Composite(specs, shape=torch.Size([]))
+        self._seeds = [int(s) for s in seeds]
+        self._next = 0  # index of the current (or next) seed
+        self._seed = -1  # the running episode's seed, -1 when idle
+        self._finished = False  # the running episode has ended (terminated or truncated)
+        self._last: dict[str, torch.Tensor] | None = None
+
+    def _pack(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> dict[str, torch.Tensor]:
+        out = super()._pack(obs, info)
+        out["traj_seed"] = torch.tensor(self._seed, dtype=torch.int64)
+        self._last = out
+        return out
+
+    def _idle(self, step: bool) -> TensorDict:
+        out = {k: v.clone() for k, v in self._last.items()}
+        out["traj_seed"] = torch.tensor(-1, dtype=torch.int64)
+        false = torch.zeros(1, dtype=torch.bool)
+        out |= {"done": false, "terminated": false.clone(), "truncated": false.clone()}
+        if step:
+            out["reward"] = torch.zeros(1, dtype=torch.float32)
+        return TensorDict._new_unsafe(out, batch_size=torch.Size([]))
+
+    def _reset(self, tensordict=None, **kwargs: Any):
+        with _signals_deferred():
+            return self._reset_deferred(tensordict)
+
+    def _reset_deferred(self, tensordict):
+        if self._finished:  # a reset before any step (the collector's own) reruns the seed
+            self._next += 1
+            self._finished = False
+        if self._next < len(self._seeds):
+            self._seed = self._seeds[self._next]
+            return super()._reset(tensordict, seed=self._seed)
+        self._seed = -1
+        if self._last is None:  # no seed at all: one real reset gives the idle observation
+            super()._reset(tensordict)
+        return self._idle(step=False)
+
+    def _step(self, tensordict):
+        if self._seed < 0:
+            return self._idle(step=True)
+        with _signals_deferred():
+            out = super()._step(tensordict)
+        if bool(out.get("done")):
+            self._finished = True
+        return out
+
+
+def _env_fn(
+    env_id: str,
+    seeds: list[int],
+    info_keys: list[str],
+    main_pid: int,
+    **kwargs: Any,
+) -> _SeededEnv:
+    """A worker's env. In a worker process (not ``main_pid``) SIGINT is ignored and blocked:
+    Ctrl-C reaches the whole process group, and the main process alone stops the collection
+    cleanly (it shuts the workers down)."""
+    if os.getpid() != main_pid and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        if hasattr(signal, "pthread_sigmask"):  # threads started from here on inherit it
+            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    return _SeededEnv(env_id, info_keys, seeds, **kwargs)
 
 
 class _TrajectoryBuffer:
@@ -99,13 +319,75 @@ def _rows_of(batch: TensorDict, depth: bool, baseline: bool) -> TensorDict:
     return rows
 
 
+def _differences(a: dict[str, Any], b: dict[str, Any]) -> str:
+    keys = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+    return ", ".join(f"{k}: {a.get(k)!r} there, {b.get(k)!r} here" for k in keys)
+
+
+def _plan(
+    cfg: dict[str, Any], out: Path, terrains: list[str], settings: dict[str, Any]
+) -> tuple[dict[str, list[int]], int, int]:
+    """Which seeds to collect per terrain, the target's size and how many of it exist. Refuses
+    (``ValueError``, nothing touched) what must not be written."""
+    n_traj = int(cfg["trajectories"])
+    target = {t: [trajectory_seed(cfg["seed"], t, k) for k in range(n_traj)] for t in terrains}
+    n_target = n_traj * len(terrains)
+    if not (out / "meta.json").exists():
+        if out.exists() and (not out.is_dir() or any(out.iterdir())):
+            found = sorted(p.name for p in out.iterdir())[:5] if out.is_dir() else []
+            raise ValueError(
+                f"collect: {out} is not empty and is not a dataset (no meta.json; it holds "
+                f"{found}); refusing to write beside its files: choose a new or empty folder"
+            )
+        return target, n_target, 0
+    if not (cfg["append"] or cfg["resume"]):
+        raise ValueError(
+            f"{out} already holds a dataset: pass append=true to add to it, or resume=true to "
+            "complete an interrupted collection"
+        )
+    ds = open_dataset(out)  # refuses other schemas
+    key, policy = settings_key(settings), str(cfg["policy"])
+    have: dict[tuple[int, str], int] = {}
+    for tid, r in ds.trajectory_records().items():
+        if r["settings_key"] == key and r["policy"] == policy:
+            have[(r["seed"], r["terrain"])] = tid
+    if cfg["append"] and not cfg["resume"]:
+        repeats = [(s, t) for t, seeds in target.items() for s in seeds if (s, t) in have]
+        if repeats:
+            s, t = repeats[0]
+            free = max(s - trajectory_seed(0, t, 0) for s, t in have) + 1
+            raise ValueError(
+                f"collect append=true: {len(repeats)} of the {n_target} trajectories would "
+                f"repeat ones already in {out} (e.g. seed {s} on {t}, policy {policy}, the same "
+                f"settings: trajectory {have[(s, t)]}); a repeat is bit-identical and could "
+                f"land in both splits. Use resume=true to collect only the missing ones, or "
+                f"another seed= (seed={free} starts past every seed there)"
+            )
+        return target, n_target, 0
+    done = sum((s, t) in have for t, seeds in target.items() for s in seeds)
+    if not have and ds.n_trajectories:
+        last = ds.meta["settings"].get(ds.trajectory_records()[ds.n_trajectories - 1]
+                                       ["settings_key"], {})  # fmt: skip
+        raise ValueError(
+            f"collect resume=true: {out} holds no trajectory of this policy ({policy}) and these "
+            f"settings ({_differences(last, settings) or 'policy differs'}): run with the "
+            "original settings to resume, or append=true to add these"
+        )
+    missing = {t: [s for s in seeds if (s, t) not in have] for t, seeds in target.items()}
+    return {t: s for t, s in missing.items() if s}, n_target, done
+
+
 def collect(cfg: dict[str, Any]) -> dict[str, Any]:
-    """Run the collection described by ``cfg`` (keys of :data:`COLLECT_DEFAULTS`)."""
-    from pathlib import Path
+    """Run the collection described by ``cfg`` (keys of :data:`COLLECT_DEFAULTS`).
 
-    from torchrl.collectors import Collector, MultiSyncCollector
-    from tqdm import tqdm
+    Returns:
+        ``{"trajectories", "ticks", "frames", "falls"}`` written by this run, and ``target``
+        (trajectories the settings ask for) and ``complete`` (of those, now in the dataset).
 
+    Raises:
+        ValueError: bad settings, or a dataset that must not be written to (nothing touched).
+        CollectionInterrupted: SIGINT or SIGTERM; the complete trajectories are kept.
+    """
     unknown = sorted(set(cfg) - set(COLLECT_DEFAULTS))
     if unknown:
         raise ValueError(
@@ -113,102 +395,167 @@ def collect(cfg: dict[str, Any]) -> dict[str, Any]:
         )
     cfg = {**COLLECT_DEFAULTS, **cfg}
     out = Path(cfg["out"])
-    if (out / "meta.json").exists() and not cfg["append"]:
-        raise ValueError(f"{out} already holds a dataset: pass append=true to add to it")
     terrains = terrain_list(cfg["terrains"])
     workers = int(cfg["workers"])
     if workers < 1:
         raise ValueError(f"workers: expected at least 1, got {workers}")
     n_traj, seconds = int(cfg["trajectories"]), float(cfg["seconds"])
     if n_traj < 1 or seconds <= 0:
-        raise ValueError("trajectories and seconds: expected positive values")
+        raise ValueError(
+            f"trajectories and seconds: expected positive values, got {n_traj} and {seconds}"
+        )
+    if int(cfg["seed"]) < 0:
+        raise ValueError(f"seed: expected a non-negative integer, got {cfg['seed']}")
+    if int(cfg["frames_per_batch"]) < 1:
+        raise ValueError(f"frames_per_batch: expected at least 1, got {cfg['frames_per_batch']}")
+    from tqdm import tqdm
+
+    policy = make_policy(cfg["policy"], cfg["checkpoint"])  # refuses unknown policies
+    settings = collect_settings(cfg)
+    todo, n_target, n_done = _plan(cfg, out, terrains, settings)
+    written = {"trajectories": 0, "ticks": 0, "frames": 0, "falls": 0}
+    if not todo:
+        log.info("collect: nothing to collect: all %d trajectories of the target are in %s",
+                 n_target, out)  # fmt: skip
+        return {**written, "target": n_target, "complete": n_done}
+
     dt = ENV_KWARGS["dt"]
-    ticks_per_traj = round(seconds / dt)
-    total_per_terrain = n_traj * ticks_per_traj
-    fpb = int(cfg["frames_per_batch"]) * workers
-    total_per_terrain = max(fpb, -(-total_per_terrain // fpb) * fpb)  # whole batches
-    depth = bool(cfg["depth"])
-    n_frames_cap = int(total_per_terrain * len(terrains) * dt * 60.0) + 16 * len(terrains) * workers
+    n_todo = sum(len(s) for s in todo.values())
+    depth, baseline = bool(cfg["depth"]), bool(cfg["baseline"])
     writer = DatasetWriter(
         out,
         {k: v for k, v in cfg.items() if not k.startswith("_")},
-        total_per_terrain * len(terrains),
-        n_frames_cap if depth else 0,
-        optional=("baseline_state",) if cfg["baseline"] else (),
+        n_todo * round(seconds / dt),
+        n_todo * (int(seconds * 60.0) + 2) if depth else 0,  # the frame at reset, then 60 Hz
+        optional=("baseline_state",) if baseline else (),
     )
-    policy = make_policy(cfg["policy"], cfg["checkpoint"])
-    bar = tqdm(
-        total=total_per_terrain * len(terrains),
-        unit="tick",
-        desc="collect",
-        disable=not cfg["progress"],
-    )
-    written = {"trajectories": 0, "ticks": 0, "frames": 0, "falls": 0}
-    for terrain in terrains:
-        command = paper_command_mode(terrain) if cfg["command"] == "paper" else cfg["command"]
-        kwargs = {
-            "terrain": terrain,
-            "episode_seconds": seconds,
-            "depth": depth,
-            "command": command,
-            "baseline": bool(cfg["baseline"]),
-        }
-        if cfg["feedback"]:
-            kwargs["feedback"] = cfg["feedback"]
-        base_seed = int(cfg["seed"]) + 1000 * list(TERRAINS).index(terrain)
-        info_keys = _INFO_KEYS + (["baseline_state"] if cfg["baseline"] else [])
-        fns = [
-            functools.partial(_env_fn, cfg["env"], base_seed + w, info_keys=info_keys, **kwargs)
-            for w in range(workers)
-        ]
-        common = dict(
-            frames_per_batch=fpb,
-            total_frames=total_per_terrain,
-            auto_register_policy_transforms=False,  # the policies are stateless
-            trust_policy=True,  # ours write "action" only; skips the per-step output checks
-            compact_obs=True,  # no ("next", obs) copies: the next root has them
-        )
-        if workers == 1:
-            collector = Collector(fns[0], policy, **common)
-        else:
-            collector = MultiSyncCollector(fns, policy, **common)
-        buffers: dict[int, _TrajectoryBuffer] = {}
-        terrain_index = list(TERRAINS).index(terrain)
+    signals = _Signals()
+    bar = tqdm(total=n_todo, unit="traj", desc="collect", disable=not cfg["progress"])
+    try:
+        with signals.installed():
+            for terrain, seeds in todo.items():
+                _collect_terrain(cfg, terrain, seeds, policy, workers, writer, settings,
+                                 signals, written, bar)  # fmt: skip
+    except KeyboardInterrupt as e:
+        bar.close()
+        writer.close(interrupted=True)
+        done = n_done + written["trajectories"]
+        log.error(
+            "collect: interrupted; kept %d complete trajectories in %s (%d of the target %d); "
+            "run the same command with resume=true to collect the rest",
+            written["trajectories"], out, done, n_target,
+        )  # fmt: skip
+        signum = int(getattr(e, "signum", signal.SIGINT))
+        raise CollectionInterrupted(
+            signum, {**written, "target": n_target, "complete": done}
+        ) from None
+    bar.close()
+    writer.close()
+    log.info("wrote %s: %s", out, written)
+    return {**written, "target": n_target, "complete": n_done + written["trajectories"]}
 
-        def flush(tid: int, buffers=buffers, ti=terrain_index) -> None:
-            buf = buffers.pop(tid)
-            ticks = torch.cat(buf.ticks)
-            ticks["terrain"] = torch.full((ticks.shape[0],), ti, dtype=torch.int64)
-            frames = None
-            if buf.frames:
-                frames = TensorDict(
-                    {
-                        "depth_mm": torch.from_numpy(np.stack([f[0] for f in buf.frames])),
-                        "time": torch.tensor([f[1] for f in buf.frames], dtype=torch.float64),
-                        "local_tick": torch.tensor([f[2] for f in buf.frames]),
-                    },
-                    [len(buf.frames)],
-                )
-            writer.add_trajectory(ticks, frames)
+
+def _collect_terrain(
+    cfg: dict[str, Any],
+    terrain: str,
+    seeds: list[int],
+    policy: Any,
+    workers: int,
+    writer: DatasetWriter,
+    settings: dict[str, Any],
+    signals: _Signals,
+    written: dict[str, int],
+    bar: Any,
+) -> None:
+    """The trajectories of ``seeds`` on ``terrain``, each written when it ends."""
+    from torchrl.collectors import Collector, MultiSyncCollector
+
+    depth, baseline = bool(cfg["depth"]), bool(cfg["baseline"])
+    info_keys = _INFO_KEYS + (["baseline_state"] if baseline else [])
+    command = paper_command_mode(terrain) if cfg["command"] == "paper" else cfg["command"]
+    kwargs = {
+        "terrain": terrain,
+        "episode_seconds": float(cfg["seconds"]),
+        "depth": depth,
+        "command": command,
+        "baseline": baseline,
+    }
+    if cfg["feedback"]:
+        kwargs["feedback"] = cfg["feedback"]
+    n_workers = min(workers, len(seeds))  # a worker without a seed would only idle
+    fns = [
+        functools.partial(
+            _env_fn, cfg["env"], seeds[w::n_workers], info_keys, os.getpid(), **kwargs
+        )
+        for w in range(n_workers)
+    ]
+    common = dict(
+        frames_per_batch=int(cfg["frames_per_batch"]) * n_workers,
+        total_frames=-1,  # stopped below, once every trajectory is written
+        auto_register_policy_transforms=False,  # the policies are stateless
+        trust_policy=True,  # ours write "action" only; skips the per-step output checks
+        compact_obs=True,  # no ("next", obs) copies: the next root has them
+    )
+    collector = None
+    terrain_index = list(TERRAINS).index(terrain)
+    buffers: dict[int, _TrajectoryBuffer] = {}
+    remaining = set(seeds)
+
+    def flush(seed: int) -> None:
+        buf = buffers.pop(seed)
+        ticks = torch.cat(buf.ticks)
+        ticks["terrain"] = torch.full((ticks.shape[0],), terrain_index, dtype=torch.int64)
+        frames = None
+        if buf.frames:
+            frames = TensorDict(
+                {
+                    "depth_mm": torch.from_numpy(np.stack([f[0] for f in buf.frames])),
+                    "time": torch.tensor([f[1] for f in buf.frames], dtype=torch.float64),
+                    "local_tick": torch.tensor([f[2] for f in buf.frames]),
+                },
+                [len(buf.frames)],
+            )
+        with signals.critical():
+            writer.add_trajectory(
+                ticks, frames, seed=seed, policy=str(cfg["policy"]), settings=settings
+            )
+            remaining.discard(seed)
             written["trajectories"] += 1
             written["ticks"] += ticks.shape[0]
             written["frames"] += 0 if frames is None else frames.shape[0]
             written["falls"] += int(ticks["fell"].any())
+        bar.update(1)
+        if cfg["_on_trajectory"] is not None:
+            cfg["_on_trajectory"](terrain, seed)
 
+    try:
+        if n_workers == 1:
+            # trajectories are told apart by their seed, not the collector's ids
+            collector = Collector(fns[0], policy, track_traj_ids=False, **common)
+        else:
+            collector = MultiSyncCollector(fns, policy, **common)
         t_first = None
         n_after_first = 0
         for batch in collector:
             if t_first is None:
                 t_first = time.perf_counter()
+                counted = False
             else:
-                n_after_first += batch.numel()
+                counted = True
             parts = [batch] if batch.ndim == 1 else list(batch.unbind(0))
             for part in parts:
-                tids = part["collector", "traj_ids"]
-                for tid in torch.unique_consecutive(tids).tolist():
-                    sel = part[tids == tid]
-                    buf = buffers.setdefault(int(tid), _TrajectoryBuffer())
-                    rows = _rows_of(sel, depth, bool(cfg["baseline"]))
+                tseed = part["traj_seed"]
+                for seed in torch.unique_consecutive(tseed).tolist():
+                    if seed < 0:
+                        continue  # an idle worker's steps
+                    sel = part[tseed == seed]
+                    rows = _rows_of(sel, depth, baseline)
+                    if counted:
+                        n_after_first += rows.shape[0]
+                    buf = buffers.get(seed)
+                    if buf is not None and float(rows["time"][0]) == 0.0:
+                        buffers.pop(seed)  # the episode restarted (a reset mid-episode)
+                    buf = buffers.setdefault(seed, _TrajectoryBuffer())
                     if depth:
                         # info["depth_frame"] counts frames from the episode's reset, which is
                         # the trajectory's start: it indexes this trajectory's frame list.
@@ -219,16 +566,13 @@ def collect(cfg: dict[str, Any]) -> dict[str, Any]:
                     buf.ticks.append(rows)
                     buf.n += rows.shape[0]
                     if bool(rows["done"][-1]):
-                        flush(int(tid))
-            bar.update(batch.numel())
+                        flush(seed)
+            if not remaining:
+                break
         if cfg["_timing"] is not None and t_first is not None:
             cfg["_timing"]["frames_per_s"] = n_after_first / max(
                 time.perf_counter() - t_first, 1e-9
             )
-        collector.shutdown()
-        for tid in list(buffers):
-            flush(tid)
-    bar.close()
-    writer.close()
-    log.info("wrote %s: %s", out, written)
-    return written
+    finally:
+        if collector is not None:
+            collector.shutdown()

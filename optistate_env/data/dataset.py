@@ -2,28 +2,44 @@
 
 Layout of a dataset folder::
 
-    meta.json                 schema, version, column names/shapes/dtypes, shards (config, counts)
+    meta.json                 schema, version, column names/shapes/dtypes, shards (config, counts),
+                              trajectories (one record each), settings (by key)
     shard_000/ticks/          one row per estimator tick (memory-mapped, LazyMemmapStorage)
     shard_000/frames/         one row per depth frame, at camera rate (int16 millimetres)
     shard_001/...             each collection run appends a shard
 
 Per-tick rows are stored once, not as N-fold windows; windows are rebuilt by ``SliceSampler``
-(:mod:`optistate_env.data.loaders`). Every trajectory is written contiguously once it ends (or
-when the run finishes), and ``meta.json`` is rewritten atomically after each one: a collection
-killed midway leaves every finished trajectory readable, and nothing half-written is counted.
+(:mod:`optistate_env.data.loaders`). Every trajectory is written contiguously once it ends, and
+``meta.json`` is rewritten atomically after each one: a collection killed midway leaves every
+finished trajectory readable, and nothing half-written is counted.
 
 Tick columns (:data:`TICK_COLUMNS`): ``features`` (58,) = the last row of the env's
 ``sensor_window`` (names in ``meta.json``), ``kf_cov`` (12,), ``true_state`` (12,), ``action``
 (12,) (the policy's estimate), ``command`` (3,), ``reward``, ``time`` (s), ``traj_id`` (unique in
 the dataset), ``step`` (tick index within its trajectory), ``terrain`` (index into
 ``meta["terrains"]``), ``depth_frame`` (row in the frame storage of the latest frame, −1 without
-depth), ``fell``, ``done`` (last stored tick of its trajectory). Frame columns
+depth), ``fell``, ``done`` (last tick of its trajectory). Frame columns
 (:data:`FRAME_COLUMNS`): ``depth_mm`` (H, W) int16 millimetres (0 = missing), ``traj_id``,
 ``time``, ``tick`` (dataset row of the tick when it arrived).
+
+Schema version 2 (version 1 is refused with the command that re-collects it) adds, in
+``meta.json``:
+
+- ``trajectories``: a list indexed by ``traj_id``, one record per trajectory:
+  ``{"seed": int, "terrain": str, "policy": str, "settings_key": str}``. The trajectory is the
+  episode of an env reset with ``reset(seed=seed)`` (collection's rule for the seeds:
+  :func:`optistate_env.data.collect.trajectory_seed`). No two records share all four fields
+  (:meth:`DatasetWriter.add_trajectory` refuses a repeat).
+- ``settings``: ``{settings_key: settings}``, the settings that determine the data besides seed,
+  terrain and policy (:func:`optistate_env.data.collect.collect_settings`); the key is
+  :func:`settings_key` (16 hex digits of the SHA-256 of their canonical JSON).
+- per shard, ``interrupted``: true when the collection writing it was stopped by a signal
+  (``complete`` stays false); its complete trajectories are kept, the one in progress is not.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import os
@@ -46,13 +62,19 @@ __all__ = [
     "Dataset",
     "DatasetWriter",
     "open_dataset",
+    "settings_key",
     "write_latents",
 ]
 
 log = logging.getLogger(__name__)
 
 DATASET_SCHEMA = "optistate-dataset"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+# What each version added, for the refusal of older datasets.
+_VERSION_ADDED = {
+    2: "a record of every trajectory's seed, terrain, policy and settings (resume, the repeat "
+    "check and the splitter need them)",
+}
 TICK_COLUMNS: dict[str, tuple[tuple[int, ...], torch.dtype]] = {
     "features": ((N_FEATURES,), torch.float32),
     "kf_cov": ((12,), torch.float32),
@@ -90,6 +112,12 @@ def _write_json_atomic(path: Path, doc: dict[str, Any]) -> None:
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(doc, indent=1))
     os.replace(tmp, path)
+
+
+def settings_key(settings: dict[str, Any]) -> str:
+    """16 hex digits of the SHA-256 of ``settings`` as canonical JSON (sorted keys)."""
+    doc = json.dumps(settings, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(doc.encode()).hexdigest()[:16]
 
 
 def _empty(cols: dict[str, tuple[tuple[int, ...], torch.dtype]], n: int) -> TensorDict:
@@ -170,7 +198,10 @@ class DatasetWriter:
                 "feature_names": list(FEATURE_NAMES),
                 "terrains": list(TERRAINS),
                 "shards": [],
+                "trajectories": [],
+                "settings": {},
             }
+        self._keys = {_record_key(r): i for i, r in enumerate(self.meta["trajectories"])}
         self.traj_offset = sum(s["n_traj"] for s in self.meta["shards"])
         self.frame_offset = sum(s["n_frames"] for s in self.meta["shards"])
         self.tick_offset = sum(s["n_ticks"] for s in self.meta["shards"])
@@ -187,13 +218,40 @@ class DatasetWriter:
         self.shard["n_frames"] = self.frames.count
         _write_json_atomic(self.root / "meta.json", self.meta)
 
-    def add_trajectory(self, ticks: TensorDict, frames: TensorDict | None) -> int:
+    def add_trajectory(
+        self,
+        ticks: TensorDict,
+        frames: TensorDict | None,
+        *,
+        seed: int,
+        policy: str,
+        settings: dict[str, Any],
+    ) -> int:
         """Write one trajectory: ``ticks`` (T,) with the tick columns except ``traj_id``,
         ``step`` and ``depth_frame``'s offset; ``frames`` (M,) with ``depth_mm``, ``time`` and
         ``local_tick`` (index into ``ticks``). ``ticks["depth_frame"]`` indexes ``frames``
-        (−1: none yet). Returns the trajectory's id."""
+        (−1: none yet). ``seed``, ``policy`` and ``settings`` are recorded with it (its terrain
+        is ``ticks["terrain"]``). Returns the trajectory's id.
+
+        Raises:
+            ValueError: the dataset already holds a trajectory of the same seed, terrain,
+                policy and settings (nothing written), or the shard is full.
+        """
         T = ticks.shape[0]
         traj_id = self.traj_offset + self.shard["n_traj"]
+        skey = settings_key(settings)
+        record = {
+            "seed": int(seed),
+            "terrain": self.meta["terrains"][int(ticks["terrain"][0])],
+            "policy": str(policy),
+            "settings_key": skey,
+        }
+        if _record_key(record) in self._keys:
+            raise ValueError(
+                f"dataset {self.root}: a trajectory of seed {seed} on {record['terrain']}, policy "
+                f"{policy}, settings {skey} is already there (trajectory "
+                f"{self._keys[_record_key(record)]}); a repeat would be bit-identical"
+            )
         rows = _empty(self.columns, T)
         for k, (_, dtype) in self.columns.items():
             if k in ticks.keys():
@@ -204,24 +262,58 @@ class DatasetWriter:
         first_frame = self.frame_offset + self.frames.count
         local = rows["depth_frame"]
         rows["depth_frame"] = torch.where(local >= 0, local + first_frame, local)
-        if frames is not None and frames.shape[0]:
-            M = frames.shape[0]
-            fr = _empty(self.frame_columns, M)
-            fr["depth_mm"] = frames["depth_mm"].to(torch.int16)
-            fr["time"] = frames["time"].to(torch.float64)
-            fr["traj_id"] = torch.full((M,), traj_id, dtype=torch.int64)
-            fr["tick"] = frames["local_tick"].to(torch.int64) + first_tick
-            self.frames.append(fr)
-        self.ticks.append(rows)
+        counts = (self.ticks.count, self.frames.count)
+        try:
+            if frames is not None and frames.shape[0]:
+                M = frames.shape[0]
+                fr = _empty(self.frame_columns, M)
+                fr["depth_mm"] = frames["depth_mm"].to(torch.int16)
+                fr["time"] = frames["time"].to(torch.float64)
+                fr["traj_id"] = torch.full((M,), traj_id, dtype=torch.int64)
+                fr["tick"] = frames["local_tick"].to(torch.int64) + first_tick
+                self.frames.append(fr)
+            self.ticks.append(rows)
+        except BaseException:
+            # rows past the counts are not part of the dataset: the next trajectory overwrites
+            self.ticks.count, self.frames.count = counts
+            raise
+        self.meta["settings"].setdefault(skey, settings)
+        self.meta["trajectories"].append(record)
+        self._keys[_record_key(record)] = traj_id
         self.shard["n_traj"] += 1
         self._save()
         return traj_id
 
-    def close(self) -> None:
-        """Mark the shard complete (a shard left incomplete was interrupted; its finished
-        trajectories are still readable)."""
-        self.shard["complete"] = True
+    def close(self, interrupted: bool = False) -> None:
+        """Mark the shard complete, or ``interrupted`` (stopped by a signal: incomplete, its
+        finished trajectories readable)."""
+        if interrupted:
+            self.shard["interrupted"] = True
+        else:
+            self.shard["complete"] = True
         self._save()
+
+
+def _record_key(record: dict[str, Any]) -> tuple[int, str, str, str]:
+    return (record["seed"], record["terrain"], record["policy"], record["settings_key"])
+
+
+def _recollect_command(root: Path, meta: dict[str, Any]) -> str:
+    """``optistate collect`` lines that collect the settings of ``meta``'s shards again."""
+    skip = {"out", "append", "resume", "progress", "workers", "frames_per_batch"}
+    lines = []
+    for i, shard in enumerate(meta.get("shards") or []):
+        cfg = shard.get("config") or {}
+        args = [f"out={root.name}_v{SCHEMA_VERSION}"]
+        for k, v in cfg.items():
+            if k in skip or k.startswith("_") or v is None:
+                continue
+            v = str(v).lower() if isinstance(v, bool) else v
+            args.append(f"{k}={json.dumps(v) if isinstance(v, list) else v}")
+        if i:
+            args.append("append=true")
+        lines.append("optistate collect " + " ".join(args))
+    return "; ".join(lines) or "optistate collect out=... (its settings are not recorded)"
 
 
 def _read_meta(root: Path) -> dict[str, Any]:
@@ -234,10 +326,18 @@ def _read_meta(root: Path) -> dict[str, Any]:
         raise ValueError(f"dataset {root}: meta.json is not valid JSON ({e})") from None
     if meta.get("schema") != DATASET_SCHEMA:
         raise ValueError(f"{root}: expected schema {DATASET_SCHEMA!r}, got {meta.get('schema')!r}")
-    if meta.get("schema_version") != SCHEMA_VERSION:
+    version = meta.get("schema_version")
+    if version != SCHEMA_VERSION:
+        added = [
+            f"version {v} added {what}"
+            for v, what in _VERSION_ADDED.items()
+            if isinstance(version, int) and version < v <= SCHEMA_VERSION
+        ]
+        why = f" ({'; '.join(added)})" if added else ""
         raise ValueError(
-            f"dataset {root} has schema version {meta.get('schema_version')}, this version reads "
-            f"{SCHEMA_VERSION}: re-collect it with this version"
+            f"dataset {root} has schema version {version}, this version reads "
+            f"{SCHEMA_VERSION}{why}: re-collect it with this version: "
+            f"{_recollect_command(root, meta)}"
         )
     expected = _columns_doc(TICK_COLUMNS)
     got = meta.get("tick_columns", {})
@@ -256,6 +356,16 @@ def _read_meta(root: Path) -> dict[str, Any]:
         )
     if meta.get("feature_names") != list(FEATURE_NAMES):
         raise ValueError(f"dataset {root}: its feature columns differ from this version's")
+    n_traj = sum(s["n_traj"] for s in meta.get("shards", []))
+    records = meta.get("trajectories")
+    if not isinstance(records, list) or len(records) != n_traj:
+        got = "none" if not isinstance(records, list) else len(records)
+        raise ValueError(
+            f"dataset {root}: meta.json records {got} trajectories, its shards count {n_traj}"
+        )
+    missing = sorted({r["settings_key"] for r in records} - set(meta.get("settings", {})))
+    if missing:
+        raise ValueError(f"dataset {root}: meta.json lacks the settings {missing}")
     return meta
 
 
@@ -293,6 +403,11 @@ class Dataset:
 
     def trajectory_ids(self) -> torch.Tensor:
         return torch.unique(self.ticks["traj_id"])
+
+    def trajectory_records(self) -> dict[int, dict[str, Any]]:
+        """traj_id → ``{"seed", "terrain", "policy", "settings_key"}`` (``meta["settings"]``
+        holds the settings of each key)."""
+        return dict(enumerate(self.meta["trajectories"]))
 
     def trajectory_terrains(self) -> dict[int, str]:
         """traj_id → terrain name."""

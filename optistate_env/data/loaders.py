@@ -37,6 +37,7 @@ import torch
 from tensordict import TensorDict
 
 from optistate_env.data.dataset import Dataset, open_dataset
+from optistate_env.data.split import split_trajectories
 
 __all__ = [
     "MASK_KEY",
@@ -55,25 +56,6 @@ SPLITS = ("train", "test", "all")
 MASK_KEY = "mask"  # (N,) bool in padded windows: True on real rows, False on the padding
 SCALE_FLOOR = 1e-8  # a scale at or below this (a constant column) is replaced by 1
 SHIFT_SCALE_KINDS = ("standard", "minmax")
-
-
-def split_trajectories(
-    ds: Dataset, test_per_terrain: int = 1, seed: int = 0
-) -> tuple[list[int], list[int]]:
-    """(train ids, test ids): ``test_per_terrain`` trajectories of each terrain held out (the
-    paper holds out one per terrain), chosen by ``seed``; a terrain with a single trajectory
-    stays in training."""
-    g = torch.Generator().manual_seed(seed)
-    by_terrain: dict[str, list[int]] = {}
-    for tid, terrain in ds.trajectory_terrains().items():
-        by_terrain.setdefault(terrain, []).append(tid)
-    train, test = [], []
-    for ids in by_terrain.values():
-        order = [ids[i] for i in torch.randperm(len(ids), generator=g).tolist()]
-        k = min(test_per_terrain, len(ids) - 1)
-        test += order[:k]
-        train += order[k:]
-    return sorted(train), sorted(test)
 
 
 def _positive_int(name: str, value: Any) -> int:

@@ -46,6 +46,14 @@ def test_dataset_records_schema_config_and_columns(dataset_dir):
     assert meta["shards"][0]["complete"]
     assert ds.ticks.shape == (400,)
     assert ds.trajectory_terrains() == {0: "flat", 1: "flat", 2: "rough", 3: "rough"}
+    # every trajectory recorded with its own seed (seed + 1000·terrain index + k), its policy
+    # and the key of the settings that made it
+    rough = 1000 * list(meta["terrains"]).index("rough")
+    records = ds.trajectory_records()
+    assert [r["seed"] for r in records.values()] == [SEED, SEED + 1, SEED + rough, SEED + rough + 1]
+    assert {r["policy"] for r in records.values()} == {"kf"}
+    (key,) = {r["settings_key"] for r in records.values()}
+    assert meta["settings"][key]["seconds"] == 0.5 and meta["settings"][key]["depth"]
     # trajectories are contiguous and their steps count up from 0
     ids, counts = torch.unique_consecutive(ds.ticks["traj_id"], return_counts=True)
     assert ids.tolist() == [0, 1, 2, 3] and counts.tolist() == [100] * 4
@@ -61,13 +69,12 @@ def test_windows_never_cross_a_trajectory_boundary(dataset_dir):
 
 
 def test_a_dataset_window_equals_the_envs_sensor_window(dataset_dir):
-    """Trajectory 0 replayed in a fresh env: the collector seeded its worker with SEED (then
-    reset once more), and the KF policy's action is the observed kf_state."""
+    """Trajectory 0 replayed in a fresh env reset with its recorded seed (SEED), the KF
+    policy's action being the observed kf_state."""
     ds = open_dataset(dataset_dir)
     windows = WindowDataset(ds, window=10, split="all")
     env = gym.make("OptiState/Estimation-v0", terrain="flat", episode_seconds=0.5, depth=True)
-    env.reset(seed=SEED)
-    obs, _ = env.reset()
+    obs, _ = env.reset(seed=ds.trajectory_records()[0]["seed"])
     seen = {}
     for k in range(1, 60):
         obs, *_ = env.step(obs["kf_state"])
@@ -85,13 +92,12 @@ def test_dataset_columns_equal_a_replay_in_a_fresh_env(dataset_dir):
     """Every stored per-tick column of trajectory 0 against the same episode stepped by hand:
     row k holds the observation and info before step k, its action, and step k's reward, done
     and fall."""
-    ticks = open_dataset(dataset_dir).ticks
-    rows = ticks[ticks["traj_id"] == 0]
+    ds = open_dataset(dataset_dir)
+    rows = ds.ticks[ds.ticks["traj_id"] == 3]  # the second on rough: seed SEED + 1000·3 + 1
     env = gym.make(
-        "OptiState/Estimation-v0", terrain="flat", episode_seconds=0.5, depth=True, baseline=True
+        "OptiState/Estimation-v0", terrain="rough", episode_seconds=0.5, depth=True, baseline=True
     )
-    env.reset(seed=SEED)
-    obs, info = env.reset()
+    obs, info = env.reset(seed=ds.trajectory_records()[3]["seed"])
     for k in range(rows.shape[0]):
         r = rows[k]
         np.testing.assert_array_equal(r["true_state"].numpy(), info["true_state"])
@@ -143,20 +149,13 @@ def test_append_adds_a_shard_and_existing_data_is_not_overwritten(tmp_path):
     collect(cfg)
     with pytest.raises(ValueError, match="append=true"):
         collect(cfg)
+    with pytest.raises(ValueError, match="would repeat"):
+        collect({**cfg, "append": True})  # the same seed again: a bit-identical repeat
     collect({**cfg, "append": True, "seed": 8})
     ds = open_dataset(out)
     assert len(ds.meta["shards"]) == 2 and ds.ticks.shape == (200,)
     assert torch.unique_consecutive(ds.ticks["traj_id"]).tolist() == [0, 1]
     assert not torch.equal(ds.ticks["features"][:100], ds.ticks["features"][100:])
-
-
-def test_multi_worker_collection(tmp_path):
-    out = tmp_path / "d"
-    w = collect({**SMALL, "terrains": "incline", "trajectories": 1, "depth": False,
-                 "workers": 2, "out": str(out)})  # fmt: skip
-    ds = open_dataset(out)
-    assert w["ticks"] == ds.ticks.shape[0] == 100
-    assert len(torch.unique(ds.ticks["traj_id"])) == 2  # one (partial) trajectory per worker
 
 
 def test_a_killed_collection_leaves_what_was_written_readable(tmp_path):
@@ -193,6 +192,14 @@ def test_other_schemas_and_missing_columns_are_refused(dataset_dir, tmp_path):
     meta = json.loads((bad / "meta.json").read_text())
     (bad / "meta.json").write_text(json.dumps({**meta, "schema_version": 99}))
     with pytest.raises(ValueError, match="schema version 99"):
+        open_dataset(bad)
+    # a version-1 dataset (no per-trajectory seeds): the reason and the command that
+    # re-collects it
+    (bad / "meta.json").write_text(json.dumps({**meta, "schema_version": 1}))
+    with pytest.raises(ValueError, match=r"schema version 1, this version reads 2 \(version 2 "
+                       r"added a record of every trajectory's seed.*optistate collect "
+                       r"out=bad_v2 env=OptiState/Estimation-v0 terrains=flat,rough "
+                       r"trajectories=2 seconds=0\.5"):  # fmt: skip
         open_dataset(bad)
     cols = dict(meta["tick_columns"])
     cols.pop("true_state")
