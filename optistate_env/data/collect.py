@@ -29,7 +29,11 @@ bit-identical and could land in both splits).
 ignore SIGINT (the main process alone handles it), every complete trajectory is kept, the one in
 progress is dropped, the shard is closed marked interrupted, one log line says what was kept and
 how to resume, and :class:`CollectionInterrupted` is raised (``optistate collect`` exits 130 for
-SIGINT, 143 for SIGTERM, without a traceback).
+SIGINT, 143 for SIGTERM, without a traceback). A trajectory being written when the signal comes
+is finished first. OSQP swallows a SIGINT that arrives during an MPC solve (it installs its own
+handler for each solve and aborts it): the env reports that solve's status, and the collection
+treats it as the Ctrl-C it was (in a worker process, the trajectory starts again from its seed,
+so no aborted solve ever reaches the data).
 """
 
 from __future__ import annotations
@@ -46,6 +50,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 from tensordict import TensorDict
@@ -183,51 +188,62 @@ class _Signals:
             raise _Stop(self.held)
 
 
-_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+# OSQP's solve status when a SIGINT arrived during it. OSQP (built with its interrupt listener)
+# swaps in its own SIGINT handler for every solve, in every thread: a Ctrl-C then aborts that
+# solve (an MPC fallback) and never reaches Python. Blocking SIGINT around the steps does not
+# help: the process's other threads (torch's) take the signal instead, under OSQP's handler.
+_INTERRUPTED = "interrupted"
 
 
-@contextmanager
-def _signals_deferred() -> Iterator[None]:
-    """SIGINT and SIGTERM blocked (held pending) for the duration: OSQP, built with its
-    interrupt listener, swaps in its own SIGINT handler during every solve; a Ctrl-C then would
-    abort the MPC's solve (an MPC fallback in the data) and be swallowed. Blocked, the signal
-    reaches the collection's handler right after the step, at the cost of two syscalls."""
-    if not hasattr(signal, "pthread_sigmask"):
-        yield
-        return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+class _EpisodeRun:
+    """Where a :class:`_SeededEnv` is in its list of seeds."""
+
+    __slots__ = ("controller", "finished", "last", "next", "seed")
+
+    def __init__(self, controller: Any) -> None:
+        self.controller = controller  # the env's locomotion controller (its last MPC solve)
+        self.next = 0  # index of the current (or next) seed
+        self.seed = -1  # the running episode's seed, -1 when idle
+        self.finished = False  # the running episode has ended (terminated or truncated)
+        self.last: dict[str, torch.Tensor] | None = None  # the last packed output
 
 
 class _SeededEnv(OptiStateTorchEnv):
     """A worker's env: one episode per seed of ``seeds``, each from ``reset(seed=s)``, with the
     seed in the observation as ``traj_seed``; after the last, idle steps (``traj_seed = -1``)
-    that repeat the last observation without simulating."""
+    that repeat the last observation without simulating.
 
-    def __init__(self, env_id: str, info_keys: list[str], seeds: list[int], **kwargs: Any) -> None:
+    A step whose MPC solve OSQP aborted on SIGINT is the swallowed Ctrl-C: in the main process
+    (``in_main``) it raises :class:`_Stop`; in a worker process (whose SIGINT the main process
+    also got, or a stray one) the episode restarts from its seed, and the collection sees its
+    ``time`` restart at 0 and drops the spoilt attempt.
+    """
+
+    def __init__(
+        self, env_id: str, info_keys: list[str], seeds: list[int], in_main: bool, **kwargs: Any
+    ) -> None:
         from torchrl.data import Composite, Unbounded
 
         super().__init__(env_id, info_keys, **kwargs)
+        self._env_id, self._env_kwargs = env_id, kwargs
         specs = dict(self.observation_spec.items())
         specs["traj_seed"] = Unbounded(shape=(), dtype=torch.int64)
         self.observation_spec = Composite(specs, shape=torch.Size([]))
         self._seeds = [int(s) for s in seeds]
-        self._next = 0  # index of the current (or next) seed
-        self._seed = -1  # the running episode's seed, -1 when idle
-        self._finished = False  # the running episode has ended (terminated or truncated)
-        self._last: dict[str, torch.Tensor] | None = None
+        self._in_main = in_main
+        # per-step state on a plain object: EnvBase is a torch Module, whose attribute
+        # assignment costs microseconds (checks for parameters, buffers and modules)
+        self._run = _EpisodeRun(getattr(self._env.unwrapped, "controller", None))
 
     def _pack(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> dict[str, torch.Tensor]:
         out = super()._pack(obs, info)
-        out["traj_seed"] = torch.tensor(self._seed, dtype=torch.int64)
-        self._last = out
+        run = self._run
+        out["traj_seed"] = torch.tensor(run.seed, dtype=torch.int64)
+        run.last = out
         return out
 
     def _idle(self, step: bool) -> TensorDict:
-        out = {k: v.clone() for k, v in self._last.items()}
+        out = {k: v.clone() for k, v in self._run.last.items()}
         out["traj_seed"] = torch.tensor(-1, dtype=torch.int64)
         false = torch.zeros(1, dtype=torch.bool)
         out |= {"done": false, "terminated": false.clone(), "truncated": false.clone()}
@@ -236,29 +252,45 @@ class _SeededEnv(OptiStateTorchEnv):
         return TensorDict._new_unsafe(out, batch_size=torch.Size([]))
 
     def _reset(self, tensordict=None, **kwargs: Any):
-        with _signals_deferred():
-            return self._reset_deferred(tensordict)
-
-    def _reset_deferred(self, tensordict):
-        if self._finished:  # a reset before any step (the collector's own) reruns the seed
-            self._next += 1
-            self._finished = False
-        if self._next < len(self._seeds):
-            self._seed = self._seeds[self._next]
-            return super()._reset(tensordict, seed=self._seed)
-        self._seed = -1
-        if self._last is None:  # no seed at all: one real reset gives the idle observation
+        run = self._run
+        if run.finished:  # a reset before any step (the collector's own) reruns the seed
+            run.next += 1
+            run.finished = False
+        if run.next < len(self._seeds):
+            run.seed = self._seeds[run.next]
+            return super()._reset(tensordict, seed=run.seed)
+        run.seed = -1
+        if run.last is None:  # no seed at all: one real reset gives the idle observation
             super()._reset(tensordict)
         return self._idle(step=False)
 
     def _step(self, tensordict):
-        if self._seed < 0:
+        run = self._run
+        if run.seed < 0:
             return self._idle(step=True)
-        with _signals_deferred():
-            out = super()._step(tensordict)
-        if bool(out.get("done")):
-            self._finished = True
+        out = super()._step(tensordict)
+        sol = getattr(run.controller, "last_solve", None)
+        if sol is not None and sol.status == _INTERRUPTED:
+            return self._interrupted(out)
+        if out.get("done").item():
+            run.finished = True
         return out
+
+    def _interrupted(self, out: TensorDict) -> TensorDict:
+        if self._in_main:
+            raise _Stop(signal.SIGINT)
+        run = self._run
+        log.warning(
+            "collect: an MPC solve was interrupted (SIGINT): seed %d starts again", run.seed
+        )
+        # in a new env: the first depth frame after a reset with the same terrain parameters
+        # (the same seed again) differs in the last bits from a new world's
+        self._env.close()
+        self._env = gym.make(self._env_id, **self._env_kwargs)
+        run.controller = getattr(self._env.unwrapped, "controller", None)
+        restart = super()._reset(None, seed=run.seed)
+        restart.update(out.select("reward"))  # a step's output, not done
+        return restart
 
 
 def _env_fn(
@@ -268,15 +300,14 @@ def _env_fn(
     main_pid: int,
     **kwargs: Any,
 ) -> _SeededEnv:
-    """A worker's env. In a worker process (not ``main_pid``) SIGINT is ignored and blocked:
-    Ctrl-C reaches the whole process group, and the main process alone stops the collection
-    cleanly (it shuts the workers down)."""
-    if os.getpid() != main_pid and threading.current_thread() is threading.main_thread():
+    """A worker's env. In a worker process (not ``main_pid``) SIGINT is ignored: Ctrl-C reaches
+    the whole process group, and the main process alone stops the collection cleanly (it shuts
+    the workers down)."""
+    in_main = os.getpid() == main_pid
+    if not in_main and threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
-        if hasattr(signal, "pthread_sigmask"):  # threads started from here on inherit it
-            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    return _SeededEnv(env_id, info_keys, seeds, **kwargs)
+    return _SeededEnv(env_id, info_keys, seeds, in_main, **kwargs)
 
 
 class _TrajectoryBuffer:
@@ -552,9 +583,12 @@ def _collect_terrain(
                     rows = _rows_of(sel, depth, baseline)
                     if counted:
                         n_after_first += rows.shape[0]
-                    buf = buffers.get(seed)
-                    if buf is not None and float(rows["time"][0]) == 0.0:
-                        buffers.pop(seed)  # the episode restarted (a reset mid-episode)
+                    starts = torch.nonzero(rows["time"] == 0.0).reshape(-1).tolist()
+                    if starts and (starts[-1] > 0 or seed in buffers):
+                        # the episode started again from its seed (a worker's interrupted
+                        # solve): the spoilt attempt is dropped
+                        buffers.pop(seed, None)
+                        sel, rows = sel[starts[-1] :], rows[starts[-1] :]
                     buf = buffers.setdefault(seed, _TrajectoryBuffer())
                     if depth:
                         # info["depth_frame"] counts frames from the episode's reset, which is

@@ -167,6 +167,55 @@ def split_keys(ds) -> list[list[tuple]]:
             for ids in split_trajectories(ds)]  # fmt: skip
 
 
+def _interrupt_the_nth_solve(monkeypatch, n: int) -> None:
+    """The n-th MPC solve reports OSQP's "interrupted": what a Ctrl-C during a solve does (OSQP
+    swaps in its own SIGINT handler for each solve and swallows the signal)."""
+    import dataclasses
+
+    from optistate_env.control.mpc import ConvexMPC
+
+    solve, calls = ConvexMPC.solve_safe, [0]
+
+    def solve_safe(self, *args, **kwargs):
+        sol = solve(self, *args, **kwargs)
+        calls[0] += 1
+        return dataclasses.replace(sol, status="interrupted") if calls[0] == n else sol
+
+    monkeypatch.setattr(ConvexMPC, "solve_safe", solve_safe)
+
+
+def test_a_ctrl_c_swallowed_by_the_mpc_solver_still_stops_the_collection(tmp_path, monkeypatch):
+    # 15 solves a trajectory: the 40th is in the third, in the fourth batch of 50 ticks (the
+    # first three, with the first two trajectories, have been written by then)
+    _interrupt_the_nth_solve(monkeypatch, 40)
+    with pytest.raises(CollectionInterrupted) as exc:
+        collect({**TINY, "trajectories": 3, "out": str(tmp_path / "d")})
+    assert exc.value.signum == signal.SIGINT and exc.value.written["trajectories"] == 2
+    ds = open_dataset(tmp_path / "d")
+    assert ds.n_trajectories == 2 and ds.meta["shards"][0]["interrupted"]
+
+
+def test_a_worker_whose_solve_was_interrupted_reruns_the_trajectory(tmp_path, monkeypatch):
+    """In a worker process the swallowed SIGINT restarts the episode from its seed; the spoilt
+    attempt is dropped and the data equal an undisturbed collection's (the worker is run in
+    this process here, so that the solver can be made to report the interruption)."""
+    import optistate_env.data.collect as collect_module
+
+    collect({**TINY, "trajectories": 2, "depth": True, "out": str(tmp_path / "clean")})
+    make = collect_module._env_fn
+
+    def worker_env(*args, **kwargs):
+        env = make(*args, **kwargs)
+        env._in_main = False
+        return env
+
+    monkeypatch.setattr(collect_module, "_env_fn", worker_env)
+    _interrupt_the_nth_solve(monkeypatch, 20)
+    collect({**TINY, "trajectories": 2, "depth": True, "frames_per_batch": 16,
+             "out": str(tmp_path / "d")})  # fmt: skip
+    assert_same_trajectories(open_dataset(tmp_path / "d"), open_dataset(tmp_path / "clean"))
+
+
 def test_resume_with_other_settings_is_refused(tmp_path):
     out = tmp_path / "d"
     collect({**TINY, "trajectories": 1, "out": str(out)})
