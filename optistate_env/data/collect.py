@@ -152,17 +152,22 @@ class _Stop(KeyboardInterrupt):
 
 
 class _Signals:
-    """SIGINT and SIGTERM raise :class:`_Stop` in the main process; inside :meth:`critical`
-    (a trajectory being written) they are held until its end."""
+    """SIGINT and SIGTERM raise :class:`_Stop` in the main process, once (a second Ctrl-C does
+    not interrupt the workers' shutdown); inside :meth:`critical` (a trajectory being written)
+    they are held until its end."""
 
     def __init__(self) -> None:
         self.held: int | None = None
+        self.stopping = False  # a stop was raised: later signals do not cut the clean-up short
         self._critical = False
 
     def handler(self, signum: int, frame: Any) -> None:
+        if self.stopping:
+            return
         if self._critical:
             self.held = signum
             return
+        self.stopping = True
         raise _Stop(signum)
 
     @contextmanager
@@ -184,7 +189,8 @@ class _Signals:
             yield
         finally:
             self._critical = False
-        if self.held is not None:
+        if self.held is not None and not self.stopping:
+            self.stopping = True
             raise _Stop(self.held)
 
 
@@ -462,24 +468,25 @@ def collect(cfg: dict[str, Any]) -> dict[str, Any]:
     )
     signals = _Signals()
     bar = tqdm(total=n_todo, unit="traj", desc="collect", disable=not cfg["progress"])
-    try:
-        with signals.installed():
+    with signals.installed():
+        try:
             for terrain, seeds in todo.items():
                 _collect_terrain(cfg, terrain, seeds, policy, workers, writer, settings,
                                  signals, written, bar)  # fmt: skip
-    except KeyboardInterrupt as e:
-        bar.close()
-        writer.close(interrupted=True)
-        done = n_done + written["trajectories"]
-        log.error(
-            "collect: interrupted; kept %d complete trajectories in %s (%d of the target %d); "
-            "run the same command with resume=true to collect the rest",
-            written["trajectories"], out, done, n_target,
-        )  # fmt: skip
-        signum = int(getattr(e, "signum", signal.SIGINT))
-        raise CollectionInterrupted(
-            signum, {**written, "target": n_target, "complete": done}
-        ) from None
+        except KeyboardInterrupt as e:
+            signals.stopping = True  # a second Ctrl-C does not cut this short
+            bar.close()
+            writer.close(interrupted=True)
+            done = n_done + written["trajectories"]
+            log.error(
+                "collect: interrupted; kept %d complete trajectories in %s (%d of the target "
+                "%d); run the same command with resume=true to collect the rest",
+                written["trajectories"], out, done, n_target,
+            )  # fmt: skip
+            signum = int(getattr(e, "signum", signal.SIGINT))
+            raise CollectionInterrupted(
+                signum, {**written, "target": n_target, "complete": done}
+            ) from None
     bar.close()
     writer.close()
     log.info("wrote %s: %s", out, written)
