@@ -15,8 +15,6 @@ from optistate_env.data.dataset import open_dataset
 from optistate_env.perception import load_encoder
 from optistate_env.perception.encoder import file_sha256
 
-from .conftest import SEED
-
 
 @pytest.fixture(scope="module")
 def encoded(vit_dataset, checkpoint):
@@ -46,16 +44,14 @@ def test_encode_refuses_bad_settings(vit_dataset, caplog):
 
 
 def test_the_envs_online_latent_equals_the_offline_one(encoded, checkpoint):
-    """Trajectory 0 replayed in a fresh env with the encoder: the collector seeded its only
-    worker with SEED (flat is terrain 0), then reset once more; the KF policy's action is the
-    observed kf_state."""
+    """Trajectory 0 replayed in a fresh env with the encoder, reset with the seed its record
+    holds; the KF policy's action is the observed kf_state."""
     ds = encoded
     enc = load_encoder(checkpoint)
     env = gym.make("OptiState/Estimation-v0", terrain="flat", episode_seconds=0.5,
                    encoder=str(checkpoint), depth=True)  # fmt: skip
     assert env.observation_space["depth_latent"].shape == (10, 128)
-    env.reset(seed=SEED)
-    obs, info = env.reset()
+    obs, info = env.reset(seed=ds.trajectory_records()[0]["seed"])
     checked = 0
     for k in range(0, 40):
         if k:
