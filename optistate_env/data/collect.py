@@ -392,7 +392,7 @@ def _plan(
         repeats = [(s, t) for t, seeds in target.items() for s in seeds if (s, t) in have]
         if repeats:
             s, t = repeats[0]
-            free = max(s - trajectory_seed(0, t, 0) for s, t in have) + 1
+            free = max(hs - trajectory_seed(0, ht, 0) for hs, ht in have) + 1  # past every k
             raise ValueError(
                 f"collect append=true: {len(repeats)} of the {n_target} trajectories would "
                 f"repeat ones already in {out} (e.g. seed {s} on {t}, policy {policy}, the same "
