@@ -7,10 +7,8 @@ from optistate_env.control.mpc import (
     ConvexMPC,
     MPCConfig,
     MPCSolution,
-    bench_mpc,
     discrete_dynamics_function,
     solve_reference_opti,
-    trot_contact,
 )
 
 __all__ = [
@@ -18,8 +16,6 @@ __all__ = [
     "ConvexMPC",
     "MPCConfig",
     "MPCSolution",
-    "bench_mpc",
     "discrete_dynamics_function",
     "solve_reference_opti",
-    "trot_contact",
 ]

@@ -59,10 +59,8 @@ __all__ = [
     "ConvexMPC",
     "MPCConfig",
     "MPCSolution",
-    "bench_mpc",
     "discrete_dynamics_function",
     "solve_reference_opti",
-    "trot_contact",
 ]
 
 logger = logging.getLogger(__name__)
@@ -653,79 +651,3 @@ def solve_reference_opti(
     with _quiet_c_stdout():
         sol = opti.solve()
     return np.asarray(sol.value(fs)).reshape(NU, h).T.copy()
-
-
-# ---------------------------------------------------------------------- benchmark
-GO1_MASS = 12.7
-GO1_INERTIA = np.diag([0.017, 0.063, 0.072])
-GO1_FEET = np.array([[0.19, 0.13, -0.28], [0.19, -0.13, -0.28], [-0.19, 0.13, -0.28],
-                     [-0.19, -0.13, -0.28]])  # fmt: skip
-
-
-def trot_contact(t0: int, horizon: int, half_period: int = 5) -> np.ndarray:
-    """(horizon, 4) trot plan from MPC step ``t0``: FL+RR, then FR+RL, each for half_period."""
-    k = (t0 + np.arange(horizon)) // half_period % 2
-    pair = np.array([1.0, 0.0, 0.0, 1.0])
-    return np.where(k[:, None] == 0, pair, 1.0 - pair)
-
-
-def _trot_inputs(
-    rng: np.random.Generator, t: int, cfg: MPCConfig, v_fwd: float = 0.4
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Trot at ``v_fwd`` m/s around a 0.28 m standing height, randomly perturbed state/feet."""
-    h = cfg.horizon
-    x_nom = np.array([0, 0, 0, 0, 0, 0.28, 0, 0, 0, v_fwd, 0, 0], dtype=float)
-    x0 = x_nom + rng.normal(0.0, 1.0, NX) * np.repeat([0.02, 0.005, 0.1, 0.05], 3)
-    x_ref = np.tile(x_nom, (h, 1))
-    x_ref[:, 3] = x0[3] + v_fwd * cfg.dt * np.arange(1, h + 1)
-    feet = np.repeat((GO1_FEET + rng.normal(0.0, 0.01, (N_LEGS, 3)))[None], h, axis=0)
-    feet[:, :, 0] -= v_fwd * cfg.dt * np.arange(h)[:, None]
-    return x0, x_ref, feet, trot_contact(t, h)
-
-
-def bench_mpc(n_iters: int = 200, seed: int = 0, n_reference: int = 30) -> dict:
-    """Time a trot scenario (Go1-like robot); returns a JSON-ready dict (times in ms).
-
-    ``mpc_iter_ms_*``: one :meth:`ConvexMPC.solve` (QP data + OSQP update + solve) after the
-    first (setup) call.  ``reference_opti_ms_median``: :func:`solve_reference_opti` on the first
-    ``n_reference`` inputs, whose forces are also compared with the OSQP ones.
-    """
-    cfg = MPCConfig()
-    rng = np.random.default_rng(seed)
-    t0 = time.perf_counter()
-    mpc = ConvexMPC(GO1_MASS, GO1_INERTIA, cfg)
-    t1 = time.perf_counter()
-    mpc.solve(*_trot_inputs(rng, 0, cfg))
-    t2 = time.perf_counter()
-    times, iters, saved = [], [], []
-    for t in range(1, n_iters + 1):
-        inputs = _trot_inputs(rng, t, cfg)
-        ts = time.perf_counter()
-        sol = mpc.solve(*inputs)
-        times.append(time.perf_counter() - ts)
-        iters.append(sol.iterations)
-        if len(saved) < n_reference:
-            saved.append((inputs, sol.forces))
-    ref_times, max_err = [], 0.0
-    for inputs, forces in saved:
-        ts = time.perf_counter()
-        ref = solve_reference_opti(mpc, *inputs)
-        ref_times.append(time.perf_counter() - ts)
-        max_err = max(max_err, float(np.max(np.abs(ref - forces))))
-    ms = np.asarray(times) * 1e3
-    med, ref_med = float(np.median(ms)), float(np.median(ref_times) * 1e3)
-    return {
-        "n_iters": n_iters,
-        "horizon": cfg.horizon,
-        "construct_s": t1 - t0,
-        "first_solve_s": t2 - t1,
-        "mpc_iter_ms_median": med,
-        "mpc_iter_ms_p99": float(np.percentile(ms, 99)),
-        "mpc_iter_ms_max": float(ms.max()),
-        "osqp_iterations_median": float(np.median(iters)),
-        "fallback_count": mpc.fallback_count,
-        "n_reference": len(ref_times),
-        "reference_opti_ms_median": ref_med,
-        "speedup_vs_reference": ref_med / med,
-        "max_abs_force_diff_vs_reference_N": max_err,
-    }

@@ -16,7 +16,8 @@ is measured from the first sample at or after ``reference_seconds`` to the last 
 minutes include one-off allocations: compiled kernels, the solver's workspace, caches).
 
 ``optistate bench only=soak`` runs one simulated hour on flat ground with the KF fed to the MPC
-(:func:`bench_soak`); the endurance checks reuse :func:`soak` with their own settings.
+(:func:`optistate_env.bench.soak.bench_soak`); the endurance checks reuse :func:`soak` with
+their own settings.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from typing import Any
 import numba as nb
 import numpy as np
 
-__all__ = ["SOAK_ESTIMATORS", "bench_soak", "rss_bytes", "soak"]
+__all__ = ["SOAK_ESTIMATORS", "rss_bytes", "soak"]
 
 log = logging.getLogger(__name__)
 
@@ -185,14 +186,3 @@ def soak(
             "growth_percent": 100.0 * (final[1] - ref[1]) / ref[1],
         },
     }
-
-
-def bench_soak(seconds: float = 3600.0) -> dict[str, Any]:
-    """One simulated hour on flat ground with the OptiState KF fed to the MPC: memory at minute
-    5 and at the end (growth target: ≤ 10 %), falls, non-finite observations, steps/s. Memory
-    samples are thinned to one a simulated minute."""
-    out = soak(terrain="flat", estimator="optistate_kf", seconds=seconds, seed=0)
-    mem = out["memory"]
-    mem["samples"] = [s for s in mem["samples"] if round(s[0]) % 60 == 0]
-    out["target_growth_percent"] = 10.0
-    return out

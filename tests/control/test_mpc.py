@@ -10,12 +10,8 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from optistate_env.control.mpc import (
-    ConvexMPC,
-    MPCConfig,
-    solve_reference_opti,
-    trot_contact,
-)
+from optistate_env.control.gait import GaitScheduler
+from optistate_env.control.mpc import ConvexMPC, MPCConfig, solve_reference_opti
 
 MASS = 12.7
 INERTIA = np.diag([0.017, 0.063, 0.072])
@@ -23,6 +19,12 @@ FEET = np.array([[0.19, 0.13, -0.28], [0.19, -0.13, -0.28], [-0.19, 0.13, -0.28]
                  [-0.19, -0.13, -0.28]])  # fmt: skip
 WEIGHT = MASS * 9.81
 H = 10
+DT = 0.02  # MPCConfig's default step
+
+
+def trot_contact(t: int, h: int = H) -> np.ndarray:
+    """(h, 4) trot plan (control/gait.py's trot) of the steps from MPC step ``t`` on."""
+    return GaitScheduler("trot").plan(t * DT, h, DT)
 
 
 def scenario(

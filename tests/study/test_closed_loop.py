@@ -33,20 +33,3 @@ def test_bad_trial_settings_are_refused():
         run_trials(["truth"], ["lava"], [0], progress=False)
     with pytest.raises(ValueError, match="checkpoint"):
         run_trials(["learned"], ["flat"], [0], progress=False)
-
-
-def test_online_bench_runs_the_whole_loop_on_one_core():
-    """A short online bench: the loop renders, encodes, streams the GRU and walks without
-    falling (the bench's GRU stays near the KF), pinned to one CPU, and restores affinity."""
-    import os
-
-    from optistate_env.study.bench import bench_online
-
-    before = os.sched_getaffinity(0)
-    out = bench_online(0.25)
-    assert os.sched_getaffinity(0) == before
-    assert out["one_core"] and out["ticks"] == 50 and out["falls"] == 0
-    assert out["frames"] == 15  # 60 Hz over 0.25 s
-    assert out["real_time_factor"] > 0 and out["render_ms_per_frame"] > 0
-    parts = out["wall_s_per_sim_s"]
-    assert sum(parts.values()) == pytest.approx(1.0 / out["real_time_factor"], rel=0.05)

@@ -1,5 +1,5 @@
-"""The soak harness: falls recorded and reset, memory sampled, observations checked; the bench
-section runs only when named."""
+"""The soak harness: falls recorded and reset, memory sampled, observations checked (its bench
+section: tests/bench/test_bench.py)."""
 
 from __future__ import annotations
 
@@ -33,17 +33,6 @@ def test_bad_soak_settings_are_refused():
         soak(seconds=1.0, estimator="oracle")
     with pytest.raises(ValueError, match="soak seconds"):
         soak(seconds=0)
-
-
-def test_the_soak_bench_runs_only_when_named(monkeypatch):
-    from optistate_env import bench
-
-    ran = []
-    fake = {name: (lambda name=name: ran.append(name) or {}) for name in bench.SECTIONS}
-    monkeypatch.setattr(bench, "SECTIONS", fake)
-    monkeypatch.setattr(bench, "machine_info", dict)
-    assert "soak" not in bench.run_bench() and "soak" not in ran
-    assert "soak" in bench.run_bench(["soak"]) and ran[-1] == "soak"
 
 
 @pytest.mark.slow

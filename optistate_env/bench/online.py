@@ -30,8 +30,15 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
+
+from optistate_env.learning.checkpoint import save_checkpoint as save_gru
+from optistate_env.learning.gru import GRUConfig, GRUEstimator, Normaliser, input_layout
+from optistate_env.learning.policy import LearnedEstimator
+from optistate_env.perception.encoder import save_checkpoint as save_vit
+from optistate_env.perception.vit import ViTAutoencoder, ViTConfig
 
 __all__ = ["bench_online", "one_core", "untrained_checkpoints"]
 
@@ -40,11 +47,6 @@ def untrained_checkpoints(folder: str | Path) -> tuple[str, str]:
     """(ViT checkpoint, full-variant GRU checkpoint) with untrained weights and an identity
     normaliser (shift 0, scale 1), for timing. The GRU predicts residuals on x̂ for every
     component with a near-zero head, so its estimate stays close to the KF's."""
-    from optistate_env.learning.checkpoint import save_checkpoint as save_gru
-    from optistate_env.learning.gru import GRUConfig, GRUEstimator, Normaliser, input_layout
-    from optistate_env.perception.encoder import save_checkpoint as save_vit
-    from optistate_env.perception.vit import ViTAutoencoder, ViTConfig
-
     folder = Path(folder)
     torch.manual_seed(0)
     vit = save_vit(folder / "vit.pt", ViTAutoencoder(ViTConfig()))
@@ -87,11 +89,6 @@ def one_core() -> Iterator[int | None]:
 
 def bench_online(seconds: float = 2.0) -> dict[str, Any]:
     """Simulated seconds per wall second of the full online loop on one core."""
-    import gymnasium as gym
-
-    import optistate_env  # noqa: F401
-    from optistate_env.learning.policy import LearnedEstimator
-
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     times = dict.fromkeys(("render_encode_and_env", "gru"), 0.0)

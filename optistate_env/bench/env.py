@@ -1,6 +1,6 @@
-"""Env and data-pipeline timings for ``optistate bench``: env steps per second (with and without
-depth), collector frames per second with 1 and 2 workers against the bare env, and the latency
-of sampling a batch of windows from a dataset on disk."""
+"""Env and data-pipeline timings for ``optistate bench only=env,pipeline``: env steps per
+second (with and without depth), collector frames per second with 1 and 2 workers against the
+bare env, and the latency of sampling a batch of windows from a dataset on disk."""
 
 from __future__ import annotations
 
@@ -8,7 +8,11 @@ import tempfile
 import time
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
+
+from optistate_env.data.collect import collect
+from optistate_env.data.loaders import window_batches
 
 __all__ = ["bench_env", "bench_pipeline"]
 
@@ -17,10 +21,6 @@ def _env_rate(steps: int, repeats: int = 1, **kwargs: Any) -> dict[str, float]:
     """Steps per second of one env (KF pass-through actions) over ``repeats`` consecutive runs
     of ``steps`` steps: the median and best wall-clock rates, and the median rate per second
     of this process's CPU time (a shared machine's other work moves the wall-clock ones)."""
-    import gymnasium as gym
-
-    import optistate_env  # noqa: F401
-
     env = gym.make("OptiState/Estimation-v0", **kwargs)
     obs, _ = env.reset(seed=0)
     for _ in range(20):
@@ -70,9 +70,6 @@ def bench_pipeline(seconds: float = 6.0, repeats: int = 3) -> dict[str, Any]:
     The machine's speed drifts by ±15 % within a minute, so each collector run is paired with
     a bare-env run just before it, ``repeats`` times, and the ratios are the medians of the
     pairs' ratios."""
-    from optistate_env.data.collect import collect
-    from optistate_env.data.loaders import window_batches
-
     out: dict[str, Any] = {}
     bare_all: list[float] = []
     with tempfile.TemporaryDirectory() as tmp:

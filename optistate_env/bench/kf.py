@@ -1,4 +1,4 @@
-"""KF timings for ``optistate bench``: one filter's predict+update, the whole per-tick step
+"""KF timings for ``optistate bench only=kf``: one filter's predict+update, the whole per-tick step
 (leg odometry included), and batched filter-steps per second (the structure-of-arrays
 :class:`~optistate_env.estimation.kf_batch.BatchKF`, and for comparison
 :func:`kf_core.step_batch`, which loops the single-filter kernels over the filters)."""
@@ -11,28 +11,32 @@ from typing import Any
 import numba
 import numpy as np
 
+from optistate_env.control.trial import run_walk
 from optistate_env.estimation import kf_core
 from optistate_env.estimation.kf_batch import BatchKF
+from optistate_env.estimation.optistate_kf import OptiStateKF
+from optistate_env.robots import Robot, load_robot
 from optistate_env.rotations import matrix_from_euler
 
 __all__ = ["bench_kf"]
 
 
-def _inputs(rng: np.random.Generator, B: int | None = None):
+def _inputs(robot: Robot, rng: np.random.Generator, B: int | None = None):
+    """A filter's inputs on ``robot`` standing (B filters, or one when ``B`` is None): state,
+    covariance, orientation, inverse inertia, the feet's lever arms from the CoM, a trot pair's
+    forces (half the weight each on FL and RR), measurement and mask."""
     shape = () if B is None else (B,)
     n = 1 if B is None else B
+    mass, com_b, inertia_b = robot.kinematics.centroidal(robot.stand_pose)
+    feet_rel = robot.kinematics.foot_positions(robot.stand_pose) - com_b
     x = np.zeros((n, 12))
-    x[:, 5] = 0.3
+    x[:, 5] = -np.mean(feet_rel[:, 2])
     P = np.tile(np.eye(12) * 1e-3, (n, 1, 1))
     R_wb = np.array([matrix_from_euler(rng.normal(size=3) * 0.1) for _ in range(n)])
-    Iinv = np.tile(np.linalg.inv(np.diag([0.05, 0.2, 0.25])), (n, 1, 1))
-    lever = np.tile(
-        np.array(
-            [[0.19, 0.12, -0.3], [0.19, -0.12, -0.3], [-0.19, 0.12, -0.3], [-0.19, -0.12, -0.3]]
-        ),
-        (n, 1, 1),
-    )
-    f = np.tile(np.array([0, 0, 62.5, 0, 0, 0, 0, 0, 0, 0, 0, 62.5]), (n, 1))
+    Iinv = np.tile(np.linalg.inv(inertia_b), (n, 1, 1))
+    lever = np.tile(feet_rel, (n, 1, 1))
+    half_weight = 0.5 * mass * 9.81
+    f = np.tile(np.array([0, 0, half_weight, 0, 0, 0, 0, 0, 0, 0, 0, half_weight]), (n, 1))
     z = x[:, kf_core.MEAS_TO_STATE] + rng.normal(size=(n, 10)) * 1e-3
     mask = np.ones((n, 10), dtype=bool)
     if B is None:
@@ -62,26 +66,24 @@ def bench_kf(
     and filter-steps per second (median over ``batch_steps`` steps, numba threads) of a
     :class:`BatchKF` for each of ``batch_sizes`` filters (the best is reported as the headline)
     and of ``kf_core.step_batch`` on ``batch`` filters."""
-    from optistate_env.control.trial import run_walk
-    from optistate_env.estimation.optistate_kf import OptiStateKF
-    from optistate_env.robots import load_robot
-
+    robot = load_robot()
+    mass = float(robot.kinematics.centroidal(robot.stand_pose)[0])
+    dt = 0.005  # the filter's tick (200 Hz)
     rng = np.random.default_rng(0)
     Q, R = np.eye(12) * 1e-5, np.eye(10) * 1e-4
-    x, P, R_wb, Iinv, lever, f, z, mask = _inputs(rng)
-    kf_core.predict(x, P, R_wb, Iinv, lever, f, 12.7, 0.005, Q)  # compile / load the cache
+    x, P, R_wb, Iinv, lever, f, z, mask = _inputs(robot, rng)
+    kf_core.predict(x, P, R_wb, Iinv, lever, f, mass, dt, Q)  # compile / load the cache
     kf_core.update(x, P, z, mask, R)
     blocks = []
     per_block = 1000
     for _ in range(n_single // per_block):
         t0 = time.perf_counter()
         for _ in range(per_block):
-            kf_core.predict(x, P, R_wb, Iinv, lever, f, 12.7, 0.005, Q)
+            kf_core.predict(x, P, R_wb, Iinv, lever, f, mass, dt, Q)
             kf_core.update(x, P, z, mask, R)
         blocks.append((time.perf_counter() - t0) / per_block)
     single_us = float(np.median(blocks) * 1e6)
 
-    robot = load_robot()
     run = run_walk(robot, "flat", seconds=2.0, seed=0, record=True).log
     kf = OptiStateKF(robot)
     kf.reset(run["truth"][0])
@@ -93,16 +95,16 @@ def bench_kf(
         times.append(time.perf_counter() - t0)
     step_us = float(np.median(times[10:]) * 1e6)
 
-    xb, Pb, Rb, Ib, lb, fb, zb, mb = _inputs(rng, max(batch, *batch_sizes))
+    xb, Pb, Rb, Ib, lb, fb, zb, mb = _inputs(robot, rng, max(batch, *batch_sizes))
     soa_rates = {}
     for n in batch_sizes:
-        bkf = BatchKF(12.7, 0.005, Q, R, xb[:n], Pb[:n])
+        bkf = BatchKF(mass, dt, Q, R, xb[:n], Pb[:n])
         args = (Rb[:n], Ib[:n], lb[:n], fb[:n], zb[:n], mb[:n])
         soa_rates[n] = _steps_per_s(lambda bkf=bkf, args=args: bkf.step(*args), n, batch_steps)
     best = max(soa_rates, key=soa_rates.get)
 
     xl, Pl = xb[:batch].copy(), Pb[:batch].copy()
-    loop_args = (Rb[:batch], Ib[:batch], lb[:batch], fb[:batch], 12.7, 0.005, Q)
+    loop_args = (Rb[:batch], Ib[:batch], lb[:batch], fb[:batch], mass, dt, Q)
     loop_rate = _steps_per_s(
         lambda: kf_core.step_batch(xl, Pl, *loop_args, zb[:batch], mb[:batch], R),
         batch,
