@@ -17,7 +17,6 @@ import numba as nb
 import numpy as np
 
 __all__ = [
-    "cross3",
     "euler_from_matrix",
     "euler_matrix_kernel",
     "euler_rate_matrix",
@@ -30,8 +29,6 @@ __all__ = [
     "quat_wxyz_from_matrix",
     "quat_wxyz_to_xyzw",
     "quat_xyzw_to_wxyz",
-    "rot_x",
-    "rot_y",
     "rot_z",
     "skew",
     "unwrap_angle",
@@ -50,18 +47,6 @@ def quat_xyzw_to_wxyz(q_xyzw: np.ndarray) -> np.ndarray:
     """(4,) quaternion (x, y, z, w), pinocchio order -> (4,) (w, x, y, z), MuJoCo order."""
     q = np.asarray(q_xyzw, dtype=float)
     return np.array([q[3], q[0], q[1], q[2]])
-
-
-def rot_x(a: float) -> np.ndarray:
-    """(3, 3) rotation about x by ``a`` rad."""
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
-def rot_y(a: float) -> np.ndarray:
-    """(3, 3) rotation about y by ``a`` rad."""
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
 def rot_z(a: float) -> np.ndarray:
@@ -222,16 +207,3 @@ def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
 def unwrap_angle(previous: float, current_wrapped: float) -> float:
     """The continuous angle closest to ``previous`` that equals ``current_wrapped`` mod 2π."""
     return float(previous + wrap_angle(current_wrapped - previous))
-
-
-def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a × b`` for 3-vectors, or row-wise for (n, 3) arrays (a faster ``np.cross``)."""
-    a = np.asarray(a, dtype=float)
-    b = np.asarray(b, dtype=float)
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
-    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
-    out[..., 0] = ay * bz - az * by
-    out[..., 1] = az * bx - ax * bz
-    out[..., 2] = ax * by - ay * bx
-    return out

@@ -97,8 +97,3 @@ class GaitScheduler:
         if d >= 1.0:
             return np.zeros(4)
         return np.where(ph >= d, (ph - d) / (1.0 - d), 0.0)
-
-    def stance_progress(self, t: float) -> np.ndarray:
-        """(4,) fraction of the stance completed; 1 in swing."""
-        ph = self.phase(t)
-        return np.where(ph < self.gait.duty, ph / self.gait.duty, 1.0)

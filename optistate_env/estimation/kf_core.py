@@ -11,8 +11,8 @@ Update with ``z = [θ_imu, r_z, ω_imu, v_odom]`` (10,), ``H`` selecting all of 
 ``r_x, r_y``, in Joseph form. Rows of ``z`` can be masked out (rejected or unavailable).
 
 The kernels are plain loops compiled by numba (12×12 matrices are far too small for BLAS calls
-to pay off); :func:`predict`/:func:`update` work in place on one filter, the ``*_batch``
-variants on ``(B, …)`` stacks in parallel.
+to pay off); :func:`predict`/:func:`update` work in place on one filter, :func:`step_batch`
+(predict then update) on ``(B, …)`` stacks in parallel.
 """
 
 from __future__ import annotations
@@ -25,12 +25,10 @@ from optistate_env.rotations import euler_matrix_kernel
 __all__ = [
     "MEAS_TO_STATE",
     "predict",
-    "predict_batch",
     "predict_body",
     "step_batch",
     "transition_matrix",
     "update",
-    "update_batch",
 ]
 
 # z index -> x index: θ(0..2), r_z(5), ω(6..8), v(9..11).
@@ -248,36 +246,10 @@ def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, mask: np.ndarray, R: np.
 
 
 @nb.njit(cache=True, parallel=True)
-def _predict_batch(x, P, Rt, Iinv_w, lever_w, f_w, inv_mass, dt, Q):  # pragma: no cover
-    for b in nb.prange(x.shape[0]):
-        _predict(x[b], P[b], Rt[b], Iinv_w[b], lever_w[b], f_w[b], inv_mass, dt, Q)
-
-
-@nb.njit(cache=True, parallel=True)
-def _update_batch(x, P, z, mask, Rm, meas_to_state, used):  # pragma: no cover
-    for b in nb.prange(x.shape[0]):
-        used[b] = _update(x[b], P[b], z[b], mask[b], Rm, meas_to_state)
-
-
-@nb.njit(cache=True, parallel=True)
 def _step_batch(x, P, Rt, Iinv_w, lever_w, f_w, inv_mass, dt, Q, z, mask, Rm, mts, used):
     for b in nb.prange(x.shape[0]):  # pragma: no cover
         _predict(x[b], P[b], Rt[b], Iinv_w[b], lever_w[b], f_w[b], inv_mass, dt, Q)
         used[b] = _update(x[b], P[b], z[b], mask[b], Rm, mts)
-
-
-def predict_batch(x, P, w_R_b, Iinv_w, lever_w, f_w, mass, dt, Q) -> None:
-    """:func:`predict` for ``B`` filters: x (B, 12), P (B, 12, 12), w_R_b (B, 3, 3), Iinv_w
-    (B, 3, 3), lever_w (B, 4, 3), f_w (B, 12); in place, in parallel."""
-    Rt = np.ascontiguousarray(np.swapaxes(w_R_b, 1, 2))
-    _predict_batch(x, P, Rt, Iinv_w, lever_w, f_w, 1.0 / mass, dt, Q)
-
-
-def update_batch(x, P, z, mask, R) -> np.ndarray:
-    """:func:`update` for ``B`` filters: z (B, 10), mask (B, 10); returns rows used (B,)."""
-    used = np.empty(x.shape[0], dtype=np.int64)
-    _update_batch(x, P, z, mask, R, MEAS_TO_STATE, used)
-    return used
 
 
 def step_batch(x, P, w_R_b, Iinv_w, lever_w, f_w, mass, dt, Q, z, mask, R) -> np.ndarray:
