@@ -19,6 +19,12 @@ are checked against the type of their default (:mod:`optistate_env.overrides`), 
 with, without running it). Bad input (a ``ValueError`` or a file-system ``OSError``) ends as one
 line on stderr and exit status 2; ``--debug`` (or ``OPTISTATE_DEBUG=1``) shows its traceback.
 Genuine bugs keep their traceback.
+
+The CLI parses, dispatches and prints: :data:`COMMANDS` maps each sub-command to its summary and
+the function that runs it, :data:`SETTINGS` to its settings; what a sub-command runs lives in
+the library (:mod:`optistate_env.commands`, :mod:`optistate_env.study`, :mod:`optistate_env.bench`,
+...) and is imported when the sub-command runs (MuJoCo, torch and TorchRL take seconds to load,
+and ``optistate --help`` loads none of them).
 """
 
 from __future__ import annotations
@@ -29,7 +35,6 @@ import logging
 import os
 import sys
 import textwrap
-import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -38,7 +43,7 @@ import numpy as np
 
 from optistate_env.overrides import flat_settings, parse_overrides, with_config_file
 
-__all__ = ["COMMANDS", "command_settings", "main", "resolve_config"]
+__all__ = ["COMMANDS", "SETTINGS", "command_settings", "main", "resolve_config"]
 
 log = logging.getLogger("optistate")
 
@@ -77,77 +82,10 @@ def _report(lines: list[str], cfg: dict[str, Any], rows: list[dict], name: str) 
 
 
 def _cmd_simulate(overrides: dict[str, Any]) -> int:
-    from tqdm import tqdm
-
-    from optistate_env.control.pd import JointPD
-    from optistate_env.robots import load_robot
-    from optistate_env.sim import TERRAINS, World
+    from optistate_env.commands.simulate import simulate
 
     cfg = resolve_config("simulate", overrides)
-    terrains = list(TERRAINS) if cfg["terrain"] == "all" else [cfg["terrain"]]
-    seconds = float(cfg["seconds"])
-    if not 0 < seconds <= 3600:
-        raise ValueError(f"seconds: expected a number in (0, 3600], got {seconds}")
-    robot = load_robot(cfg["robot"])
-    rows = []
-    for terrain in tqdm(terrains, desc="simulate", unit="terrain", file=sys.stderr):
-        world = World(robot=robot, terrain=terrain, seed=int(cfg["seed"]))
-        pd = JointPD(60.0, 2.0, robot.torque_limit)
-        steps = round(seconds / world.dt)
-        tick = round(0.005 / world.dt)  # sensors at the estimator rate (200 Hz)
-        frame_every = 1.0 / world.config.depth.rate_hz
-        next_frame, frames, valid, reads, heights, tilts = 0.0, 0, [], 0, [], []
-        t0 = time.perf_counter()
-        fell = False
-        for k in range(steps):
-            q, dq = world.joint_state()
-            world.step(pd(robot.stand_pose, q, dq))
-            if k % tick == tick - 1:
-                world.read_sensors()
-                reads += 1
-                x = world.true_state()
-                heights.append(x[5] - world.terrain.height(x[3], x[4]))
-                tilts.append(float(np.max(np.abs(x[:2]))))
-                fell = fell or world.fallen()
-            if cfg["depth"] and world.time >= next_frame:
-                img = world.render_depth()
-                valid.append(float(np.mean(img > 0)))
-                frames += 1
-                next_frame += frame_every
-        wall = time.perf_counter() - t0
-        rows.append(
-            {
-                "terrain": terrain,
-                "friction": world.terrain.config.friction,
-                "sim_seconds": world.time,
-                "wall_seconds": wall,
-                "real_time_factor": world.time / wall,
-                "physics_steps": steps,
-                "sensor_reads": reads,
-                "depth_frames": frames,
-                "depth_backend": world.camera.backend if cfg["depth"] else None,
-                "depth_valid_fraction": float(np.mean(valid)) if valid else None,
-                "mean_height_m": float(np.mean(heights)),
-                "max_tilt_rad": float(np.max(tilts)),
-                "fell": bool(fell),
-            }
-        )
-        world.close()
-    lines = [
-        f"robot {robot.name} ({robot.mass:.2f} kg), standing under joint PD for {seconds:g} s "
-        "per terrain, sensors at 200 Hz, depth at 60 Hz:",
-        f"{'terrain':<9} {'mu':>5} {'steps':>6} {'RTF':>6} {'height':>7} {'tilt':>6} "
-        f"{'frames':>6} {'valid':>6} fell",
-    ]
-    for r in rows:
-        valid_s = (
-            f"{r['depth_valid_fraction']:.2f}" if r["depth_valid_fraction"] is not None else "-"
-        )
-        lines.append(
-            f"{r['terrain']:<9} {r['friction']:5.2f} {r['physics_steps']:6d} "
-            f"{r['real_time_factor']:6.1f} {r['mean_height_m']:7.3f} {r['max_tilt_rad']:6.3f} "
-            f"{r['depth_frames']:6d} {valid_s:>6} {r['fell']}"
-        )
+    lines, rows = simulate(cfg)
     return _report(lines, cfg, rows, "simulate.json")
 
 
@@ -170,38 +108,10 @@ WALK_HELP: dict[str, str] = {
 
 
 def _cmd_walk(overrides: dict[str, Any]) -> int:
-    from tqdm import tqdm
-
-    from optistate_env.control.trial import run_walk
-    from optistate_env.robots import load_robot
-    from optistate_env.sim import TERRAINS
-    from optistate_env.sim.commands import CommandConfig
+    from optistate_env.commands.walk import walk
 
     cfg = resolve_config("walk", overrides)
-    terrains = list(TERRAINS) if cfg["terrain"] == "all" else [cfg["terrain"]]
-    if isinstance(cfg["command"], list):
-        command = CommandConfig(mode="fixed", fixed=tuple(float(v) for v in cfg["command"]))
-    else:
-        command = CommandConfig(mode=str(cfg["command"]))
-    robot = load_robot(cfg["robot"])
-    rows = []
-    for terrain in tqdm(terrains, desc="walk", unit="terrain", file=sys.stderr):
-        r = run_walk(
-            robot, terrain, seconds=float(cfg["seconds"]), command=command, seed=int(cfg["seed"])
-        )
-        rows.append(r.as_dict())
-    lines = [
-        f"robot {robot.name}, trot under convex MPC fed by ground truth, {command.mode} "
-        f"commands, seed {cfg['seed']}:",
-        f"{'terrain':<9} {'time':>6} {'fell':>5} {'vx_rmse':>8} {'vy_rmse':>8} {'wz_rmse':>8} "
-        f"{'tilt':>6} {'dist':>6} {'fallbk':>6} {'RTF':>5}",
-    ]
-    for r in rows:
-        lines.append(
-            f"{r['terrain']:<9} {r['seconds']:6.1f} {r['fell']!s:>5} {r['vel_rmse'][0]:8.3f} "
-            f"{r['vel_rmse'][1]:8.3f} {r['vel_rmse'][2]:8.3f} {r['max_tilt']:6.3f} "
-            f"{r['distance']:6.2f} {r['mpc_fallbacks']:6d} {r['seconds'] / r['wall_seconds']:5.2f}"
-        )
+    lines, rows = walk(cfg)
     return _report(lines, cfg, rows, "walk.json")
 
 
@@ -230,43 +140,9 @@ def _terrain_list(value: Any) -> list[str]:
 
 
 def _cmd_fit_noise(overrides: dict[str, Any]) -> int:
-    from optistate_env.estimation.evaluate import record_runs
-    from optistate_env.estimation.fit import fit_noise, innovation_stats
-    from optistate_env.estimation.noise import STATE_NAMES
-    from optistate_env.estimation.runlog import RunLog
-    from optistate_env.robots import load_robot
+    from optistate_env.commands.fit_noise import fit_noise_runs
 
-    cfg = resolve_config("fit-noise", overrides)
-    robot = load_robot(cfg["robot"])
-    out = Path(cfg["out"])
-    if cfg["logs"]:
-        logs = [RunLog.load(p) for p in str(cfg["logs"]).split(",") if p]
-    else:
-        runs = record_runs(
-            robot, _terrain_list(cfg["terrain"]), float(cfg["seconds"]), int(cfg["seed"])
-        )
-        for terrain, run in runs.items():
-            run.save(out / f"log_{terrain}_seed{cfg['seed']}.npz")
-        logs = list(runs.values())
-    noise = fit_noise(robot, logs)
-    path = noise.save(out / "noise_optistate_kf.json")
-    stats = []
-    for run in logs:
-        nis, rmse = innovation_stats(robot, run, noise)
-        rmse_named = dict(zip(STATE_NAMES, rmse.tolist(), strict=True))
-        stats.append({"run": run.meta, "mean_nis": nis, "rmse": rmse_named})
-    (out / "fit.json").write_text(json.dumps({"config": cfg, "innovations": stats}, indent=1))
-    lines = [
-        f"fitted Q, R from {len(logs)} run(s) -> {path}",
-        "mean NIS per block (consistent filter: orientation 3, height 1, gyro 3, velocity 3):",
-    ]
-    for s in stats:
-        nis = ", ".join(f"{k} {v:.2f}" for k, v in s["mean_nis"].items())
-        lines.append(f"  {s['run'].get('terrain')}: {nis}")
-    lines.append(
-        f"use it with KFConfig(noise={str(path)!r}); the shipped default is "
-        "optistate_env/data/noise_optistate_kf.json"
-    )
+    lines = fit_noise_runs(resolve_config("fit-noise", overrides))
     sys.stdout.write("\n".join(lines) + "\n")
     return 0
 
@@ -526,46 +402,67 @@ REPRODUCE_HELP: dict[str, str] = {
 }
 
 
-def command_settings(command: str) -> tuple[dict[str, Any], dict[str, str], dict[str, Any]]:
+Settings = tuple[dict[str, Any], dict[str, str], dict[str, Any]]
+
+
+def _collect_settings() -> Settings:
+    from optistate_env.data.collect import COLLECT_DEFAULTS
+
+    return COLLECT_DEFAULTS, COLLECT_HELP, {}
+
+
+def _reproduce_settings() -> Settings:
+    from optistate_env.study.reproduce import REPRODUCE_DEFAULTS
+
+    return REPRODUCE_DEFAULTS, REPRODUCE_HELP, {}
+
+
+def _encode_settings() -> Settings:
+    from optistate_env.perception.encode import ENCODE_DEFAULTS, ENCODE_HELP
+
+    return ENCODE_DEFAULTS, ENCODE_HELP, {}
+
+
+def _train_gru_settings() -> Settings:
+    from trainers.train_gru import DEFAULTS, OPTIONAL, SETTINGS_HELP
+
+    return DEFAULTS, SETTINGS_HELP, OPTIONAL
+
+
+def _train_vit_settings() -> Settings:
+    from trainers.train_vit import TRAIN_VIT_DEFAULTS, TRAIN_VIT_HELP, TRAIN_VIT_OPTIONAL
+
+    return TRAIN_VIT_DEFAULTS, TRAIN_VIT_HELP, TRAIN_VIT_OPTIONAL
+
+
+# Each sub-command's settings, (defaults, meaning by dotted key, optional settings), by a
+# function: the defaults of collect, reproduce, encode and the trainers live beside their code
+# and are loaded only when asked for.
+SETTINGS: dict[str, Callable[[], Settings]] = {
+    "simulate": lambda: (SIMULATE_DEFAULTS, SIMULATE_HELP, {}),
+    "walk": lambda: (WALK_DEFAULTS, WALK_HELP, {}),
+    "fit-noise": lambda: (FIT_NOISE_DEFAULTS, FIT_NOISE_HELP, {}),
+    "evaluate": lambda: (EVALUATE_DEFAULTS, EVALUATE_HELP, {}),
+    "closed-loop": lambda: (CLOSED_LOOP_DEFAULTS, CLOSED_LOOP_HELP, {}),
+    "bench": lambda: (BENCH_DEFAULTS, BENCH_HELP, {}),
+    "collect": _collect_settings,
+    "reproduce": _reproduce_settings,
+    "encode": _encode_settings,
+    "train-gru": _train_gru_settings,
+    "train-vit": _train_vit_settings,
+}
+
+
+def command_settings(command: str) -> Settings:
     """A sub-command's settings: (defaults, one-line meaning by dotted key, optional settings:
     those that may be null, each with an example value of its type).
 
     Raises:
         ValueError: an unknown sub-command.
     """
-    if command == "simulate":
-        return SIMULATE_DEFAULTS, SIMULATE_HELP, {}
-    if command == "walk":
-        return WALK_DEFAULTS, WALK_HELP, {}
-    if command == "fit-noise":
-        return FIT_NOISE_DEFAULTS, FIT_NOISE_HELP, {}
-    if command == "evaluate":
-        return EVALUATE_DEFAULTS, EVALUATE_HELP, {}
-    if command == "closed-loop":
-        return CLOSED_LOOP_DEFAULTS, CLOSED_LOOP_HELP, {}
-    if command == "bench":
-        return BENCH_DEFAULTS, BENCH_HELP, {}
-    if command == "collect":
-        from optistate_env.data.collect import COLLECT_DEFAULTS
-
-        return COLLECT_DEFAULTS, COLLECT_HELP, {}
-    if command == "reproduce":
-        from optistate_env.study.reproduce import REPRODUCE_DEFAULTS
-
-        return REPRODUCE_DEFAULTS, REPRODUCE_HELP, {}
-    if command == "encode":
-        from optistate_env.perception.encode import ENCODE_DEFAULTS, ENCODE_HELP
-
-        return ENCODE_DEFAULTS, ENCODE_HELP, {}
-    if command == "train-gru":
-        from trainers.train_gru import DEFAULTS, OPTIONAL, SETTINGS_HELP
-
-        return DEFAULTS, SETTINGS_HELP, OPTIONAL
-    if command == "train-vit":
-        from trainers.train_vit import TRAIN_VIT_DEFAULTS, TRAIN_VIT_HELP, TRAIN_VIT_OPTIONAL
-
-        return TRAIN_VIT_DEFAULTS, TRAIN_VIT_HELP, TRAIN_VIT_OPTIONAL
-    raise ValueError(f"unknown sub-command {command!r}: expected one of {list(COMMANDS)}")
+    if command not in SETTINGS:
+        raise ValueError(f"unknown sub-command {command!r}: expected one of {list(COMMANDS)}")
+    return SETTINGS[command]()
 
 
 def resolve_config(command: str, overrides: Mapping[str, Any]) -> dict[str, Any]:

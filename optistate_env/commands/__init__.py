@@ -1,0 +1,8 @@
+"""What the CLI's simulation sub-commands run (application layer): each function takes the
+settings ``optistate <command>`` resolved (:func:`optistate_env.cli.resolve_config`) and returns
+the rows it measured and the table the CLI prints; the CLI only parses, dispatches and prints.
+
+- :func:`~optistate_env.commands.simulate.simulate`: ``optistate simulate``;
+- :func:`~optistate_env.commands.walk.walk`: ``optistate walk``;
+- :func:`~optistate_env.commands.fit_noise.fit_noise_runs`: ``optistate fit-noise``.
+"""
