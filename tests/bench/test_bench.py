@@ -57,7 +57,8 @@ def test_the_mpc_section_times_the_loops_mpc_on_the_robot_model():
     assert out["horizon"] == loop.horizon and out["robot"] == robot.name
     assert out["mass_kg"] == pytest.approx(robot.kinematics.centroidal(robot.stand_pose)[0])
     assert out["fallback_count"] == 0 and out["n_reference"] == 1
-    assert out["max_abs_force_diff_vs_reference_N"] < 1.0  # m·g is about 125 N
+    # polishing off (as in the loop): within a few N of the exact optimum (m·g is about 125 N)
+    assert out["max_abs_force_diff_vs_reference_N"] < 5.0
 
 
 def test_online_bench_runs_the_whole_loop_on_one_core():
