@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from optistate_env.envs.features import N_FEATURES
+from optistate_env.conventions import N_FEATURES
 from optistate_env.learning.gru import GRUConfig, GRUEstimator, GRUStreamer, fit_normaliser
 from optistate_env.learning.policy import LearnedEstimator
 

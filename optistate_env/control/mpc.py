@@ -52,7 +52,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from optistate_env.robots.robot import LEG_NAMES  # the one place the leg order is defined
+from optistate_env.conventions import LEG_NAMES  # the one place the leg order is defined
 
 __all__ = [
     "LEG_NAMES",

@@ -43,6 +43,7 @@ import hashlib
 import json
 import logging
 import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -50,7 +51,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict
 
-from optistate_env.envs.features import FEATURE_NAMES, N_FEATURES
+from optistate_env.conventions import FEATURE_NAMES, N_FEATURES
 from optistate_env.sim.terrain import TERRAINS
 
 __all__ = [
@@ -128,7 +129,7 @@ class _Table:
     """One LazyMemmapStorage of fixed capacity, written sequentially."""
 
     def __init__(self, path: Path, capacity: int) -> None:
-        from torchrl.data import LazyMemmapStorage
+        from torchrl.data import LazyMemmapStorage  # torchrl is slow to import; writers only
 
         self.storage = LazyMemmapStorage(max(capacity, 1), scratch_dir=str(path), existsok=True)
         self.capacity = max(capacity, 1)
@@ -425,7 +426,7 @@ LATENTS_DIR = "latents"
 def write_latents(root: str | Path, latents: torch.Tensor, encoder_meta: dict[str, Any]) -> None:
     """Attach per-frame latents (m, D) to the dataset at ``root`` (replacing earlier ones);
     ``encoder_meta`` (checkpoint path, config, hash) is recorded in ``meta.json``."""
-    from torchrl.data import LazyMemmapStorage
+    from torchrl.data import LazyMemmapStorage  # torchrl is slow to import; writers only
 
     root = Path(root)
     meta = _read_meta(root)
@@ -438,8 +439,6 @@ def write_latents(root: str | Path, latents: torch.Tensor, encoder_meta: dict[st
         )
     path = root / LATENTS_DIR
     if path.exists():
-        import shutil
-
         shutil.rmtree(path)
     if n_frames:
         st = LazyMemmapStorage(n_frames, scratch_dir=str(path), existsok=True)

@@ -7,13 +7,14 @@ for any other learner.
   int, slice or index tensor (deterministic, for ``DataLoader`` and evaluation);
 - :func:`column_stats` — per-column mean, std, min and max of tick columns over the given
   trajectories (the training split), as a JSON-able dict; :func:`normalise` applies them;
-  :func:`shift_scale` is the formula (the GRU's normaliser uses the same one).
+  :func:`shift_scale` is the formula (the GRU's normaliser uses the same one; it lives in
+  :mod:`optistate_env.normalisation` and is re-exported here).
 
 A window holds ``window`` = N consecutive ticks of one trajectory, oldest first, never across a
 trajectory boundary; targets are read at its last tick. By default windows are full: a trajectory
 of T ticks gives the T − N + 1 windows ending at ticks N − 1 … T − 1. With ``pad_start=True``
 windows end at every tick, the first N − 1 included, padded as the env pads its ``sensor_window``
-at reset (:class:`~optistate_env.envs.features.FeatureWindow`): the missing older rows are
+at reset (:class:`~optistate_env.features.FeatureWindow`): the missing older rows are
 copies of the trajectory's first row (every column), and the bool column ``mask`` (N,) is True on
 the real rows; a trajectory of T ticks then gives T windows.
 
@@ -38,6 +39,7 @@ from tensordict import TensorDict
 
 from optistate_env.data.dataset import Dataset, open_dataset
 from optistate_env.data.split import split_trajectories
+from optistate_env.normalisation import SCALE_FLOOR, SHIFT_SCALE_KINDS, shift_scale
 
 __all__ = [
     "MASK_KEY",
@@ -54,8 +56,6 @@ __all__ = [
 
 SPLITS = ("train", "test", "all")
 MASK_KEY = "mask"  # (N,) bool in padded windows: True on real rows, False on the padding
-SCALE_FLOOR = 1e-8  # a scale at or below this (a constant column) is replaced by 1
-SHIFT_SCALE_KINDS = ("standard", "minmax")
 
 
 def _positive_int(name: str, value: Any) -> int:
@@ -180,6 +180,7 @@ def window_batches(
             ``num_batches`` that is not a positive int (``num_batches``: ≥ 0), an unknown split
             or key, an empty split, or a window longer than every trajectory without padding.
     """
+    # torchrl is slow to import; only this sampler needs it (WindowDataset does not)
     from torchrl.data import ReplayBuffer, TensorStorage
     from torchrl.data.replay_buffers.samplers import SliceSampler
 
@@ -275,32 +276,6 @@ class WindowDataset(torch.utils.data.Dataset):
                 )
             starts = self.starts[idx]
         return self.ticks[starts[:, None] + torch.arange(self.window)]
-
-
-def shift_scale(x: torch.Tensor, kind: str = "standard") -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-column ``(shift, scale)`` over the rows of ``x`` (n, ...), both float64 of shape
-    ``x.shape[1:]``, so that ``(x − shift) / scale`` is normalised:
-
-    - ``standard``: the mean and the sample standard deviation (divisor n − 1; 0 for n = 1);
-    - ``minmax``: the minimum and max − min (to [0, 1], the paper's normalisation).
-
-    A scale ≤ :data:`SCALE_FLOOR` (a constant column) is replaced by 1, so that column normalises
-    to 0 instead of inf or NaN. The one formula of the project: the GRU's
-    :class:`~optistate_env.learning.gru.Normaliser` and :func:`column_stats` both use it.
-    """
-    if kind not in SHIFT_SCALE_KINDS:
-        raise ValueError(f"kind: expected one of {SHIFT_SCALE_KINDS}, got {kind!r}")
-    if x.ndim < 1 or x.shape[0] == 0:
-        raise ValueError(f"x: expected at least one row (n, ...), got shape {tuple(x.shape)}")
-    x = x.to(torch.float64)
-    if kind == "minmax":
-        lo, hi = x.min(0).values, x.max(0).values
-        shift, scale = lo, hi - lo
-    else:
-        shift = x.mean(0)
-        scale = x.std(0) if x.shape[0] > 1 else torch.zeros_like(shift)
-    scale = torch.where(scale > SCALE_FLOOR, scale, torch.ones_like(scale))
-    return shift, scale
 
 
 def column_stats(

@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+from optistate_env.conventions import FEATURE_NAMES, FEATURE_SLICES, N_FEATURES
 from optistate_env.envs.base import (
     ENV_KWARGS,
     FEEDBACKS,
@@ -14,7 +15,6 @@ from optistate_env.envs.base import (
     OptiStateBaseEnv,
 )
 from optistate_env.envs.estimation import ClosedLoopEnv, EstimationEnv
-from optistate_env.envs.features import FEATURE_NAMES, FEATURE_SLICES, N_FEATURES
 from optistate_env.envs.readings import READING_KEYS
 from optistate_env.envs.render import RENDER_MODES
 

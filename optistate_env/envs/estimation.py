@@ -35,7 +35,7 @@ _MANUAL = """
      kf_state          (12,)        OptiState KF estimate x̂ now (layout of the action)
      kf_cov            (12,)        diagonal of the KF covariance P
      sensor_window     (N, 58)      the last N ticks of features, oldest first; columns in
-                                    :mod:`optistate_env.envs.features` (x̂, p, ṗ, IMU linear
+                                    :mod:`optistate_env.conventions` (x̂, p, ṗ, IMU linear
                                     and angular accelerations, MPC forces f, contact c)
      imu_euler         (3,)         AHRS orientation now: ZYX Euler (roll, pitch, yaw), rad,
                                     body → world, yaw wrapped to (−π, π], drifting slowly

@@ -16,7 +16,7 @@
                                   orientation, gyro, accel, joint_pos, joint_vel
 ========================  =====  =========================================================
 
-These are the :class:`~optistate_env.sim.world.SensorReading` the env's own filter steps on
+These are the :class:`~optistate_env.conventions.SensorReading` the env's own filter steps on
 (``imu.euler``, ``imu.quat_wxyz``, ``imu.gyro_b``, ``imu.accel_b``, ``q``, ``dq``), as float32.
 
 **Faults.** A group with any non-finite entry (or of the wrong length) is not passed on: the

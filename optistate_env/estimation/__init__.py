@@ -4,10 +4,11 @@ Every estimator consumes sensor readings, the MPC's forces, the gait's reference
 robot model, never simulator internals (DESIGN §2, §6).
 """
 
+from optistate_env.conventions import STATE_NAMES
 from optistate_env.estimation.base import Estimator, ScreeningConfig
 from optistate_env.estimation.kf_batch import BatchKF
 from optistate_env.estimation.linear_kf import LinearKF, LinearKFConfig
-from optistate_env.estimation.noise import STATE_NAMES, NoiseModel, load_noise
+from optistate_env.estimation.noise import NoiseModel, load_noise
 from optistate_env.estimation.odometry import LegOdometry, OdometryReading
 from optistate_env.estimation.optistate_kf import MEAS_NAMES, KFConfig, OptiStateKF
 from optistate_env.estimation.runlog import RunLog, replay

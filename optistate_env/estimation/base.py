@@ -1,7 +1,7 @@
 """What every estimator shares: its inputs, its output, measurement screening and counters.
 
 An estimator consumes, once per tick (200 Hz by default), only what a real robot has: a
-:class:`~optistate_env.sim.world.SensorReading` (IMU and encoders), the MPC's ground-reaction
+:class:`~optistate_env.conventions.SensorReading` (IMU and encoders), the MPC's ground-reaction
 forces ``f_w`` (12,) applied over the last tick (world frame, on the robot) and the gait's
 reference contact ``c`` (4,). It returns the trunk state estimate (12,) of DESIGN §3.
 
@@ -17,8 +17,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from optistate_env.conventions import SensorReading
 from optistate_env.rotations import wrap_angle
-from optistate_env.sim.world import SensorReading
 
 __all__ = ["Estimator", "ScreeningConfig", "check_inputs", "check_state", "unwrap_to"]
 

@@ -57,9 +57,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from optistate_env.conventions import LEG_NAMES, SensorReading
 from optistate_env.estimation.base import (
     Estimator,
     ScreeningConfig,
@@ -68,9 +70,10 @@ from optistate_env.estimation.base import (
     unwrap_to,
 )
 from optistate_env.estimation.noise import NoiseModel, default_noise_path, load_noise
-from optistate_env.robots.robot import Robot
 from optistate_env.rotations import matrix_from_euler
-from optistate_env.sim.world import SensorReading
+
+if TYPE_CHECKING:  # either loader's robot: the estimators read the same fields of both
+    from optistate_env.robots import Robot, RobotModel
 
 __all__ = [
     "LINEAR_KF_MEAS_NAMES",
@@ -80,7 +83,7 @@ __all__ = [
     "default_linear_kf_noise",
 ]
 
-_LEGS = ("FL", "FR", "RL", "RR")
+_LEGS = LEG_NAMES
 _XYZ = ("x", "y", "z")
 LINEAR_KF_STATE_NAMES = (
     *(f"r_{a}" for a in _XYZ),
@@ -92,6 +95,7 @@ LINEAR_KF_MEAS_NAMES = (
     *(f"v_leg_{leg}_{a}" for leg in _LEGS for a in _XYZ),
     *(f"foot_z_{leg}" for leg in _LEGS),
 )
+
 _NX, _NZ = 18, 28
 _GRAVITY = np.array([0.0, 0.0, -9.81])
 # Measurement rows of each leg: p_rel (3), v_leg (3), foot_z (1).
@@ -204,7 +208,10 @@ class LinearKF(Estimator):
     rejection_reasons = ("orientation", "gyro", "accel", "joints", "odometry", "numerical")
 
     def __init__(
-        self, robot: Robot, config: LinearKFConfig | None = None, noise: NoiseModel | None = None
+        self,
+        robot: Robot | RobotModel,
+        config: LinearKFConfig | None = None,
+        noise: NoiseModel | None = None,
     ) -> None:
         super().__init__()
         self.robot = robot

@@ -20,29 +20,16 @@ from pathlib import Path
 
 import numpy as np
 
+from optistate_env.conventions import STATE_NAMES
+
 __all__ = [
     "NOISE_SCHEMA",
-    "STATE_NAMES",
     "NoiseModel",
     "default_noise_path",
     "load_noise",
 ]
 
 NOISE_SCHEMA = "optistate-noise/1"
-STATE_NAMES = (
-    "theta_x",
-    "theta_y",
-    "theta_z",
-    "r_x",
-    "r_y",
-    "r_z",
-    "omega_x",
-    "omega_y",
-    "omega_z",
-    "v_x",
-    "v_y",
-    "v_z",
-)
 
 
 def _check_spd(name: str, M: np.ndarray, n: int) -> np.ndarray:

@@ -17,11 +17,13 @@ sees the height above the slope, as the paper's filter does).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numba as nb
 import numpy as np
 
-from optistate_env.robots.robot import Robot
+if TYPE_CHECKING:  # either loader's robot: the estimators read the same fields of both
+    from optistate_env.robots import Robot, RobotModel
 
 __all__ = ["HEIGHT_FRAMES", "LegOdometry", "OdometryReading", "odometry_kernel"]
 
@@ -68,7 +70,7 @@ class OdometryReading:
 class LegOdometry:
     """Leg odometry for one robot model (pinocchio kinematics, built from the robot's MJCF)."""
 
-    def __init__(self, robot: Robot, height_frame: str = "body") -> None:
+    def __init__(self, robot: Robot | RobotModel, height_frame: str = "body") -> None:
         if height_frame not in HEIGHT_FRAMES:
             raise ValueError(f"height_frame: expected one of {HEIGHT_FRAMES}, got {height_frame!r}")
         self.kin = robot.kinematics

@@ -22,10 +22,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numba as nb
 import numpy as np
 
+from optistate_env.conventions import STATE_NAMES, SensorReading
 from optistate_env.estimation import kf_core
 from optistate_env.estimation.base import (
     Estimator,
@@ -33,7 +35,7 @@ from optistate_env.estimation.base import (
     check_inputs,
     check_state,
 )
-from optistate_env.estimation.noise import STATE_NAMES, NoiseModel, default_noise_path, load_noise
+from optistate_env.estimation.noise import NoiseModel, default_noise_path, load_noise
 from optistate_env.estimation.odometry import (
     HEIGHT_FRAMES,
     LegOdometry,
@@ -41,9 +43,10 @@ from optistate_env.estimation.odometry import (
     odometry_kernel,
 )
 from optistate_env.numerics import all_finite
-from optistate_env.robots.robot import Robot
 from optistate_env.rotations import euler_matrix_kernel, wrap_angle_kernel
-from optistate_env.sim.world import SensorReading
+
+if TYPE_CHECKING:  # either loader's robot: the estimators read the same fields of both
+    from optistate_env.robots import Robot, RobotModel
 
 __all__ = ["MEAS_NAMES", "KFConfig", "OptiStateKF"]
 
@@ -169,7 +172,10 @@ class OptiStateKF(Estimator):
     rejection_reasons = ("forces", "orientation", "gyro", "joints", "odometry", "gate", "numerical")
 
     def __init__(
-        self, robot: Robot, config: KFConfig | None = None, noise: NoiseModel | None = None
+        self,
+        robot: Robot | RobotModel,
+        config: KFConfig | None = None,
+        noise: NoiseModel | None = None,
     ) -> None:
         super().__init__()
         self.robot = robot

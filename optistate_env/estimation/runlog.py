@@ -13,8 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from optistate_env.sim.sensors import IMUReading
-from optistate_env.sim.world import SensorReading
+from optistate_env.conventions import IMUReading, SensorReading
 
 __all__ = ["LOG_SCHEMA", "RunLog", "RunLogBuilder", "replay"]
 

@@ -20,8 +20,7 @@ from typing import Any
 
 import torch
 
-from optistate_env.envs.features import FEATURE_NAMES
-from optistate_env.estimation.noise import STATE_NAMES
+from optistate_env.conventions import FEATURE_NAMES, STATE_NAMES
 from optistate_env.learning.gru import GRUConfig, GRUEstimator, Normaliser, input_layout
 
 __all__ = [

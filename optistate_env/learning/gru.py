@@ -51,10 +51,9 @@ from typing import Any
 import torch
 from torch import nn
 
-from optistate_env.data.loaders import shift_scale
-from optistate_env.envs.features import FEATURE_NAMES, FEATURE_SLICES
-from optistate_env.estimation.noise import STATE_NAMES
+from optistate_env.conventions import FEATURE_NAMES, FEATURE_SLICES, STATE_NAMES
 from optistate_env.learning.fast_gru import FAST_MAX_BATCH, FastGRU
+from optistate_env.normalisation import shift_scale
 
 __all__ = [
     "MU_HEADS",
@@ -299,7 +298,7 @@ class Normaliser:
 
 
 def _shift_scale(x: torch.Tensor, kind: str) -> tuple[torch.Tensor, torch.Tensor]:
-    # the data loaders' formula (one home: optistate_env.data.loaders.shift_scale), float32
+    # the data loaders' formula (one home: optistate_env.normalisation.shift_scale), float32
     shift, scale = shift_scale(x, kind)
     return shift.to(torch.float32), scale.to(torch.float32)
 

@@ -3,8 +3,8 @@
 - :mod:`.vit` — the model (:class:`ViTAutoencoder`, :class:`ViTConfig`) and the training-time
   augmentation (:func:`augment`);
 - :mod:`.encoder` — checkpoints (:func:`save_checkpoint`, :func:`load_checkpoint`) and
-  :func:`load_encoder`, the frames → latents object the env and ``optistate encode`` use;
-- :mod:`.encode` — ``optistate encode``: latents for every frame of a dataset.
+  :func:`load_encoder`, the frames → latents object the env and ``optistate encode`` use
+  (:mod:`optistate_env.data.encode`: latents for every frame of a dataset).
 
 See ``docs/perception.md``.
 """

@@ -27,6 +27,7 @@ import numpy as np
 import pinocchio as pin
 
 if TYPE_CHECKING:
+    from optistate_env.robots.model import RobotModel
     from optistate_env.robots.robot import Robot
 
 __all__ = ["Kinematics"]
@@ -112,11 +113,12 @@ class Kinematics:
     """Body-frame foot kinematics of one robot (pinocchio model with a free-flyer base).
 
     Args:
-        robot: the loaded robot; its :meth:`~optistate_env.robots.robot.Robot.mjcf_xml` is parsed
-            by ``pinocchio.buildModelFromMJCF``.
+        robot: the loaded robot (a :class:`~optistate_env.robots.robot.Robot` or a
+            :class:`~optistate_env.robots.model.RobotModel`); its ``mjcf_xml()`` is parsed by
+            ``pinocchio.buildModelFromMJCF``.
     """
 
-    def __init__(self, robot: Robot) -> None:
+    def __init__(self, robot: Robot | RobotModel) -> None:
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / "robot.xml"
             path.write_text(robot.mjcf_xml())
@@ -161,7 +163,7 @@ class Kinematics:
         self._legs = robot.legs
         self._chains = self._leg_chains(robot)
 
-    def _leg_chains(self, robot: Robot) -> tuple[np.ndarray, ...] | None:
+    def _leg_chains(self, robot: Robot | RobotModel) -> tuple[np.ndarray, ...] | None:
         """(rot (4, 3, 3, 3), trans (4, 3, 3), axis (4, 3, 3), foot (4, 3)) of the compiled
         :meth:`foot_state`, in the world frame of the neutral configuration (as pinocchio's
         ``oMf``); None when a leg is not a plain chain of three revolute joints."""

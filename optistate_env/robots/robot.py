@@ -13,70 +13,29 @@ world (terrain geoms shift geom ids, so indices belong to the world, not to the 
 
 from __future__ import annotations
 
-import itertools
 import logging
-import re
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
+from optistate_env.conventions import LEG_NAMES
+from optistate_env.robots.kinematics import Kinematics
+from optistate_env.robots.legs import LegSpec, leg_from_name
+from optistate_env.robots.model import BUILTIN_ROBOT, builtin_robot_path
+from optistate_env.rotations import quat_wxyz_from_matrix
+
 __all__ = [
-    "BUILTIN_ROBOT",
-    "LEG_NAMES",
-    "LegSpec",
     "Robot",
     "RobotIndex",
-    "builtin_robot_path",
     "load_robot",
 ]
 
 log = logging.getLogger(__name__)
 
-LEG_NAMES: tuple[str, ...] = ("FL", "FR", "RL", "RR")
-BUILTIN_ROBOT = "builtin"
-
-# Accepted spellings of each leg, matched against the tokens of joint / body names.
-_LEG_ALIASES: dict[str, tuple[str, ...]] = {
-    "FL": ("fl", "lf", "front_left", "left_front", "frontleft", "leftfront", "lfront"),
-    "FR": ("fr", "rf", "front_right", "right_front", "frontright", "rightfront", "rfront"),
-    "RL": (
-        "rl",
-        "lh",
-        "hl",
-        "bl",
-        "lb",
-        "rear_left",
-        "left_rear",
-        "hind_left",
-        "left_hind",
-        "back_left",
-        "left_back",
-        "rearleft",
-        "hindleft",
-        "backleft",
-    ),
-    "RR": (
-        "rr",
-        "rh",
-        "hr",
-        "br",
-        "rb",
-        "rear_right",
-        "right_rear",
-        "hind_right",
-        "right_hind",
-        "back_right",
-        "right_back",
-        "rearright",
-        "hindright",
-        "backright",
-    ),
-}
 
 # Names of what the loader adds to a model that lacks it.
 IMU_SITE = "optistate_imu"
@@ -91,24 +50,6 @@ _FREE = int(mujoco.mjtJoint.mjJNT_FREE)
 _SPHERE = int(mujoco.mjtGeom.mjGEOM_SPHERE)
 
 DEFAULT_TORQUE_LIMIT = 33.5  # N m, used (with a warning) when a model states no limit at all
-
-
-def builtin_robot_path() -> Path:
-    """Path of the built-in Go1-class quadruped MJCF shipped with the package."""
-    return Path(str(resources.files("optistate_env.robots") / "assets" / "quadruped.xml"))
-
-
-@dataclass(frozen=True)
-class LegSpec:
-    """One leg: its name in the project's order and the MJCF names of its parts."""
-
-    name: str  # "FL", "FR", "RL" or "RR"
-    joints: tuple[str, str, str]  # hinge joint names, hip (proximal) to knee (distal)
-    bodies: tuple[str, str, str]  # the bodies those joints move
-    foot_geom: str  # name of the foot geom (a sphere)
-    foot_body: str  # body the foot geom belongs to
-    foot_pos_body: tuple[float, float, float]  # (3,) foot centre in foot_body's frame, m
-    foot_radius: float  # m
 
 
 @dataclass(frozen=True)
@@ -187,11 +128,9 @@ class Robot:
         self.stand_height = float(np.mean(-feet_b[:, 2] + radius))
 
     @property
-    def kinematics(self):  # -> Kinematics (import deferred: kinematics builds on this module)
+    def kinematics(self) -> Kinematics:
         """The pinocchio :class:`~optistate_env.robots.kinematics.Kinematics` of this robot."""
         if self._kinematics is None:
-            from optistate_env.robots.kinematics import Kinematics
-
             self._kinematics = Kinematics(self)
         return self._kinematics
 
@@ -381,19 +320,6 @@ def _find_base(model: mujoco.MjModel, path: Path | None = None) -> int:
     return int(model.jnt_bodyid[free[0]])
 
 
-def _tokens(name: str) -> list[str]:
-    name = re.sub(r"([a-z])([A-Z])", r"\1_\2", name)  # camelCase -> camel_Case
-    return [t for t in re.split(r"[^a-z0-9]+", name.lower()) if t]
-
-
-def _leg_from_name(name: str) -> str | None:
-    toks = _tokens(name)
-    pairs = list(itertools.pairwise(toks))
-    candidates = set(toks) | {a + "_" + b for a, b in pairs} | {a + b for a, b in pairs}
-    found = {leg for leg, aliases in _LEG_ALIASES.items() if candidates & set(aliases)}
-    return found.pop() if len(found) == 1 else None
-
-
 def _find_legs(
     model: mujoco.MjModel, base: int, leg_map: Mapping[str, str | Mapping[str, object]] | None
 ) -> list[LegSpec]:
@@ -437,7 +363,7 @@ def _find_legs(
             mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, int(model.jnt_bodyid[j])) or ""
             for j in joints
         ]
-        by_name = {_leg_from_name(n) for n in names + bodies} - {None}
+        by_name = {leg_from_name(n) for n in names + bodies} - {None}
         hip_b = w_R_base.T @ (mujoco_data.xpos[top] - mujoco_data.xpos[base])
         by_geom = ("F" if hip_b[0] > 0 else "R") + ("L" if hip_b[1] > 0 else "R")
         if len(by_name) == 1:
@@ -709,8 +635,6 @@ def _ensure_camera(
 
 
 def _xyaxes_quat(x: list[float], y: list[float]) -> list[float]:
-    from optistate_env.rotations import quat_wxyz_from_matrix
-
     xa, ya = np.asarray(x, float), np.asarray(y, float)
     xa /= np.linalg.norm(xa)
     ya -= xa * (xa @ ya)

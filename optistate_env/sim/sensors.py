@@ -23,6 +23,7 @@ from dataclasses import dataclass, fields
 import numba as nb
 import numpy as np
 
+from optistate_env.conventions import IMUReading
 from optistate_env.rotations import (
     euler_matrix_kernel,
     matrix_euler_kernel,
@@ -30,7 +31,7 @@ from optistate_env.rotations import (
     quat_matrix_kernel,
 )
 
-__all__ = ["IMU", "EncoderConfig", "Encoders", "IMUConfig", "IMUReading"]
+__all__ = ["IMU", "EncoderConfig", "Encoders", "IMUConfig"]
 
 
 def _check_fields(obj: object, bounds: dict[str, tuple[float, float]]) -> None:
@@ -87,17 +88,6 @@ class EncoderConfig:
                 "resolution": (0.0, 0.1),
             },
         )
-
-
-@dataclass(frozen=True)
-class IMUReading:
-    """One IMU sample. Frames: ``gyro_b``/``accel_b`` in the IMU (body) frame."""
-
-    time: float  # s, sample instant
-    quat_wxyz: np.ndarray  # (4,) AHRS orientation, body -> world, (w, x, y, z)
-    euler: np.ndarray  # (3,) AHRS ZYX Euler (roll, pitch, yaw), rad
-    gyro_b: np.ndarray  # (3,) rad/s
-    accel_b: np.ndarray  # (3,) m/s², specific force
 
 
 @nb.njit(cache=True)

@@ -21,6 +21,7 @@ import mujoco
 import numba as nb
 import numpy as np
 
+from optistate_env.conventions import IMUReading, SensorReading
 from optistate_env.numerics import all_finite
 from optistate_env.robots.robot import Robot, load_robot
 from optistate_env.rotations import (
@@ -31,10 +32,10 @@ from optistate_env.rotations import (
     wrap_angle_kernel,
 )
 from optistate_env.sim.depth import DepthCamera, DepthConfig
-from optistate_env.sim.sensors import IMU, EncoderConfig, Encoders, IMUConfig, IMUReading
+from optistate_env.sim.sensors import IMU, EncoderConfig, Encoders, IMUConfig
 from optistate_env.sim.terrain import Terrain, TerrainConfig, terrain_config
 
-__all__ = ["SensorReading", "World", "WorldConfig"]
+__all__ = ["World", "WorldConfig"]
 
 
 @dataclass(frozen=True)
@@ -58,16 +59,6 @@ class WorldConfig:
             raise ValueError("fall_height_fraction: expected a number in (0, 1)")
         if not 0.0 < self.fall_tilt <= math.pi:
             raise ValueError("fall_tilt: expected a number in (0, π]")
-
-
-@dataclass(frozen=True)
-class SensorReading:
-    """What the robot's own sensors report at one instant (no simulator internals)."""
-
-    time: float  # s
-    imu: IMUReading
-    q: np.ndarray  # (12,) joint encoder angles, rad
-    dq: np.ndarray  # (12,) joint encoder rates, rad/s
 
 
 def _as_slice(idx: np.ndarray) -> slice | np.ndarray:

@@ -16,7 +16,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from optistate_env.estimation.noise import STATE_NAMES
+from optistate_env.conventions import STATE_NAMES
 from optistate_env.versions import mismatches, running_versions
 
 __all__ = [

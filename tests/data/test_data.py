@@ -15,6 +15,7 @@ import pytest
 import torch
 
 import optistate_env  # noqa: F401
+from optistate_env.conventions import FEATURE_NAMES
 from optistate_env.data.collect import collect
 from optistate_env.data.dataset import SCHEMA_VERSION, DatasetWriter, open_dataset
 from optistate_env.data.loaders import (
@@ -22,7 +23,6 @@ from optistate_env.data.loaders import (
     split_trajectories,
     window_batches,
 )
-from optistate_env.envs.features import FEATURE_NAMES
 
 SEED = 7
 SMALL = {"terrains": "flat,rough", "seconds": 0.5, "trajectories": 2, "workers": 1,

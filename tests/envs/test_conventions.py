@@ -267,7 +267,8 @@ def test_a_non_finite_reading_is_held_and_flagged(monkeypatch):
 
 
 def test_feature_row_kernel_matches_the_plain_concatenation():
-    from optistate_env.envs.features import N_FEATURES, feature_row
+    from optistate_env.conventions import N_FEATURES
+    from optistate_env.features import feature_row
 
     rng = np.random.default_rng(0)
     shapes = [(12,), (4, 3), (4, 3), (3,), (3,), (12,), (4,)]

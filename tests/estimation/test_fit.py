@@ -9,8 +9,9 @@ import pytest
 
 from optistate_env.cli import main
 from optistate_env.control.trial import run_walk
+from optistate_env.conventions import STATE_NAMES
 from optistate_env.estimation.fit import fit_noise, innovation_stats
-from optistate_env.estimation.noise import STATE_NAMES, load_noise
+from optistate_env.estimation.noise import load_noise
 from optistate_env.estimation.optistate_kf import MEAS_NAMES, KFConfig, OptiStateKF
 from optistate_env.sim.commands import CommandConfig, paper_command_mode
 

@@ -11,8 +11,9 @@ import scipy.linalg
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from optistate_env.conventions import STATE_NAMES
 from optistate_env.estimation import kf_core
-from optistate_env.estimation.noise import STATE_NAMES, NoiseModel
+from optistate_env.estimation.noise import NoiseModel
 from optistate_env.estimation.optistate_kf import MEAS_NAMES, KFConfig, OptiStateKF
 from optistate_env.estimation.runlog import RunLog, replay
 from optistate_env.rotations import matrix_from_euler, skew, wrap_angle

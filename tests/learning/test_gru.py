@@ -8,8 +8,8 @@ import math
 import pytest
 import torch
 
+from optistate_env.conventions import FEATURE_NAMES
 from optistate_env.data.dataset import open_dataset
-from optistate_env.envs.features import FEATURE_NAMES
 from optistate_env.learning import (
     GRUConfig,
     GRUEstimator,
@@ -142,7 +142,7 @@ def test_streaming_carry_equals_windowed_from_zero_state(variant):
 
 @pytest.mark.parametrize("kw", [{}, {"residual": "all", "relative_pose": True}])
 def test_streaming_window_mode_equals_the_env_window_every_tick(kw):
-    from optistate_env.envs.features import FeatureWindow
+    from optistate_env.features import FeatureWindow
 
     m = _model(variant="no_vision", **kw)
     rows = torch.randn(25, F)

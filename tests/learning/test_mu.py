@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from optistate_env.envs.features import FEATURE_NAMES
+from optistate_env.conventions import FEATURE_NAMES
 from optistate_env.learning import GRUConfig, GRUEstimator, fit_normaliser, load_model
 from optistate_env.learning.gru import targets
 from optistate_env.learning.metrics import heldout_metrics

@@ -7,8 +7,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from optistate_env.conventions import N_FEATURES
 from optistate_env.data.policies import learned_policy
-from optistate_env.envs.features import N_FEATURES
 from optistate_env.envs.torchrl import make_torchrl_env
 from optistate_env.learning import GRUConfig, GRUEstimator, fit_normaliser, save_checkpoint
 from optistate_env.learning.policy import LearnedEstimator, load_policy

@@ -1,0 +1,105 @@
+"""The ground floor: the conventions every layer shares (DESIGN §3), with no MuJoCo and no torch.
+
+- **State** ``x`` (12,), paper order ``[θx, θy, θz, rx, ry, rz, ωx, ωy, ωz, vx, vy, vz]``
+  (:data:`STATE_NAMES`): ZYX Euler angles (roll, pitch, yaw) with ``R = Rz·Ry·Rx`` body → world,
+  the trunk position, angular velocity and linear velocity, all in the world frame, SI units.
+- **Legs** in the order :data:`LEG_NAMES` = FL, FR, RL, RR; per-leg 3-vectors stacked in that
+  order (12-vectors).
+- **Feature columns** of the sensor window (:data:`FEATURE_NAMES`, :data:`FEATURE_SLICES`,
+  :data:`N_FEATURES`; the table below), the GRU's per-tick input besides the depth latent.
+- **Readings**: :class:`IMUReading` and :class:`SensorReading`, what a robot's own sensors report
+  at one instant. The simulator produces them (:mod:`optistate_env.sim`), the estimators consume
+  them; a real robot's driver can build them without MuJoCo installed.
+
+Feature columns (F = 58), in this order, all float32:
+
+=========  ====  ====================================================  ======  =========
+ slice      n     meaning                                               unit    frame
+=========  ====  ====================================================  ======  =========
+ 0:12       12    KF estimate x̂ = [θ, r, ω, v]                          SI/rad  world
+ 12:24      12    foot positions p, legs FL, FR, RL, RR × (x, y, z)     m       body
+ 24:36      12    foot velocities ṗ = J(q) q̇, same order                m/s     body
+ 36:39      3     IMU linear acceleration (specific force)              m/s²    body
+ 39:42      3     IMU angular acceleration (finite difference of gyro)  rad/s²  body
+ 42:54      12    MPC ground-reaction forces f over the tick, per leg   N       world
+ 54:58      4     reference contact c (gait), FL, FR, RL, RR            0/1     -
+=========  ====  ====================================================  ======  =========
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "FEATURE_NAMES",
+    "FEATURE_SLICES",
+    "LEG_NAMES",
+    "N_FEATURES",
+    "STATE_NAMES",
+    "IMUReading",
+    "SensorReading",
+]
+
+STATE_NAMES: tuple[str, ...] = (
+    "theta_x",
+    "theta_y",
+    "theta_z",
+    "r_x",
+    "r_y",
+    "r_z",
+    "omega_x",
+    "omega_y",
+    "omega_z",
+    "v_x",
+    "v_y",
+    "v_z",
+)
+
+LEG_NAMES: tuple[str, ...] = ("FL", "FR", "RL", "RR")
+
+_XYZ = ("x", "y", "z")
+FEATURE_NAMES: tuple[str, ...] = (
+    tuple(f"kf_{s}" for s in STATE_NAMES)
+    + tuple(f"p_{leg}_{a}" for leg in LEG_NAMES for a in _XYZ)
+    + tuple(f"pdot_{leg}_{a}" for leg in LEG_NAMES for a in _XYZ)
+    + tuple(f"accel_{a}" for a in _XYZ)
+    + tuple(f"alpha_{a}" for a in _XYZ)
+    + tuple(f"f_{leg}_{a}" for leg in LEG_NAMES for a in _XYZ)
+    + tuple(f"c_{leg}" for leg in LEG_NAMES)
+)
+N_FEATURES = len(FEATURE_NAMES)
+FEATURE_SLICES: dict[str, slice] = {
+    "kf_state": slice(0, 12),
+    "foot_pos": slice(12, 24),
+    "foot_vel": slice(24, 36),
+    "imu_accel": slice(36, 39),
+    "imu_ang_accel": slice(39, 42),
+    "forces": slice(42, 54),
+    "contact": slice(54, 58),
+}
+assert N_FEATURES == 58
+assert [sl.start for sl in FEATURE_SLICES.values()] == [0, 12, 24, 36, 39, 42, 54]
+assert list(FEATURE_SLICES.values())[-1].stop == N_FEATURES
+
+
+@dataclass(frozen=True)
+class IMUReading:
+    """One IMU sample. Frames: ``gyro_b``/``accel_b`` in the IMU (body) frame."""
+
+    time: float  # s, sample instant
+    quat_wxyz: np.ndarray  # (4,) AHRS orientation, body -> world, (w, x, y, z)
+    euler: np.ndarray  # (3,) AHRS ZYX Euler (roll, pitch, yaw), rad
+    gyro_b: np.ndarray  # (3,) rad/s
+    accel_b: np.ndarray  # (3,) m/s², specific force
+
+
+@dataclass(frozen=True)
+class SensorReading:
+    """What the robot's own sensors report at one instant (no simulator internals)."""
+
+    time: float  # s
+    imu: IMUReading
+    q: np.ndarray  # (12,) joint encoder angles, rad, legs FL, FR, RL, RR × (hip, thigh, knee)
+    dq: np.ndarray  # (12,) joint encoder rates, rad/s
