@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import os
 
+import gymnasium as gym
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 __version__ = "0.1.0"
@@ -17,8 +19,6 @@ __all__ = ["__version__"]
 
 def _register() -> None:
     # Entry points are strings: registering does not import MuJoCo or the env modules.
-    import gymnasium as gym
-
     for env_id, entry in (
         ("OptiState/Estimation-v0", "optistate_env.envs.estimation:EstimationEnv"),
         ("OptiState/ClosedLoop-v0", "optistate_env.envs.estimation:ClosedLoopEnv"),

@@ -7,7 +7,7 @@ __all__ = ["pyplot"]
 
 def pyplot():
     """``matplotlib.pyplot`` on the Agg backend (no display needed)."""
-    import matplotlib
+    import matplotlib  # heavy, and only the reports and plots need it
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

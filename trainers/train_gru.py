@@ -30,10 +30,17 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from torchrl.record.loggers.csv import CSVLogger
+from tqdm import tqdm
 
 from optistate_env.data.dataset import Dataset, open_dataset
 from optistate_env.data.loaders import split_trajectories, window_batches
-from optistate_env.learning.checkpoint import check_compatible, load_checkpoint, save_checkpoint
+from optistate_env.learning.checkpoint import (
+    check_compatible,
+    load_checkpoint,
+    load_model,
+    save_checkpoint,
+)
 from optistate_env.learning.gru import GRUConfig, GRUEstimator, Normaliser, fit_normaliser, targets
 from optistate_env.learning.metrics import (
     LATENT_KEY,
@@ -304,8 +311,6 @@ def make_batches(cfg: dict[str, Any], ds: Dataset, mcfg: GRUConfig):
 
 
 def make_logger(cfg: dict[str, Any]):
-    from torchrl.record.loggers.csv import CSVLogger
-
     lg = cfg["logger"]
     return CSVLogger(exp_name=str(lg["exp_name"]), log_dir=str(lg["out"]))
 
@@ -403,8 +408,6 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
 
 
 def _train(cfg: dict[str, Any]) -> dict[str, Any]:
-    from tqdm import tqdm
-
     check_config(cfg)  # before any work
     mu_loss = check_mu_loss(cfg["loss"]["mu"])
     torch.manual_seed(int(cfg["seed"]))
@@ -519,8 +522,6 @@ def _train(cfg: dict[str, Any]) -> dict[str, Any]:
     }
     best_path = ckdir / "best.pt"
     if best_path.exists():
-        from optistate_env.learning.checkpoint import load_model
-
         result["heldout_best"] = _evaluate(load_model(best_path), val_w)
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(result, indent=1))

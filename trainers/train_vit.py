@@ -31,6 +31,8 @@ from typing import Any
 
 import numpy as np
 import torch
+from torchrl.record.loggers.csv import CSVLogger
+from tqdm import tqdm
 
 from optistate_env.data.dataset import Dataset, open_dataset
 from optistate_env.data.loaders import split_trajectories
@@ -42,6 +44,7 @@ from optistate_env.perception.encoder import (
     save_checkpoint,
 )
 from optistate_env.perception.vit import AugmentConfig, ViTAutoencoder, ViTConfig, augment
+from optistate_env.plotting import pyplot
 
 __all__ = [
     "TRAIN_VIT_DEFAULTS",
@@ -279,8 +282,6 @@ def make_loss(cfg: dict[str, Any]) -> torch.nn.Module:
 
 
 def make_logger(cfg: dict[str, Any]):
-    from torchrl.record.loggers.csv import CSVLogger
-
     out = Path(cfg["out"])
     logger = CSVLogger(exp_name=cfg["logger"]["exp_name"], log_dir=str(out / "logs"))
     logger.log_hparams({k: json.dumps(v) for k, v in cfg.items()})
@@ -316,8 +317,6 @@ def _validate(model, loss_fn, split, rows, bs, max_range, device) -> float:
 
 def train(cfg: dict[str, Any]) -> dict[str, Any]:
     """Train per ``cfg`` (from :func:`make_config`); returns the run's summary."""
-    from tqdm import tqdm
-
     check_config(cfg)
     if cfg["threads"]:
         torch.set_num_threads(int(cfg["threads"]))
@@ -422,8 +421,6 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
 
 # -- figures --------------------------------------------------------------------------------
 def plot_losses(path: Path, train_curve, val_curve) -> Path:
-    from optistate_env.plotting import pyplot
-
     plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(6, 3.5))
@@ -451,8 +448,6 @@ def plot_reconstructions(
     max_range: float,
 ) -> Path:
     """Validation frames (top) against the model's reconstructions (bottom), in metres."""
-    from optistate_env.plotting import pyplot
-
     plt = pyplot()
 
     n = max(1, min(n, len(val_rows)))

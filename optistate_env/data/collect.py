@@ -54,6 +54,9 @@ import gymnasium as gym
 import numpy as np
 import torch
 from tensordict import TensorDict
+from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.data import Composite, Unbounded
+from tqdm import tqdm
 
 from optistate_env.data.dataset import DatasetWriter, open_dataset, settings_key
 from optistate_env.data.policies import make_policy
@@ -228,8 +231,6 @@ class _SeededEnv(OptiStateTorchEnv):
     def __init__(
         self, env_id: str, info_keys: list[str], seeds: list[int], in_main: bool, **kwargs: Any
     ) -> None:
-        from torchrl.data import Composite, Unbounded
-
         super().__init__(env_id, info_keys, **kwargs)
         self._env_id, self._env_kwargs = env_id, kwargs
         specs = dict(self.observation_spec.items())
@@ -445,8 +446,6 @@ def collect(cfg: dict[str, Any]) -> dict[str, Any]:
         raise ValueError(f"seed: expected a non-negative integer, got {cfg['seed']}")
     if int(cfg["frames_per_batch"]) < 1:
         raise ValueError(f"frames_per_batch: expected at least 1, got {cfg['frames_per_batch']}")
-    from tqdm import tqdm
-
     policy = make_policy(cfg["policy"], cfg["checkpoint"])  # refuses unknown policies
     settings = collect_settings(cfg)
     todo, n_target, n_done = _plan(cfg, out, terrains, settings)
@@ -506,8 +505,6 @@ def _collect_terrain(
     bar: Any,
 ) -> None:
     """The trajectories of ``seeds`` on ``terrain``, each written when it ends."""
-    from torchrl.collectors import Collector, MultiSyncCollector
-
     depth, baseline = bool(cfg["depth"]), bool(cfg["baseline"])
     info_keys = _INFO_KEYS + (["baseline_state"] if baseline else [])
     command = paper_command_mode(terrain) if cfg["command"] == "paper" else cfg["command"]

@@ -108,7 +108,7 @@ class HumanViewer:
         if self._handle is None:
             if self._closed_by_user:
                 return
-            import mujoco.viewer
+            import mujoco.viewer  # the GLFW viewer: only where a display exists
 
             try:
                 self._handle = mujoco.viewer.launch_passive(

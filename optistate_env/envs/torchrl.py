@@ -14,10 +14,15 @@ from __future__ import annotations
 
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 from tensordict import TensorDict
-from torchrl.envs import EnvBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase, GymEnv
+from torchrl.envs.gym_like import default_info_dict_reader
+
+from optistate_env.envs.base import REWARD_TERMS
 
 __all__ = ["INFO_SPECS", "OptiStateTorchEnv", "info_reader", "make_torchrl_env"]
 
@@ -40,8 +45,6 @@ INFO_SPECS: dict[str, tuple[tuple[int, ...], torch.dtype]] = {
 
 
 def _all_specs() -> dict[str, tuple[tuple[int, ...], torch.dtype]]:
-    from optistate_env.envs.base import REWARD_TERMS
-
     return INFO_SPECS | {name: ((), torch.float64) for name in REWARD_TERMS}
 
 
@@ -51,9 +54,6 @@ def _is_numpy(v: Any) -> bool:
 
 def info_reader(keys: list[str] | None = None):
     """A TorchRL info-dict reader for ``keys`` (default: all) with exact specs."""
-    from torchrl.data import Unbounded
-    from torchrl.envs.gym_like import default_info_dict_reader
-
     specs = _all_specs()
     keys = list(specs) if keys is None else list(keys)
     unknown = [k for k in keys if k not in specs]
@@ -83,10 +83,6 @@ def make_torchrl_env(
     env_id: str = "OptiState/Estimation-v0", info_keys: list[str] | None = None, **kwargs: Any
 ):
     """``torchrl.envs.GymEnv(env_id, **kwargs)`` with :func:`info_reader` attached."""
-    from torchrl.envs import GymEnv
-
-    import optistate_env  # noqa: F401  (registers the ids)
-
     env = GymEnv(env_id, **kwargs)
     return env.set_info_dict_reader(info_reader(info_keys))
 
@@ -113,11 +109,6 @@ class OptiStateTorchEnv(EnvBase):
         info_keys: list[str] | None = None,
         **kwargs: Any,
     ) -> None:
-        import gymnasium as gym
-        from torchrl.data import Bounded, Categorical, Composite, Unbounded
-
-        import optistate_env  # noqa: F401  (registers the ids)
-
         super().__init__(batch_size=torch.Size([]))
         self._env = gym.make(env_id, **kwargs)
         specs = _all_specs()

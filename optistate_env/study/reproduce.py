@@ -27,12 +27,21 @@ import hashlib
 import json
 import logging
 import os
+import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from optistate_env.data.collect import collect
+from optistate_env.data.encode import encode_dataset
+from optistate_env.sim.terrain import terrain_list
+from optistate_env.study.closed_loop import run_trials, write_trials
+from optistate_env.study.heldout import evaluate_heldout
+from optistate_env.study.report import write_report
+from optistate_env.study.video import record_gif
 from optistate_env.versions import warn_if_untested
+from trainers import train_gru, train_vit
 
 __all__ = ["PROFILES", "STAGES", "STUDY_SCHEMA", "reproduce"]
 
@@ -150,8 +159,6 @@ class Study:
 
 # -- stages -----------------------------------------------------------------------------------
 def _stage_collect(study: Study, s: dict[str, Any]) -> Any:
-    from optistate_env.data.collect import collect
-
     cfg = {
         **s["collect"],
         "out": str(study.out / "dataset"),
@@ -162,15 +169,11 @@ def _stage_collect(study: Study, s: dict[str, Any]) -> Any:
     }
     ds = study.out / "dataset"
     if (ds / "meta.json").exists():  # an interrupted collection: start it again, cleanly
-        import shutil
-
         shutil.rmtree(ds)
     return collect(cfg)
 
 
 def _stage_train_vit(study: Study, s: dict[str, Any]) -> Any:
-    from trainers.train_vit import make_config, train
-
     v = s["train_vit"]
     over = {
         "data.dataset": str(study.out / "dataset"),
@@ -182,7 +185,7 @@ def _stage_train_vit(study: Study, s: dict[str, Any]) -> Any:
     }
     if v.get("max_steps") is not None:
         over["optim.max_steps"] = v["max_steps"]
-    return train(make_config(over))
+    return train_vit.train(train_vit.make_config(over))
 
 
 def _vit_checkpoint(study: Study) -> str:
@@ -190,8 +193,6 @@ def _vit_checkpoint(study: Study) -> str:
 
 
 def _stage_encode(study: Study, s: dict[str, Any]) -> Any:
-    from optistate_env.perception.encode import encode_dataset
-
     return encode_dataset(
         {
             "dataset": str(study.out / "dataset"),
@@ -202,10 +203,8 @@ def _stage_encode(study: Study, s: dict[str, Any]) -> Any:
 
 
 def _gru_cfg(study: Study, s: dict[str, Any], variant: str) -> dict[str, Any]:
-    from trainers.train_gru import DEFAULTS
-
     g = s["train_gru"]
-    cfg = copy.deepcopy(DEFAULTS)
+    cfg = copy.deepcopy(train_gru.DEFAULTS)
     cfg["seed"] = s["seed"]
     cfg["data"]["dataset"] = str(study.out / "dataset")
     cfg["threads"] = 1
@@ -243,14 +242,10 @@ def _gru_checkpoint(study: Study, variant: str) -> str:
 
 
 def _stage_train_gru(study: Study, s: dict[str, Any]) -> Any:
-    from trainers.train_gru import train
-
-    return {v: train(_gru_cfg(study, s, v)) for v in VARIANTS}
+    return {v: train_gru.train(_gru_cfg(study, s, v)) for v in VARIANTS}
 
 
 def _stage_evaluate(study: Study, s: dict[str, Any]) -> Any:
-    from optistate_env.study.heldout import evaluate_heldout
-
     ckpts = {
         f"optistate_{v}" if v != "full" else "optistate": _gru_checkpoint(study, v)
         for v in VARIANTS
@@ -259,8 +254,6 @@ def _stage_evaluate(study: Study, s: dict[str, Any]) -> Any:
 
 
 def _stage_closed_loop(study: Study, s: dict[str, Any]) -> Any:
-    from optistate_env.study.closed_loop import run_trials, write_trials
-
     c = s["closed_loop"]
     terrains = _terrains(s)
     metrics, rows = run_trials(
@@ -276,8 +269,6 @@ def _stage_closed_loop(study: Study, s: dict[str, Any]) -> Any:
 
 
 def _stage_video(study: Study, s: dict[str, Any]) -> Any:
-    from optistate_env.study.video import record_gif
-
     v = s["video"]
     return [
         record_gif(
@@ -288,14 +279,10 @@ def _stage_video(study: Study, s: dict[str, Any]) -> Any:
 
 
 def _stage_report(study: Study, s: dict[str, Any]) -> Any:
-    from optistate_env.study.report import write_report
-
     return write_report(study)
 
 
 def _terrains(s: dict[str, Any]) -> list[str]:
-    from optistate_env.sim.terrain import terrain_list
-
     return terrain_list(s["collect"]["terrains"])
 
 

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import gymnasium as gym
 import mujoco
+
+from optistate_env.sim.commands import paper_command_mode
 
 __all__ = ["record_gif"]
 
@@ -20,11 +23,7 @@ def record_gif(
 ) -> Path:
     """Trot for ``seconds`` (the MPC fed by ``feedback``) and write an animated GIF; a tracking
     camera follows the trunk from behind and to the side."""
-    import gymnasium as gym
-    from PIL import Image
-
-    import optistate_env  # noqa: F401
-    from optistate_env.sim.commands import paper_command_mode
+    from PIL import Image  # Pillow (matplotlib's dependency), for GIFs only
 
     path = Path(path)
     env = gym.make(
