@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from optistate_env.conventions import STATE_NAMES
+from optistate_env.conventions import STATE_NAMES  # noqa: F401  (old home: importers not yet updated)
 
 __all__ = [
     "NOISE_SCHEMA",

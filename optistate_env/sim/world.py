@@ -21,7 +21,7 @@ import mujoco
 import numba as nb
 import numpy as np
 
-from optistate_env.conventions import IMUReading, SensorReading
+from optistate_env.conventions import SensorReading
 from optistate_env.numerics import all_finite
 from optistate_env.robots.robot import Robot, load_robot
 from optistate_env.rotations import (
