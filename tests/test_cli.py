@@ -65,6 +65,19 @@ def test_every_design_command_exists(capsys):
     assert main(["reproduce", "profile=huge"]) == 2  # a bad value: a clear error, exit 2
 
 
+def test_every_command_is_dispatched_with_its_settings():
+    """One table per concern: each sub-command has a summary, a function and its settings."""
+    from optistate_env.cli import SETTINGS, command_settings
+
+    assert set(SETTINGS) == set(COMMANDS)
+    for name, (summary, run) in COMMANDS.items():
+        assert summary and callable(run)
+        defaults, meanings, _ = command_settings(name)
+        assert defaults and meanings
+    with pytest.raises(ValueError, match="unknown sub-command 'fly'"):
+        command_settings("fly")
+
+
 def test_bench_prints_json(capsys):
     assert main(["bench", "only=physics"]) == 0
     out = json.loads(capsys.readouterr().out)
