@@ -165,7 +165,8 @@ EVALUATE_DEFAULTS: dict[str, Any] = {
 EVALUATE_HELP: dict[str, str] = {
     "robot": "builtin, or a path to an MJCF quadruped",
     "terrain": "a terrain, a comma-separated list, or all",
-    "estimators": "comma-separated estimators: optistate_kf, linear_kf",
+    "estimators": "comma-separated estimator instances, name[:label][:key=value]... (names: "
+    "optistate_env.estimators.available(); docs/estimators.md)",
     "seconds": "seconds per run",
     "seed": "seed of the runs",
     "closed_loop": "also run each estimator feeding the MPC",
@@ -186,7 +187,9 @@ def _cmd_evaluate_heldout(cfg: dict[str, Any]) -> int:
         name, _, path = item.rpartition("=")
         ckpts[name or f"gru_{i}"] = path
     out = Path(cfg["out"])
-    metrics = evaluate_heldout(cfg["dataset"], ckpts, out, seed=int(cfg["split_seed"]))
+    metrics = evaluate_heldout(
+        cfg["dataset"], ckpts, out, seed=int(cfg["split_seed"]), estimators=cfg["estimators"]
+    )
     write_heldout_report(out, metrics, cfg)
     sys.stdout.write((out / "report.md").read_text() + "\n")
     log.info("wrote %s and %s", out / "report.md", out / "metrics.json")
@@ -197,25 +200,23 @@ def _cmd_evaluate(overrides: dict[str, Any]) -> int:
     from tqdm import tqdm
 
     from optistate_env.control.trial import run_walk
+    from optistate_env.conventions import STATE_NAMES
     from optistate_env.estimation.evaluate import (
-        ESTIMATORS,
         offline_metrics,
         paper_command,
         plot_estimates,
         record_runs,
         write_report,
     )
-    from optistate_env.estimation.noise import STATE_NAMES
+    from optistate_env.estimators import attach_truth, parse_specs
     from optistate_env.robots import load_robot
+    from optistate_env.sim.world import World
 
     cfg = resolve_config("evaluate", overrides)
     if cfg["dataset"]:
         return _cmd_evaluate_heldout(cfg)
     terrains = _terrain_list(cfg["terrain"])
-    names = [e for e in str(cfg["estimators"]).split(",") if e]
-    unknown = [e for e in names if e not in ESTIMATORS]
-    if unknown:
-        raise ValueError(f"unknown estimator(s) {unknown}: expected some of {list(ESTIMATORS)}")
+    names = parse_specs(cfg["estimators"])  # refuses unknown names, listing available()
     robot = load_robot(cfg["robot"])
     out = Path(cfg["out"])
     seconds, seed = float(cfg["seconds"]), int(cfg["seed"])
@@ -225,18 +226,22 @@ def _cmd_evaluate(overrides: dict[str, Any]) -> int:
     if cfg["closed_loop"]:
         cl: dict[str, Any] = {}
         jobs = [(e, t) for e in names for t in terrains]
-        for est_name, terrain in tqdm(jobs, desc="closed loop", unit="run", file=sys.stderr):
+        for spec, terrain in tqdm(jobs, desc="closed loop", unit="run", file=sys.stderr):
+            world = World(robot=robot, terrain=terrain, seed=seed)  # as run_walk makes it
+            est = spec.make(robot)
+            attach_truth(est, world.true_state)  # a reference that reads the truth
             r = run_walk(
                 robot,
                 terrain,
                 seconds=seconds,
                 command=paper_command(terrain),
                 seed=seed,
-                estimator=ESTIMATORS[est_name](robot),
+                world=world,
+                estimator=est,
             )
             est = dict(zip(STATE_NAMES, r.est_rmse or [float("nan")] * 12, strict=False))
             est["mean"] = float(np.mean(list(est.values())))
-            cl.setdefault(est_name, {})[terrain] = {
+            cl.setdefault(spec.label, {})[terrain] = {
                 "fell": r.fell,
                 "seconds": r.seconds,
                 "vel_rmse": list(r.vel_rmse),
@@ -296,7 +301,7 @@ def _cmd_train_vit(overrides: dict[str, Any]) -> int:
 
 
 def _cmd_encode(overrides: dict[str, Any]) -> int:
-    from optistate_env.perception.encode import encode_dataset
+    from optistate_env.data.encode import encode_dataset
 
     summary = encode_dataset(resolve_config("encode", overrides))
     sys.stdout.write(json.dumps(summary) + "\n")
@@ -304,21 +309,22 @@ def _cmd_encode(overrides: dict[str, Any]) -> int:
 
 
 CLOSED_LOOP_DEFAULTS: dict[str, Any] = {
-    "estimators": "truth,optistate_kf,linear_kf",  # add "learned" with checkpoint=
+    "estimators": "truth,optistate_kf,linear_kf",  # add "gru" with checkpoint=
     "terrain": "all",
     "seeds": [0, 1],
     "seconds": 30.0,
-    "checkpoint": None,  # GRU checkpoint for the learned estimator
+    "checkpoint": None,  # GRU checkpoint of a gru instance without its own checkpoint=
     "encoder": None,  # ViT checkpoint, for a vision GRU
     "robot": None,
     "out": "runs/closed_loop",
 }
 CLOSED_LOOP_HELP: dict[str, str] = {
-    "estimators": "comma-separated: truth, optistate_kf, linear_kf, learned (with checkpoint=)",
+    "estimators": "comma-separated estimator instances, name[:label][:key=value]... (truth, "
+    "optistate_kf, linear_kf, gru:LABEL:checkpoint=PATH, plugins; docs/estimators.md)",
     "terrain": "a terrain, a comma-separated list, or all",
     "seeds": "seeds, comma-separated (every estimator runs the same ones)",
     "seconds": "seconds per trial",
-    "checkpoint": "GRU checkpoint of the learned estimator",
+    "checkpoint": "GRU checkpoint of a gru instance without its own checkpoint= option",
     "encoder": "ViT checkpoint for a vision GRU (the one it was trained with)",
     "robot": "null (the built-in robot), or a path to an MJCF quadruped",
     "out": "folder: closed_loop.json, closed_loop.md, closed_loop.png",
@@ -326,17 +332,13 @@ CLOSED_LOOP_HELP: dict[str, str] = {
 
 
 def _cmd_closed_loop(overrides: dict[str, Any]) -> int:
-    from optistate_env.study.closed_loop import check_learned, run_trials, write_trials
+    from optistate_env.study.closed_loop import run_trials, write_trials
 
     cfg = resolve_config("closed-loop", overrides)
     seeds = list(cfg["seeds"])
-    estimators = [e for e in str(cfg["estimators"]).split(",") if e]
-    if "learned" in estimators:  # refused before any trial runs, not after the others
-        if not cfg["checkpoint"]:
-            raise ValueError("estimators=learned: expected checkpoint=PATH (a GRU checkpoint)")
-        check_learned(cfg["checkpoint"], cfg["encoder"])
+    # run_trials refuses unknown names and bad GRU checkpoints before any trial runs
     metrics, rows = run_trials(
-        estimators, _terrain_list(cfg["terrain"]), seeds, float(cfg["seconds"]),
+        cfg["estimators"], _terrain_list(cfg["terrain"]), seeds, float(cfg["seconds"]),
         cfg["checkpoint"], cfg["encoder"], cfg["robot"],
     )  # fmt: skip
     lines = write_trials(Path(cfg["out"]), metrics, rows)
@@ -382,8 +384,8 @@ COLLECT_HELP: dict[str, str] = {
     "terrains": "comma-separated terrains, or all",
     "trajectories": "trajectories per terrain",
     "seconds": "seconds per trajectory (the episode length)",
-    "policy": "kf | oracle | learned (with checkpoint=)",
-    "checkpoint": "GRU checkpoint for policy=learned",
+    "policy": "optistate_kf | truth | gru (with checkpoint=)",
+    "checkpoint": "GRU checkpoint for policy=gru",
     "feedback": "what the MPC sees: truth | kf | action (null: the env's default)",
     "command": "paper (straight on slippery and incline, random elsewhere) | random | straight",
     "depth": "store depth frames (60 Hz)",
@@ -418,7 +420,7 @@ def _reproduce_settings() -> Settings:
 
 
 def _encode_settings() -> Settings:
-    from optistate_env.perception.encode import ENCODE_DEFAULTS, ENCODE_HELP
+    from optistate_env.data.encode import ENCODE_DEFAULTS, ENCODE_HELP
 
     return ENCODE_DEFAULTS, ENCODE_HELP, {}
 

@@ -191,6 +191,7 @@ def test_encode_refuses_a_dataset_without_depth(datasets, tmp_path, caplog):
 # -- closed loop: a vision GRU needs its encoder -----------------------------------------------
 def test_a_vision_gru_without_an_encoder_is_refused_naming_it(datasets, tmp_path, caplog):
     from optistate_env.data.dataset import open_dataset, write_latents
+    from optistate_env.estimators import EstimatorSpec
     from optistate_env.study.closed_loop import _policy
     from tests.learning.configs import tiny_config
     from trainers.train_gru import train
@@ -207,18 +208,18 @@ def test_a_vision_gru_without_an_encoder_is_refused_naming_it(datasets, tmp_path
     ckpt = tmp_path / "gru" / "last.pt"
     assert torch.load(ckpt, weights_only=True)["encoder"]["checkpoint"] == "/x/vit/best.pt"
 
-    rc = main(["closed-loop", "estimators=learned", f"checkpoint={ckpt}", "seconds=0.1",
+    rc = main(["closed-loop", "estimators=gru", f"checkpoint={ckpt}", "seconds=0.1",
                f"out={tmp_path / 'cl'}"])  # fmt: skip
     assert rc == 2
     assert f"GRU checkpoint {ckpt} is a vision variant (model.variant='full')" in caplog.text
     assert "encoder=PATH (it was trained with /x/vit/best.pt, sha256 abababababab)" in caplog.text
     assert not (tmp_path / "cl").exists()  # refused before any trial
-    args = ["closed-loop", "estimators=learned", f"checkpoint={ckpt}", "encoder=/nope/vit.pt"]
+    args = ["closed-loop", "estimators=gru", f"checkpoint={ckpt}", "encoder=/nope/vit.pt"]
     assert main(args) == 2
     assert "encoder: expected a ViT checkpoint file, got '/nope/vit.pt'" in caplog.text
 
     # the policy itself refuses an observation without latents (no KeyError)
-    act = _policy("learned", str(ckpt))
+    act = _policy(EstimatorSpec("gru"), str(ckpt))
     obs = {"sensor_window": torch.zeros(10, 58).numpy()}
     with pytest.raises(ValueError, match="encoder=PATH"):
         act(obs, {})
@@ -227,13 +228,13 @@ def test_a_vision_gru_without_an_encoder_is_refused_naming_it(datasets, tmp_path
     doc = torch.load(ckpt, weights_only=True)
     del doc["encoder"]
     torch.save(doc, tmp_path / "old.pt")
-    assert main(["closed-loop", "estimators=learned", f"checkpoint={tmp_path / 'old.pt'}"]) == 2
+    assert main(["closed-loop", "estimators=gru", f"checkpoint={tmp_path / 'old.pt'}"]) == 2
     assert "it was trained with /x/vit/best.pt" in caplog.text.splitlines()[-1]
 
 
-def test_closed_loop_refuses_learned_without_a_checkpoint_before_the_other_trials(caplog):
-    assert main(["closed-loop", "estimators=truth,learned", "seconds=0.1"]) == 2
-    assert "estimators=learned: expected checkpoint=PATH" in caplog.text
+def test_closed_loop_refuses_gru_without_a_checkpoint_before_the_other_trials(caplog):
+    assert main(["closed-loop", "estimators=truth,gru", "seconds=0.1"]) == 2
+    assert "estimator 'gru' (gru): expected a GRU checkpoint" in caplog.text
 
 
 # -- robots ----------------------------------------------------------------------------------

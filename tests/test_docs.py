@@ -31,6 +31,7 @@ PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 # page -> (text in a python block, its replacement with a fixture's path, by fixture name)
 REPLACEMENTS: dict[str, list[tuple[str, str]]] = {
     "docs/data.md": [('DATASET = "runs/dataset"', "DATASET = {dataset!r}")],
+    "docs/estimators.md": [('DATASET = "runs/dataset"', "DATASET = {dataset!r}")],
     "docs/learning.md": [('"runs/gru_no_vision/last.pt"', "{gru!r}")],
     "docs/perception.md": [('"runs/vit/best.pt"', "{vit!r}"), ('"runs/vit_ds"', "{dataset!r}")],
 }

@@ -18,8 +18,8 @@ import numpy as np
 
 from optistate_env.control.locomotion import ControllerConfig, LocomotionController
 from optistate_env.estimation.runlog import RunLog, RunLogBuilder
+from optistate_env.metrics import rmse, state_error, velocity_tracking_error
 from optistate_env.robots.robot import Robot
-from optistate_env.rotations import wrap_angle
 from optistate_env.sim.commands import CommandConfig, CommandGenerator
 from optistate_env.sim.terrain import TerrainConfig
 from optistate_env.sim.world import World
@@ -101,9 +101,7 @@ def run_walk(
             x_true = world.true_state()
         if estimator is not None:
             x = estimator.step(reading, ctl.last_forces, contact)
-            e = x - x_true
-            e[:3] = wrap_angle(e[:3])
-            est_err.append(e)
+            est_err.append(state_error(x, x_true))
         else:
             x = source(world)
         if record:
@@ -118,17 +116,14 @@ def run_walk(
             break
         tilt = max(tilt, float(np.max(np.abs(truth[:2]))))
         if t >= commands.config.start_delay:
-            c, s = np.cos(truth[2]), np.sin(truth[2])
-            v_b = np.array([c * truth[9] + s * truth[10], -s * truth[9] + c * truth[10], truth[8]])
-            errs.append(v_b - ctl.commanded_velocity)
-    e = np.asarray(errs) if errs else np.zeros((1, 3))
-    rmse = np.sqrt(np.mean(e**2, axis=0))
+            errs.append(velocity_tracking_error(truth, ctl.commanded_velocity))
+    vel = rmse(np.asarray(errs) if errs else np.zeros((1, 3)))
     end = world.true_state()[3:5]
     return WalkResult(
         terrain=world.terrain.config.kind,
         seconds=world.time,
         fell=fell,
-        vel_rmse=(float(rmse[0]), float(rmse[1]), float(rmse[2])),
+        vel_rmse=(float(vel[0]), float(vel[1]), float(vel[2])),
         max_tilt=tilt,
         distance=float(np.linalg.norm(end - start)),
         mpc_fallbacks=ctl.mpc_fallbacks,
@@ -136,11 +131,7 @@ def run_walk(
         mpc_solves=solves,
         wall_seconds=time.perf_counter() - t0,
         estimator="truth" if estimator is None else estimator.name,
-        est_rmse=(
-            tuple(float(v) for v in np.sqrt(np.mean(np.square(est_err), axis=0)))
-            if est_err
-            else None
-        ),
+        est_rmse=(tuple(float(v) for v in rmse(est_err)) if est_err else None),
         rejected=0 if estimator is None else estimator.rejected_total,
         log=builder.build() if record else None,
     )

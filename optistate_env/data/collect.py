@@ -81,8 +81,8 @@ COLLECT_DEFAULTS: dict[str, Any] = {
     "terrains": "all",  # comma-separated, or "all"
     "trajectories": 1,  # per terrain
     "seconds": 20.0,  # per trajectory (episode length)
-    "policy": "kf",  # kf | oracle | learned
-    "checkpoint": None,  # for policy=learned
+    "policy": "optistate_kf",  # a registry name: optistate_kf | truth | gru
+    "checkpoint": None,  # for policy=gru
     "feedback": None,  # None: the env's default
     # paper (straight on slippery/incline, random elsewhere) | random | straight
     "command": "paper",
@@ -130,7 +130,7 @@ def collect_settings(cfg: dict[str, Any]) -> dict[str, Any]:
         "estimator": ENV_KWARGS["estimator"],
         "dt": ENV_KWARGS["dt"],
         "window": ENV_KWARGS["window"],
-        "checkpoint": _file_digest(cfg["checkpoint"]) if cfg["policy"] == "learned" else None,
+        "checkpoint": _file_digest(cfg["checkpoint"]) if cfg["policy"] == "gru" else None,
     }
 
 

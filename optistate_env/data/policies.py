@@ -1,9 +1,13 @@
 """Estimator policies: TensorDict modules that write the ``action`` (a state estimate, (12,)).
 
-- :func:`kf_policy`: pass the OptiState KF's estimate through (``kf_state`` → ``action``);
-- :func:`oracle_policy`: the ground truth (``true_state`` from the env's info → ``action``);
-  reads the truth, so it is a reference, not an estimator;
-- :func:`learned_policy`: the GRU estimator of a checkpoint (:mod:`optistate_env.learning.policy`).
+A policy by registry name (:mod:`optistate_env.estimators`), :func:`make_policy`:
+
+- ``optistate_kf``: the env's own filter estimate (``kf_state`` → ``action``,
+  :func:`kf_policy`); the collection envs run the OptiState KF;
+- ``truth``: the ground truth (``true_state`` from the env's info → ``action``,
+  :func:`truth_policy`); reads the truth, so it is a reference, not an estimator;
+- ``gru``: a GRU checkpoint (:func:`learned_policy`): ``sensor_window`` [+ ``depth_latent``] →
+  ``action`` (x̄) and ``mu``.
 
 With TorchRL envs made by :func:`optistate_env.envs.torchrl.make_torchrl_env`, ``true_state``
 is in the root tensordict next to the observation it belongs to.
@@ -15,7 +19,20 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 
-__all__ = ["POLICIES", "PassThrough", "kf_policy", "learned_policy", "make_policy", "oracle_policy"]
+from optistate_env import estimators
+from optistate_env.learning.policy import load_policy
+
+__all__ = [
+    "POLICY_NAMES",
+    "PassThrough",
+    "kf_policy",
+    "learned_policy",
+    "make_policy",
+    "truth_policy",
+]
+
+# The registry names a collection can be driven by (the env's filter is the OptiState KF).
+POLICY_NAMES = ("optistate_kf", "truth", "gru")
 
 
 class PassThrough(TensorDictModuleBase):
@@ -35,32 +52,34 @@ def kf_policy() -> PassThrough:
     return PassThrough("kf_state")
 
 
-def oracle_policy() -> PassThrough:
+def truth_policy() -> PassThrough:
     """``action = true_state`` (needs the ``true_state`` info key in the tensordict)."""
     return PassThrough("true_state")
 
 
 def learned_policy(checkpoint: str) -> TensorDictModule:
-    """The learned estimator of a GRU checkpoint as a policy."""
-    try:
-        from optistate_env.learning.policy import load_policy
-    except ImportError as e:
-        raise ValueError(
-            "the learned estimator is not available in this version (it arrives with the "
-            "learning stage)"
-        ) from e
+    """The GRU of a checkpoint as a policy (:func:`~optistate_env.learning.policy.load_policy`)."""
     return load_policy(checkpoint)
 
 
-POLICIES = {"kf": kf_policy, "oracle": oracle_policy}
-
-
 def make_policy(name: str, checkpoint: str | None = None) -> TensorDictModule:
-    """A policy by name: ``kf``, ``oracle`` or ``learned`` (with ``checkpoint``)."""
-    if name == "learned":
+    """A policy by registry name: ``optistate_kf``, ``truth`` or ``gru`` (with ``checkpoint``).
+
+    Raises:
+        ValueError: an unknown or renamed name (listing the registry), another registered
+            estimator (a collection's env runs the OptiState KF), ``gru`` without a checkpoint.
+    """
+    try:
+        estimators.check_names([name])
+    except ValueError as e:
+        raise ValueError(f"policy: {e}") from None
+    if name == "gru":
         if not checkpoint:
-            raise ValueError("policy 'learned': expected a checkpoint path")
+            raise ValueError("policy 'gru': expected a checkpoint path (checkpoint=PATH)")
         return learned_policy(checkpoint)
-    if name not in POLICIES:
-        raise ValueError(f"policy: expected one of {[*POLICIES, 'learned']}, got {name!r}")
-    return POLICIES[name]()
+    if name not in POLICY_NAMES:
+        raise ValueError(
+            f"policy: expected one of {list(POLICY_NAMES)}, got {name!r} (a collection's env "
+            "runs the OptiState KF; other estimators are scored by evaluate and closed-loop)"
+        )
+    return kf_policy() if name == "optistate_kf" else truth_policy()

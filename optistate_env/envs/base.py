@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import os
 import warnings
+from collections.abc import Callable
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -22,11 +23,13 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.error import ResetNeeded
 
+from optistate_env import estimators
 from optistate_env.control.locomotion import LocomotionController
-from optistate_env.envs.features import N_FEATURES, FeatureWindow, feature_row
+from optistate_env.conventions import N_FEATURES
 from optistate_env.envs.readings import READING_KEYS, RawReadings
 from optistate_env.envs.render import RENDER_MODES, HumanViewer, TrackingCamera, display_available
-from optistate_env.estimation.optistate_kf import OptiStateKF
+from optistate_env.estimators import EstimatorSpec
+from optistate_env.features import FeatureWindow, feature_row
 from optistate_env.numerics import all_finite
 from optistate_env.robots.robot import Robot, load_robot
 from optistate_env.rotations import wrap_angle_kernel
@@ -77,15 +80,25 @@ _ACTION_BOUND = np.array(
 )
 
 
-FILTERS = ("optistate_kf", "linear_kf")
+def _estimator_spec(value: Any) -> EstimatorSpec:
+    """The env's ``estimator=``: a registry name, one instance in the short form
+    (``"gru:checkpoint=PATH"``) or an :class:`~optistate_env.estimators.EstimatorSpec`."""
+    if isinstance(value, EstimatorSpec):
+        return value
+    if not isinstance(value, str):
+        raise ValueError(f"estimator: expected one of {estimators.available()}, got {value!r}")
+    specs = estimators.parse_specs(value)
+    if len(specs) != 1:
+        raise ValueError(f"estimator: expected one estimator, got {value!r}")
+    return specs[0]
 
 
-def _make_filter(name: str, robot: Robot):
-    if name == "optistate_kf":
-        return OptiStateKF(robot)
-    from optistate_env.estimation.linear_kf import LinearKF
-
-    return LinearKF(robot)
+def _make_filter(value: Any, robot: Robot, truth: Callable[[], np.ndarray]):
+    """The env's estimator (registry); one that reads the truth gets ``truth`` (the true state
+    of the tick it estimates)."""
+    est = _estimator_spec(value).make(robot)
+    estimators.attach_truth(est, truth)
+    return est
 
 
 def _command_config(command: Any) -> CommandConfig:
@@ -191,12 +204,12 @@ class OptiStateBaseEnv(gym.Env):
                 f"dt: expected the controller's tick, {self.controller.config.control_dt} s, got "
                 f"{self.dt}"
             )
-        self.kf = _make_filter(cfg["estimator"], self.robot)
+        self.kf = _make_filter(cfg["estimator"], self.robot, lambda: self._truth)
         # optionally the other filter too, on the same inputs, reported in info["baseline_state"]
         self.baseline = None
         if cfg["baseline"]:
             other = "linear_kf" if cfg["estimator"] == "optistate_kf" else "optistate_kf"
-            self.baseline = _make_filter(other, self.robot)
+            self.baseline = _make_filter(other, self.robot, lambda: self._truth)
         self.command_config = _command_config(cfg["command"])
         self.window = FeatureWindow(int(cfg["window"]))
         self.readings = RawReadings(OBS_BOUND)
@@ -243,9 +256,10 @@ class OptiStateBaseEnv(gym.Env):
         def is_int(v: Any) -> bool:
             return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
 
-        for key, names in (("terrain", TERRAINS), ("estimator", FILTERS), ("feedback", FEEDBACKS)):
+        for key, names in (("terrain", TERRAINS), ("feedback", FEEDBACKS)):
             if not isinstance(cfg[key], str) or cfg[key] not in names:
                 raise ValueError(f"{key}: expected one of {list(names)}, got {cfg[key]!r}")
+        _estimator_spec(cfg["estimator"])  # unknown names: a ValueError listing available()
         es = cfg["episode_seconds"]
         if not (is_number(es) and math.isfinite(es) and 0 < es <= 3600):
             raise ValueError(f"episode_seconds: expected a number in (0, 3600], got {es!r}")

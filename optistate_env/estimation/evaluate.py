@@ -18,20 +18,18 @@ from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-from optistate_env.estimation.base import Estimator
-from optistate_env.estimation.noise import STATE_NAMES
+from optistate_env.conventions import STATE_NAMES
 from optistate_env.estimation.runlog import RunLog, replay
+from optistate_env.estimators import EstimatorSpec, attach_truth, parse_specs
+from optistate_env.metrics import per_component, state_rmse
 from optistate_env.robots.robot import Robot
-from optistate_env.rotations import wrap_angle
 from optistate_env.sim.commands import CommandConfig, paper_command_mode
 
 __all__ = [
-    "ESTIMATORS",
     "offline_metrics",
     "paper_command",
     "record_runs",
@@ -42,38 +40,15 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 
-def _optistate_kf(robot: Robot) -> Estimator:
-    from optistate_env.estimation.optistate_kf import OptiStateKF
-
-    return OptiStateKF(robot)
-
-
-def _linear_kf(robot: Robot) -> Estimator:
-    from optistate_env.estimation.linear_kf import LinearKF
-
-    return LinearKF(robot)
-
-
-# Estimator factories by name: robot -> Estimator. Learned estimators add theirs later.
-ESTIMATORS: dict[str, Callable[[Robot], Estimator]] = {
-    "optistate_kf": _optistate_kf,
-    "linear_kf": _linear_kf,
-}
-
-
 def paper_command(terrain: str) -> CommandConfig:
     """The paper's data collection: straight runs on slippery and incline, random elsewhere."""
     return CommandConfig(mode=paper_command_mode(terrain))
 
 
 def rmse_per_component(estimate: np.ndarray, truth: np.ndarray) -> dict[str, float]:
-    """RMSE (N, 12) → {component: value, "mean": mean over components}; angles wrapped."""
-    e = np.asarray(estimate) - np.asarray(truth)
-    e[:, :3] = wrap_angle(e[:, :3])
-    r = np.sqrt(np.mean(e**2, axis=0))
-    out = {name: float(v) for name, v in zip(STATE_NAMES, r, strict=True)}
-    out["mean"] = float(r.mean())
-    return out
+    """RMSE (N, 12) → {component: value, "mean": mean over components}; angles wrapped
+    (:func:`optistate_env.metrics.state_rmse`, :func:`~optistate_env.metrics.per_component`)."""
+    return per_component(state_rmse(estimate, truth))
 
 
 def record_runs(
@@ -105,25 +80,41 @@ def record_runs(
 
 
 def offline_metrics(
-    robot: Robot, logs: dict[str, RunLog], estimators: list[str], skip_seconds: float = 0.5
+    robot: Robot,
+    logs: dict[str, RunLog],
+    estimators: str | list[str | dict | EstimatorSpec],
+    skip_seconds: float = 0.5,
 ) -> tuple[dict, dict[str, dict[str, np.ndarray]]]:
-    """Replay every log through every estimator; returns (metrics, estimates)."""
-    unknown = [e for e in estimators if e not in ESTIMATORS]
-    if unknown:
-        raise ValueError(f"unknown estimator(s) {unknown}: expected some of {list(ESTIMATORS)}")
+    """Replay every log through every estimator instance (registry names, the short form or
+    :class:`~optistate_env.estimators.EstimatorSpec`, see :func:`~optistate_env.estimators.
+    parse_specs`); returns (metrics, estimates), keyed by the instances' labels."""
+    specs = parse_specs(estimators)
     metrics: dict = {}
     estimates: dict[str, dict[str, np.ndarray]] = {}
-    for name in estimators:
-        metrics[name], estimates[name] = {}, {}
+    for spec in specs:
+        label = spec.label
+        metrics[label], estimates[label] = {}, {}
         for terrain, run in logs.items():
-            est = ESTIMATORS[name](robot)
+            est = spec.make(robot)
+            # an estimator that reads the truth gets the logged truth of each replayed tick
+            # (replay steps it once a tick, in order)
+            attach_truth(est, iter(run["truth"]).__next__)
             x = replay(run, est)
             k0 = int(skip_seconds / run.meta.get("dt", 0.005))
             m = rmse_per_component(x[k0:], run["truth"][k0:])
-            m["rejected"] = est.rejected_total
-            metrics[name][terrain] = m
-            estimates[name][terrain] = x
+            m["rejected"] = _rejected(est)
+            metrics[label][terrain] = m
+            estimates[label][terrain] = x
     return metrics, estimates
+
+
+def _rejected(est: object) -> int:
+    """Rejected measurements of an estimator (``rejected_total`` or the sum of ``rejections``;
+    0 for one that counts none)."""
+    total = getattr(est, "rejected_total", None)
+    if total is None:
+        total = sum((getattr(est, "rejections", None) or {}).values())
+    return int(total)
 
 
 def _table(metrics: dict, title: str) -> list[str]:

@@ -17,10 +17,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from optistate_env.conventions import STATE_NAMES
 from optistate_env.estimation import kf_core
-from optistate_env.estimation.noise import STATE_NAMES, NoiseModel
+from optistate_env.estimation.noise import NoiseModel
 from optistate_env.estimation.optistate_kf import _ROWS, MEAS_NAMES, KFConfig, OptiStateKF
 from optistate_env.estimation.runlog import RunLog
+from optistate_env.metrics import state_error, state_rmse
 from optistate_env.robots.robot import Robot
 from optistate_env.rotations import matrix_from_euler, wrap_angle
 
@@ -65,9 +67,7 @@ def _residuals(robot: Robot, log: RunLog, config: KFConfig):
             # forces_w[k + 1] were applied over the tick k -> k + 1.
             f = log["forces_w"][k + 1]
             kf_core.predict(x, P, w_R_b, Iinv_w, lever_w, f, kf.mass, dt, np.eye(12))
-            d = truth[k + 1] - x
-            d[0:3] = wrap_angle(d[0:3])
-            model_err[k] = d
+            model_err[k] = state_error(truth[k + 1], x)
         if odo is not None:
             p_prev = odo.p_b
     return meas_err, model_err
@@ -126,7 +126,5 @@ def innovation_stats(
         est[k] = kf.step(log.reading(k), log["forces_w"][k], log["contact"][k])
         for name, v in kf.last_nis.items():
             nis[name].append(v)
-    e = est - log["truth"]
-    e[:, :3] = wrap_angle(e[:, :3])
     mean_nis = {name: float(np.mean(v)) if v else float("nan") for name, v in nis.items()}
-    return mean_nis, np.sqrt(np.mean(e**2, axis=0))
+    return mean_nis, state_rmse(est, log["truth"])

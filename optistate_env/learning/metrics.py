@@ -16,9 +16,8 @@ from tensordict import TensorDict
 
 from optistate_env.data.dataset import Dataset
 from optistate_env.data.loaders import window_starts
-from optistate_env.estimation.noise import STATE_NAMES
 from optistate_env.learning.gru import GRUConfig, GRUEstimator
-from optistate_env.rotations import wrap_angle
+from optistate_env.metrics import per_component, rmse, state_error
 
 __all__ = [
     "LATENT_KEY",
@@ -104,12 +103,6 @@ def predict_windows(
     return (torch.cat(xs) if xs else empty), (torch.cat(mus) if mus else empty)
 
 
-def _errors(est: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    e = np.asarray(est, dtype=np.float64) - np.asarray(truth, dtype=np.float64)
-    e[:, :3] = wrap_angle(e[:, :3])
-    return e
-
-
 def mu_spearman(mu: np.ndarray, abs_err: np.ndarray) -> list[float]:
     """Spearman rank correlation of μ with |x̄ − x| per component (both (T, 12)). A constant μ
     ranks nothing and scores 0 (so it cannot drop out of a mean); a constant error leaves
@@ -134,27 +127,20 @@ def heldout_metrics(
     """Per-component RMSE of the KF and the GRU, percent improvement of the GRU over the KF,
     the Spearman correlation of μ with |x̄ − x| (:func:`mu_spearman`) and the fraction
     of ticks with |x̄ − x| ≤ μ per component; ``mean`` over components (nan ones left out)."""
-    e_gru, e_kf = _errors(xbar, truth), _errors(kf, truth)
-    r_gru = np.sqrt(np.mean(e_gru**2, axis=0))
-    r_kf = np.sqrt(np.mean(e_kf**2, axis=0))
+    e_gru, e_kf = state_error(xbar, truth), state_error(kf, truth)
+    r_gru, r_kf = rmse(e_gru), rmse(e_kf)
     improve = 100.0 * (r_kf - r_gru) / np.maximum(r_kf, 1e-12)
     mu = np.asarray(mu, dtype=np.float64)
     rho = mu_spearman(mu, np.abs(e_gru))
 
-    def named(v: np.ndarray | list[float]) -> dict[str, float]:
-        d = {n: float(x) for n, x in zip(STATE_NAMES, v, strict=True)}
-        v = np.asarray(v, dtype=np.float64)
-        d["mean"] = float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
-        return d
-
     return {
         "n": len(truth),
-        "rmse_kf": named(r_kf),
-        "rmse_gru": named(r_gru),
+        "rmse_kf": per_component(r_kf),
+        "rmse_gru": per_component(r_gru),
         "improvement_pct": {
-            **named(improve),
+            **per_component(improve),
             "of_mean_rmse": float(100 * (r_kf.mean() - r_gru.mean()) / max(r_kf.mean(), 1e-12)),
         },
-        "spearman_mu_abs_error": named(rho),
-        "within_mu": named(np.mean(np.abs(e_gru) <= mu, axis=0)),
+        "spearman_mu_abs_error": per_component(rho),
+        "within_mu": per_component(np.mean(np.abs(e_gru) <= mu, axis=0)),
     }

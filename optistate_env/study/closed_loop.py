@@ -1,14 +1,16 @@
 """Closed-loop trials: each estimator feeds the MPC (``OptiState/ClosedLoop-v0``), per terrain and
 seed; falls, velocity-tracking RMSE and estimation RMSE.
 
-Estimators: ``truth`` (the oracle, a reference), ``optistate_kf`` (the paper's filter),
-``linear_kf`` (the Cheetah-style baseline), ``learned`` (a GRU checkpoint; with a vision variant
-the env also runs the ViT ``encoder``). Every trial uses the paper's commands (straight runs on
-slippery and incline, random elsewhere) and the same seeds for every estimator.
+Estimators: instances of the registry (:mod:`optistate_env.estimators`, labelled; the tables
+and keys show the labels): ``truth`` (a reference, it reads the truth), ``optistate_kf`` (the
+paper's filter), ``linear_kf`` (the Cheetah-style baseline), ``gru`` (a GRU checkpoint; with a
+vision variant the env also runs the ViT ``encoder``) and any plugin (the env's own estimator,
+``estimator=``). Every trial uses the paper's commands (straight runs on slippery and incline,
+random elsewhere) and the same seeds for every estimator.
 
 Metrics (``closed_loop.json``)::
 
-    {estimator: {terrain: {"falls": int, "trials": int, "seconds": [..], "vel_rmse": [vx, vy, wz],
+    {label: {terrain: {"falls": int, "trials": int, "seconds": [..], "vel_rmse": [vx, vy, wz],
                            "est_rmse": {component: rmse, "mean": ...},
                            "substituted_ticks": int, "failures": int}}}
 
@@ -31,13 +33,12 @@ from typing import Any
 
 import numpy as np
 
-from optistate_env.estimation.noise import STATE_NAMES
-from optistate_env.rotations import wrap_angle
+from optistate_env.estimators import EstimatorSpec, parse_specs
+from optistate_env.metrics import per_component, rmse, state_error, velocity_tracking_error
 from optistate_env.sim.commands import paper_command_mode
 from optistate_env.sim.terrain import terrain_list
 
 __all__ = [
-    "TRIAL_ESTIMATORS",
     "check_learned",
     "plot_trials",
     "run_trial",
@@ -47,19 +48,27 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-TRIAL_ESTIMATORS = ("truth", "optistate_kf", "linear_kf", "learned")
+
+def _gru_checkpoint(spec: EstimatorSpec, checkpoint: str | None) -> str:
+    """A ``gru`` instance's checkpoint: its option, else the trials' ``checkpoint``."""
+    ckpt = spec.options.get("checkpoint") or checkpoint
+    if not ckpt:
+        raise ValueError(
+            f"estimator {spec.label!r} (gru): expected a GRU checkpoint "
+            "(gru:LABEL:checkpoint=PATH, or checkpoint=PATH)"
+        )
+    return str(ckpt)
 
 
-def _policy(estimator: str, checkpoint: str | None):
-    """A function (obs, info) -> action (12,)."""
-    if estimator == "truth":
+def _policy(spec: EstimatorSpec, checkpoint: str | None):
+    """A function (obs, info) -> action (12,): ``truth`` reads ``info["true_state"]``, ``gru``
+    runs its checkpoint on the observation's window, every other estimator is the env's own
+    (``estimator=``) and its estimate is ``obs["kf_state"]``."""
+    if spec.name == "truth":
         return lambda obs, info: np.asarray(info["true_state"], dtype=np.float32)
-    if estimator in ("optistate_kf", "linear_kf"):
+    if spec.name != "gru":
         return lambda obs, info: obs["kf_state"]
-    if estimator != "learned":
-        raise ValueError(f"estimator: expected one of {TRIAL_ESTIMATORS}, got {estimator!r}")
-    if not checkpoint:
-        raise ValueError("estimator 'learned': expected a GRU checkpoint")
+    checkpoint = _gru_checkpoint(spec, checkpoint)
     import torch
     from tensordict import TensorDict
 
@@ -129,7 +138,7 @@ def _trained_encoder(doc: dict[str, Any]) -> str:
 
 
 def run_trial(
-    estimator: str,
+    estimator: str | EstimatorSpec,
     terrain: str,
     seed: int,
     seconds: float = 30.0,
@@ -142,17 +151,22 @@ def run_trial(
 
     import optistate_env  # noqa: F401
 
+    (spec,) = parse_specs([estimator])
     kwargs: dict[str, Any] = {
         "terrain": terrain,
         "robot": robot,
         "episode_seconds": seconds,
         "command": paper_command_mode(terrain),
         "feedback": "action",
-        "estimator": "linear_kf" if estimator == "linear_kf" else "optistate_kf",
+        # truth and gru act from the observation of the env's optistate_kf; every other
+        # estimator is the env's own and its estimate is the action
+        "estimator": "optistate_kf"
+        if spec.name in ("truth", "gru")
+        else (spec if spec.options else spec.name),
     }
-    if estimator == "learned" and encoder:
+    if spec.name == "gru" and encoder:
         kwargs["encoder"] = encoder
-    policy = _policy(estimator, checkpoint)
+    policy = _policy(spec, checkpoint)
     env = gym.make("OptiState/ClosedLoop-v0", **kwargs)
     core = env.unwrapped
     obs, info = env.reset(seed=seed)
@@ -161,29 +175,25 @@ def run_trial(
     fell = False
     while True:
         a = policy(obs, info)
-        e = np.asarray(a, dtype=float) - info["true_state"]
-        e[:3] = wrap_angle(e[:3])
-        est_err.append(e)
+        est_err.append(state_error(a, info["true_state"]))
         obs, _, term, trunc, info = env.step(a)
         x = info["true_state"]
         if info["time"] >= start:
-            c, s = np.cos(x[2]), np.sin(x[2])
-            v_b = np.array([c * x[9] + s * x[10], -s * x[9] + c * x[10], x[8]])
-            vel_err.append(v_b - core.controller.commanded_velocity)
+            vel_err.append(velocity_tracking_error(x, core.controller.commanded_velocity))
         if term or trunc:
             fell = bool(info["fell"])
             break
     env.close()
-    est = np.sqrt(np.mean(np.square(est_err), axis=0))
-    vel = np.sqrt(np.mean(np.square(vel_err), axis=0)) if vel_err else np.full(3, np.nan)
+    est = rmse(est_err)
+    vel = rmse(vel_err) if vel_err else np.full(3, np.nan)
     return {
-        "estimator": estimator,
+        "estimator": spec.label,
         "terrain": terrain,
         "seed": seed,
         "fell": fell,
         "seconds": float(info["time"]),
         "vel_rmse": vel.tolist(),
-        "est_rmse": dict(zip(STATE_NAMES, est.tolist(), strict=True)) | {"mean": float(est.mean())},
+        "est_rmse": per_component(est),
         # ticks whose action the env replaced by its filter's estimate: each one a failure
         "substituted_ticks": int(info["action_fallbacks"]),
         "mpc_fallbacks": int(info["mpc_fallbacks"]),
@@ -191,7 +201,7 @@ def run_trial(
 
 
 def run_trials(
-    estimators: list[str],
+    estimators: str | list[str | dict | EstimatorSpec],
     terrains: list[str],
     seeds: list[int],
     seconds: float = 30.0,
@@ -200,20 +210,25 @@ def run_trials(
     robot: str | None = None,
     progress: bool = True,
 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
-    """Every estimator × terrain × seed; returns (aggregated metrics, per-trial rows)."""
+    """Every estimator instance × terrain × seed; returns (aggregated metrics, per-trial rows),
+    keyed by the instances' labels. ``estimators``: see
+    :func:`~optistate_env.estimators.parse_specs`; a ``gru`` instance without its own
+    ``checkpoint`` option uses ``checkpoint``. Every GRU checkpoint (and its need of an
+    ``encoder``) is checked before any trial runs."""
     from tqdm import tqdm
 
-    bad = [e for e in estimators if e not in TRIAL_ESTIMATORS]
-    if bad:
-        raise ValueError(f"unknown estimator(s) {bad}: expected some of {TRIAL_ESTIMATORS}")
+    specs = parse_specs(estimators)
+    for spec in specs:
+        if spec.name == "gru":
+            check_learned(_gru_checkpoint(spec, checkpoint), encoder)
     terrains = terrain_list(terrains)
-    jobs = [(e, t, s) for e in estimators for t in terrains for s in seeds]
+    jobs = [(e, t, s) for e in specs for t in terrains for s in seeds]
     rows = [
         run_trial(e, t, s, seconds, checkpoint, encoder, robot)
         for e, t, s in tqdm(jobs, desc="closed loop", unit="trial", disable=not progress)
     ]
     metrics: dict[str, Any] = {}
-    for e in estimators:
+    for e in (spec.label for spec in specs):
         metrics[e] = {}
         for t in terrains:
             rs = [r for r in rows if r["estimator"] == e and r["terrain"] == t]

@@ -1,16 +1,22 @@
-"""Held-out evaluation of the learned estimators (paper Fig. 4 and Fig. 5).
+"""Held-out evaluation of the estimators (paper Fig. 4 and Fig. 5).
 
 On the held-out trajectories (one per terrain, :func:`split_trajectories`), at the last tick of
-every full window: the OptiState KF (``features[:, :12]``), the baseline KF (``baseline_state``)
-and each GRU checkpoint (x̄, μ), against ``true_state``. Angle errors are wrapped.
+every full window, against ``true_state`` (angle errors wrapped): ``optistate_kf`` (the stored
+``features[:, :12]``), ``linear_kf`` (the stored ``baseline_state``, when collected), each GRU
+instance (x̄, μ of its checkpoint on the stored windows) and any other estimator instance of the
+registry (:mod:`optistate_env.estimators`, plugins included). The dataset stores no raw sensor
+readings, so such an estimator is scored by stepping each held-out trajectory again from its
+record (seed, terrain, policy, settings): the env's own filter runs as collected (the trajectory
+is the same, checked against the stored truth) and the estimator steps beside it on the same
+inputs. Tables and keys use the instances' labels.
 
 ``heldout.json`` keys (stable)::
 
-    {"rmse": {estimator: {terrain | "all": {component: rmse, "mean": ...}}},
-     "improvement_over_kf_pct": {estimator: {component: %, "mean": %, "of_mean_rmse": %}},
+    {"rmse": {label: {terrain | "all": {component: rmse, "mean": ...}}},
+     "improvement_over_kf_pct": {label: {component: %, "mean": %, "of_mean_rmse": %}},
      "improvement_over_baseline_pct": {...},
-     "mu": {gru estimator: {"spearman": {component: rho, "mean": ...},
-                            "within_mu": {component: fraction, "mean": ...}}},
+     "mu": {gru label: {"spearman": {component: rho, "mean": ...},
+                        "within_mu": {component: fraction, "mean": ...}}},
      "ticks": {terrain: n}}
 """
 
@@ -23,42 +29,121 @@ from typing import Any
 import numpy as np
 import torch
 
-from optistate_env.data.dataset import open_dataset
+from optistate_env import estimators as registry
+from optistate_env.conventions import STATE_NAMES
+from optistate_env.data.dataset import Dataset, open_dataset
 from optistate_env.data.loaders import split_trajectories, window_starts
-from optistate_env.estimation.noise import STATE_NAMES
-from optistate_env.rotations import wrap_angle
+from optistate_env.estimators import EstimatorSpec, parse_specs
+from optistate_env.metrics import per_component, state_error, state_rmse
 
 __all__ = ["evaluate_heldout", "plot_bars", "plot_mu_band", "plot_timeseries"]
 
-
-def _wrapped(e: np.ndarray) -> np.ndarray:
-    e = np.array(e, dtype=np.float64)
-    e[..., :3] = wrap_angle(e[..., :3])
-    return e
+# the stored columns: (registry name, where the dataset keeps its estimate)
+_STORED = ("optistate_kf", "linear_kf")
 
 
-def _named(v: np.ndarray) -> dict[str, float]:
-    d = {n: float(x) for n, x in zip(STATE_NAMES, v, strict=True)}
-    d["mean"] = float(np.nanmean(v))
-    return d
+class _Beside:
+    """The env's own filter, with other estimators stepped beside it on the same inputs (the
+    filter's results, so the env and its trajectory, are unchanged)."""
+
+    def __init__(self, primary: Any, side: list[Any]) -> None:
+        self.primary, self.side = primary, side
+
+    def __getattr__(self, name: str) -> Any:  # state, cov, rejected_total, ...: the filter's
+        return getattr(self.primary, name)
+
+    def reset(self, x0: np.ndarray | None = None) -> None:
+        self.primary.reset(x0)
+        for est in self.side:
+            est.reset(x0)
+
+    def step(self, reading: Any, forces_w: np.ndarray, contact: np.ndarray) -> np.ndarray:
+        x = self.primary.step(reading, forces_w, contact)
+        for est in self.side:
+            est.step(reading, forces_w, contact)
+        return x
 
 
-def _rmse(est: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.mean(_wrapped(est - truth) ** 2, axis=0))
+def _resimulated(ds: Dataset, ticks: Any, specs: list[EstimatorSpec]) -> dict[str, np.ndarray]:
+    """Estimates (n_ticks, 12) of ``specs`` on the held-out ``ticks``, by stepping each
+    trajectory again from its record (see the module docstring)."""
+    import gymnasium as gym
+
+    import optistate_env  # noqa: F401  (registers the envs)
+    from optistate_env.sim.commands import paper_command_mode
+
+    records = ds.trajectory_records()
+    out = {s.label: np.full((len(ticks["traj_id"]), 12), np.nan) for s in specs}
+    for tid in torch.unique(ticks["traj_id"]).tolist():
+        rows = torch.nonzero(ticks["traj_id"] == tid).squeeze(1).numpy()
+        steps = ticks["step"][rows].numpy()
+        rec = records[tid]
+        policy = str(rec["policy"])
+        if policy not in ("optistate_kf", "truth"):
+            raise ValueError(
+                f"held-out trajectory {tid}: collected with policy {policy!r}; estimators "
+                f"{[s.label for s in specs]} are scored by stepping it again, which needs a "
+                "collection policy of optistate_kf or truth"
+            )
+        st = ds.meta["settings"][rec["settings_key"]]
+        command = st["command"]
+        if command == "paper":
+            command = paper_command_mode(rec["terrain"])
+        env = gym.make(
+            st["env"], terrain=rec["terrain"], episode_seconds=st["seconds"],
+            feedback=st["feedback"], depth=st["depth"], baseline=st["baseline"], command=command,
+        )  # fmt: skip
+        core = env.unwrapped
+        side = [s.make(core.robot) for s in specs]
+        for est in side:
+            registry.attach_truth(est, lambda core=core: core._truth)
+        core.kf = _Beside(core.kf, side)
+        states = np.full((int(steps.max()) + 1, len(side), 12), np.nan)
+        truth = np.full((len(states), 12), np.nan)
+        obs, info = env.reset(seed=int(rec["seed"]))
+        for k in range(len(states)):
+            if k:
+                a = info["true_state"] if policy == "truth" else obs["kf_state"]
+                obs, _, term, trunc, info = env.step(np.asarray(a, dtype=np.float32))
+            states[k] = [est.state for est in side]
+            truth[k] = info["true_state"]
+            if k and (term or trunc):
+                break
+        env.close()
+        if not np.array_equal(truth[steps], ticks["true_state"][rows].numpy()):
+            raise ValueError(
+                f"held-out trajectory {tid}: stepping it again from its record did not give the "
+                "stored truth (collected by another version?); re-collect the dataset"
+            )
+        for j, s in enumerate(specs):
+            out[s.label][rows] = states[steps, j]
+    return out
 
 
 def evaluate_heldout(
     dataset: str | Path,
-    checkpoints: dict[str, str],
+    checkpoints: dict[str, str] | None,
     out: str | Path,
     seed: int = 0,
     window: int = 10,
+    estimators: Any = None,
 ) -> dict[str, Any]:
-    """Evaluate every checkpoint (name → GRU checkpoint path) with the KF and the baseline on the
-    held-out split; writes ``heldout.json`` and the plots into ``out``; returns the metrics."""
+    """Score estimator instances on the held-out split; writes ``heldout.json`` and the plots
+    into ``out``; returns the metrics.
+
+    ``checkpoints``: label → GRU checkpoint path (each a ``gru`` instance). ``estimators``:
+    more instances (:func:`~optistate_env.estimators.parse_specs`: a ``gru`` one with its
+    ``checkpoint`` option, any other registered estimator). ``optistate_kf`` and ``linear_kf``
+    (when the dataset stores ``baseline_state``) are always scored, from the stored columns.
+    """
     from optistate_env.learning.metrics import mu_spearman
     from optistate_env.learning.policy import LearnedEstimator
 
+    specs = [
+        EstimatorSpec("gru", label, {"checkpoint": path})
+        for label, path in (checkpoints or {}).items()
+    ]
+    specs = parse_specs([*specs, *parse_specs(estimators)])
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ds = open_dataset(dataset)
@@ -75,18 +160,41 @@ def evaluate_heldout(
     truth = ticks["true_state"][last].numpy()
     names = ds.meta["terrains"]
     terrain = np.array([names[int(t)] for t in ticks["terrain"][last]])
-    est: dict[str, np.ndarray] = {"kf": ticks["features"][last, :12].numpy().astype(np.float64)}
+    stored = {"optistate_kf": ticks["features"][last, :12].numpy().astype(np.float64)}
     if "baseline_state" in ticks.keys():
-        est["baseline_kf"] = ticks["baseline_state"][last].numpy()
+        stored["linear_kf"] = ticks["baseline_state"][last].numpy()
+    est: dict[str, np.ndarray] = dict(stored)
     mus: dict[str, np.ndarray] = {}
-    for name, path in checkpoints.items():
-        model = LearnedEstimator.load(path)
-        lat = None
-        if model.config.uses_vision:
-            if lat_all is None:
-                raise ValueError(f"{name}: a vision GRU needs latents: encode the dataset first")
-            lat = lat_all[idx].numpy()
-        est[name], mus[name] = model.estimate(feats, lat)
+    again = []
+    for spec in specs:
+        if spec.name in stored and not spec.options:  # the stored estimate, maybe relabelled
+            est[spec.label] = stored[spec.name]
+            continue
+        if spec.label in stored:
+            raise ValueError(
+                f"estimator label {spec.label!r}: taken by the stored estimate of that name"
+            )
+        if spec.name == "gru":
+            if not spec.options.get("checkpoint"):
+                raise ValueError(
+                    f"estimator {spec.label!r} (gru): expected its checkpoint=PATH option"
+                )
+            model = LearnedEstimator.load(spec.options["checkpoint"])
+            lat = None
+            if model.config.uses_vision:
+                if lat_all is None:
+                    raise ValueError(
+                        f"{spec.label}: a vision GRU needs latents: encode the dataset first"
+                    )
+                lat = lat_all[idx].numpy()
+            est[spec.label], mus[spec.label] = model.estimate(feats, lat)
+        elif spec.name == "truth":
+            est[spec.label] = truth.astype(np.float64)
+        else:
+            again.append(spec)
+    if again:
+        for label, x in _resimulated(ds, ticks, again).items():
+            est[label] = x[last.numpy()]
 
     metrics: dict[str, Any] = {
         "rmse": {},
@@ -96,28 +204,31 @@ def evaluate_heldout(
         "ticks": {t: int((terrain == t).sum()) for t in np.unique(terrain)},
     }
     for name, x in est.items():
-        by = {t: _named(_rmse(x[terrain == t], truth[terrain == t])) for t in np.unique(terrain)}
-        by["all"] = _named(_rmse(x, truth))
+        by = {
+            t: per_component(state_rmse(x[terrain == t], truth[terrain == t]))
+            for t in np.unique(terrain)
+        }
+        by["all"] = per_component(state_rmse(x, truth))
         metrics["rmse"][name] = by
     for ref, key in (
-        ("kf", "improvement_over_kf_pct"),
-        ("baseline_kf", "improvement_over_baseline_pct"),
+        ("optistate_kf", "improvement_over_kf_pct"),
+        ("linear_kf", "improvement_over_baseline_pct"),
     ):
         if ref not in est:
             continue
-        r_ref = _rmse(est[ref], truth)
+        r_ref = state_rmse(est[ref], truth)
         for name, x in est.items():
             if name == ref:
                 continue
-            r = _rmse(x, truth)
-            d = _named(100.0 * (r_ref - r) / np.maximum(r_ref, 1e-12))
+            r = state_rmse(x, truth)
+            d = per_component(100.0 * (r_ref - r) / np.maximum(r_ref, 1e-12))
             d["of_mean_rmse"] = float(100.0 * (r_ref.mean() - r.mean()) / max(r_ref.mean(), 1e-12))
             metrics[key][name] = d
     for name, mu in mus.items():
-        err = np.abs(_wrapped(est[name] - truth))
+        err = np.abs(state_error(est[name], truth))
         metrics["mu"][name] = {
-            "spearman": _named(np.array(mu_spearman(mu, err))),
-            "within_mu": _named(np.mean(err <= mu, axis=0)),
+            "spearman": per_component(np.array(mu_spearman(mu, err))),
+            "within_mu": per_component(np.mean(err <= mu, axis=0)),
         }
     (out / "heldout.json").write_text(json.dumps(metrics, indent=1))
     t_axis = np.arange(len(truth)) * 0.005

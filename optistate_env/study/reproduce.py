@@ -257,7 +257,7 @@ def _stage_closed_loop(study: Study, s: dict[str, Any]) -> Any:
     c = s["closed_loop"]
     terrains = _terrains(s)
     metrics, rows = run_trials(
-        ["truth", "optistate_kf", "linear_kf", "learned"],
+        ["truth", "optistate_kf", "linear_kf", "gru"],
         terrains,
         list(c["seeds"]),
         float(c["seconds"]),

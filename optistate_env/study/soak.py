@@ -6,7 +6,7 @@ shows: memory growth, falls, and whether any observation ever goes non-finite.
 >>> out["memory"]["growth_percent"], out["falls"], out["non_finite_observations"]
 
 The env runs with ``feedback="action"``; the action is the estimator's estimate (``truth``: the
-true state; ``optistate_kf`` / ``linear_kf``: the env's ``kf_state`` from that filter) or any
+true state; any other registered estimator: the env's ``kf_state`` from it) or any
 ``policy(obs, info) -> action``. A fall is recorded (simulated time, episode, trunk position)
 and the env is reset with the next seed; so is the end of an episode. Every tick, every
 observation key is checked: the number of ticks with a non-finite value and the largest
@@ -28,14 +28,15 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+import gymnasium as gym
 import numba as nb
 import numpy as np
 
-__all__ = ["SOAK_ESTIMATORS", "rss_bytes", "soak"]
+from optistate_env import estimators
+
+__all__ = ["rss_bytes", "soak"]
 
 log = logging.getLogger(__name__)
-
-SOAK_ESTIMATORS = ("truth", "optistate_kf", "linear_kf")
 
 
 def rss_bytes() -> int:
@@ -70,14 +71,15 @@ def _abs_max(a):  # pragma: no cover - compiled
 def _policy(estimator: str | Callable[[Any, Any], Any]) -> Callable[[Any, Any], Any]:
     if callable(estimator):
         return estimator
-    if estimator == "truth":
+    if not isinstance(estimator, str):
+        raise ValueError(
+            f"soak estimator: expected a registry name ({estimators.available()}) or a policy "
+            f"(obs, info) -> action, got {estimator!r}"
+        )
+    (spec,) = estimators.parse_specs([estimator])  # unknown names: listing available()
+    if spec.name == "truth":
         return lambda obs, info: np.asarray(info["true_state"], dtype=np.float32)
-    if estimator in ("optistate_kf", "linear_kf"):
-        return lambda obs, info: obs["kf_state"]
-    raise ValueError(
-        f"soak estimator: expected one of {SOAK_ESTIMATORS} or a policy (obs, info) -> action, "
-        f"got {estimator!r}"
-    )
+    return lambda obs, info: obs["kf_state"]  # the env's own estimator (estimator=)
 
 
 def soak(
@@ -94,7 +96,10 @@ def soak(
 
     Args:
         terrain: the env's terrain.
-        estimator: what feeds the MPC: a name of :data:`SOAK_ESTIMATORS` or a policy.
+        estimator: what feeds the MPC: an estimator of the registry
+            (:func:`optistate_env.estimators.available`, or one instance in the short form;
+            ``truth`` reads the truth, any other runs as the env's own ``estimator=``) or a
+            policy ``(obs, info) -> action``.
         seconds: simulated seconds in all (over as many episodes as it takes).
         seed: seed of the first episode; episode ``k`` is reset with ``seed + k``.
         episode_seconds: the env's episode length (each end resets the env).
@@ -110,16 +115,13 @@ def soak(
         the env's counters summed over episodes (``action_fallbacks``, ``mpc_fallbacks``,
         ``rejected_measurements``).
     """
-    import gymnasium as gym
-
-    import optistate_env  # noqa: F401
 
     if not (isinstance(seconds, (int, float)) and seconds > 0):
         raise ValueError(f"soak seconds: expected a positive number, got {seconds!r}")
     if not (isinstance(sample_every, (int, float)) and sample_every > 0):
         raise ValueError(f"soak sample_every: expected a positive number, got {sample_every!r}")
     policy = _policy(estimator)
-    filt = "linear_kf" if estimator == "linear_kf" else "optistate_kf"
+    filt = "optistate_kf" if callable(estimator) or estimator == "truth" else estimator
     kwargs = {"estimator": filt, "episode_seconds": episode_seconds} | env_kwargs
     env = gym.make("OptiState/ClosedLoop-v0", terrain=terrain, feedback="action", **kwargs)
     dt = env.unwrapped.dt

@@ -232,14 +232,14 @@ def test_append_of_a_repeat_is_refused_and_paired_data_stays_together(tmp_path):
     with pytest.raises(ValueError, match=r"would repeat .*seed=8 starts past"):
         collect({**TINY, "trajectories": 1, "out": str(out), "append": True})
     assert open_dataset(out).n_trajectories == 3
-    collect({**TINY, "trajectories": 3, "policy": "oracle", "out": str(out), "append": True})
+    collect({**TINY, "trajectories": 3, "policy": "truth", "out": str(out), "append": True})
     ds = open_dataset(out)
     rec = ds.trajectory_records()
     for split_seed in range(4):
         train, test = split_trajectories(ds, test_per_terrain=1, seed=split_seed)
         assert len(test) == 2 and len(train) == 4
         assert {rec[t]["seed"] for t in test}.isdisjoint({rec[t]["seed"] for t in train})
-        assert {rec[t]["policy"] for t in test} == {"kf", "oracle"}
+        assert {rec[t]["policy"] for t in test} == {"optistate_kf", "truth"}
 
 
 def test_the_writer_refuses_a_repeated_trajectory(tmp_path):
@@ -249,9 +249,9 @@ def test_the_writer_refuses_a_repeated_trajectory(tmp_path):
     ticks = ds.ticks.to_tensordict().exclude("traj_id", "step")
     settings = ds.meta["settings"][ds.trajectory_records()[0]["settings_key"]]
     writer = DatasetWriter(ds_dir, {}, TICKS, 0)
-    with pytest.raises(ValueError, match=r"seed 5 on flat, policy kf.*already there"):
-        writer.add_trajectory(ticks, None, seed=5, policy="kf", settings=settings)
-    writer.add_trajectory(ticks, None, seed=6, policy="kf", settings=settings)
+    with pytest.raises(ValueError, match=r"seed 5 on flat, policy optistate_kf.*already there"):
+        writer.add_trajectory(ticks, None, seed=5, policy="optistate_kf", settings=settings)
+    writer.add_trajectory(ticks, None, seed=6, policy="optistate_kf", settings=settings)
     writer.close()
     assert [r["seed"] for r in open_dataset(ds_dir).trajectory_records().values()] == [5, 6]
 

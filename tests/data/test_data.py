@@ -51,7 +51,7 @@ def test_dataset_records_schema_config_and_columns(dataset_dir):
     rough = 1000 * list(meta["terrains"]).index("rough")
     records = ds.trajectory_records()
     assert [r["seed"] for r in records.values()] == [SEED, SEED + 1, SEED + rough, SEED + rough + 1]
-    assert {r["policy"] for r in records.values()} == {"kf"}
+    assert {r["policy"] for r in records.values()} == {"optistate_kf"}
     (key,) = {r["settings_key"] for r in records.values()}
     assert meta["settings"][key]["seconds"] == 0.5 and meta["settings"][key]["depth"]
     # trajectories are contiguous and their steps count up from 0

@@ -32,4 +32,4 @@ def test_bad_trial_settings_are_refused():
     with pytest.raises(ValueError, match="unknown terrain"):
         run_trials(["truth"], ["lava"], [0], progress=False)
     with pytest.raises(ValueError, match="checkpoint"):
-        run_trials(["learned"], ["flat"], [0], progress=False)
+        run_trials(["gru"], ["flat"], [0], progress=False)

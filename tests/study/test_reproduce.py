@@ -45,9 +45,15 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["profile"] == "tiny"
     rmse = metrics["heldout"]["rmse"]
-    assert {"kf", "baseline_kf", "optistate", "optistate_no_kf", "optistate_no_vision"} <= set(rmse)
-    assert set(rmse["kf"]) == {"flat", "rough", "all"}
-    assert set(metrics["closed_loop"]) == {"truth", "optistate_kf", "linear_kf", "learned"}
+    assert {
+        "optistate_kf",
+        "linear_kf",
+        "optistate",
+        "optistate_no_kf",
+        "optistate_no_vision",
+    } <= set(rmse)
+    assert set(rmse["optistate_kf"]) == {"flat", "rough", "all"}
+    assert set(metrics["closed_loop"]) == {"truth", "optistate_kf", "linear_kf", "gru"}
     report = (out / "report.md").read_text()
     for needle in ("Held-out", "Closed loop", "heldout_estimates.png", "robot_flat.gif"):
         assert needle in report

@@ -29,8 +29,10 @@ def test_a_short_soak_records_falls_memory_and_finiteness():
 
 
 def test_bad_soak_settings_are_refused():
-    with pytest.raises(ValueError, match="soak estimator: expected one of"):
+    with pytest.raises(ValueError, match="estimator 'oracle' was renamed 'truth'"):
         soak(seconds=1.0, estimator="oracle")
+    with pytest.raises(ValueError, match="soak estimator: expected a registry name"):
+        soak(seconds=1.0, estimator=3)
     with pytest.raises(ValueError, match="soak seconds"):
         soak(seconds=0)
 
