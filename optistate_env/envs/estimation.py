@@ -98,8 +98,11 @@ _MANUAL = """
      depth               include the raw depth image (default False)
      window              N, ticks in the sensor window (default 10)
      dt                  estimator tick, s (default 0.005; must match the controller)
-     estimator           the model-based filter behind ``kf_state``: "optistate_kf" (the
-                         paper's, default) or "linear_kf" (the Cheetah-style baseline)
+     estimator           the estimator behind ``kf_state``, ``kf_cov`` and the window's first
+                         columns: a name of ``optistate_env.estimators.available()``
+                         ("optistate_kf", the paper's filter, default; "linear_kf", the
+                         Cheetah-style baseline; "truth"; "gru:checkpoint=PATH"; plugins),
+                         or an ``EstimatorSpec`` (docs/estimators.md)
      baseline            also run the other filter on the same inputs; its estimate is
                          ``info["baseline_state"]`` (zeros when off)
      reward_weights      4 weights in [0, 1e6] (orientation, position, angular, linear
