@@ -209,3 +209,56 @@ def test_plugin_in_the_heldout_tables(tmp_path, monkeypatch):
     assert m["rmse"]["still"]["all"]["mean"] > 0.0
     assert "still" in m["improvement_over_kf_pct"]
     assert "| still |" in "\n".join(heldout_section(m))
+
+
+# -- gru -----------------------------------------------------------------------------------
+
+
+def _gru_checkpoint(tmp_path: Path, variant: str = "no_vision") -> str:
+    import torch
+
+    from optistate_env.conventions import N_FEATURES
+    from optistate_env.learning import GRUConfig, GRUEstimator, fit_normaliser, save_checkpoint
+
+    cfg = GRUConfig(variant=variant, hidden=8, layers=1)
+    g = torch.Generator().manual_seed(0)
+    feats = torch.randn(100, N_FEATURES, generator=g)
+    lat = torch.randn(100, 128, generator=g) if cfg.uses_vision else None
+    norm = fit_normaliser(cfg, feats, feats[:, :12].double(), lat, fitted_on={"split": "train"})
+    return str(save_checkpoint(tmp_path / f"{variant}.pt", GRUEstimator(cfg, norm)))
+
+
+def test_gru_by_name_equals_the_checkpoint_on_the_envs_window(tmp_path):
+    """The registry's gru builds the env's feature rows itself: with the MPC fed the truth (so
+    both envs walk the same), its estimate is the checkpoint's x̄ on the window of the env
+    that runs the OptiState KF."""
+    from optistate_env.learning.policy import LearnedEstimator
+
+    ckpt = _gru_checkpoint(tmp_path)
+    kw = {"terrain": "flat", "feedback": "truth", "episode_seconds": 0.2}
+    mine = gym.make("OptiState/Estimation-v0", estimator=f"gru:checkpoint={ckpt}", **kw)
+    ref = gym.make("OptiState/Estimation-v0", **kw)
+    learned = LearnedEstimator.load(ckpt)
+    (a, _), (b, _) = mine.reset(seed=3), ref.reset(seed=3)
+    for _ in range(15):
+        xbar, _ = learned.estimate(b["sensor_window"])
+        assert np.array_equal(a["kf_state"], xbar.astype(np.float32))
+        a, *_ = mine.step(np.zeros(12, np.float32))
+        b, *_ = ref.step(np.zeros(12, np.float32))
+    assert mine.unwrapped.kf.rejected_total == ref.unwrapped.kf.rejected_total
+    mine.close()
+    ref.close()
+
+
+def test_gru_vision_variant_needs_its_latent(tmp_path, builtin_robot):
+    est = estimators.make("gru", builtin_robot, checkpoint=_gru_checkpoint(tmp_path, "full"))
+    est.reset(np.zeros(12))
+    env = gym.make("OptiState/Estimation-v0", episode_seconds=0.05)
+    env.reset(seed=0)
+    core = env.unwrapped
+    with pytest.raises(ValueError, match="depth_latent"):
+        est.step(core.world.read_sensors(), np.zeros(12), np.ones(4))
+    est.depth_latent = np.zeros(128)
+    assert est.step(core.world.read_sensors(), np.zeros(12), np.ones(4)).shape == (12,)
+    assert est.cov.shape == (12, 12)
+    env.close()
