@@ -39,8 +39,6 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from optistate_env.overrides import flat_settings, parse_overrides, with_config_file
 
 __all__ = ["COMMANDS", "SETTINGS", "command_settings", "main", "resolve_config"]
@@ -200,7 +198,6 @@ def _cmd_evaluate(overrides: dict[str, Any]) -> int:
     from tqdm import tqdm
 
     from optistate_env.control.trial import run_walk
-    from optistate_env.conventions import STATE_NAMES
     from optistate_env.estimation.evaluate import (
         offline_metrics,
         paper_command,
@@ -209,6 +206,7 @@ def _cmd_evaluate(overrides: dict[str, Any]) -> int:
         write_report,
     )
     from optistate_env.estimators import attach_truth, parse_specs
+    from optistate_env.metrics import per_component
     from optistate_env.robots import load_robot
     from optistate_env.sim.world import World
 
@@ -228,8 +226,8 @@ def _cmd_evaluate(overrides: dict[str, Any]) -> int:
         jobs = [(e, t) for e in names for t in terrains]
         for spec, terrain in tqdm(jobs, desc="closed loop", unit="run", file=sys.stderr):
             world = World(robot=robot, terrain=terrain, seed=seed)  # as run_walk makes it
-            est = spec.make(robot)
-            attach_truth(est, world.true_state)  # a reference that reads the truth
+            estimator = spec.make(robot)
+            attach_truth(estimator, world.true_state)  # a reference that reads the truth
             r = run_walk(
                 robot,
                 terrain,
@@ -237,10 +235,9 @@ def _cmd_evaluate(overrides: dict[str, Any]) -> int:
                 command=paper_command(terrain),
                 seed=seed,
                 world=world,
-                estimator=est,
+                estimator=estimator,
             )
-            est = dict(zip(STATE_NAMES, r.est_rmse or [float("nan")] * 12, strict=False))
-            est["mean"] = float(np.mean(list(est.values())))
+            est = per_component(r.est_rmse or [float("nan")] * 12)
             cl.setdefault(spec.label, {})[terrain] = {
                 "fell": r.fell,
                 "seconds": r.seconds,
