@@ -262,3 +262,18 @@ def test_gru_vision_variant_needs_its_latent(tmp_path, builtin_robot):
     assert est.step(core.world.read_sensors(), np.zeros(12), np.ones(4)).shape == (12,)
     assert est.cov.shape == (12, 12)
     env.close()
+
+
+def test_config_files_give_instances_as_a_list(tmp_path):
+    from optistate_env.cli import main
+
+    cfg = tmp_path / "trials.yaml"
+    cfg.write_text(
+        "estimators:\n  - name: optistate_kf\n  - {name: linear_kf, label: baseline}\n"
+        "  - {name: truth, label: reference, options: {}}\n"
+    )
+    out = tmp_path / "cl"
+    args = ["closed-loop", f"config={cfg}", "terrain=flat", "seconds=0.2", "seeds=0", f"out={out}"]
+    assert main(args) == 0
+    metrics = json.loads((out / "closed_loop.json").read_text())["metrics"]
+    assert list(metrics) == ["optistate_kf", "baseline", "reference"]
