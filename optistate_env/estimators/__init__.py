@@ -121,8 +121,11 @@ def _unknown(name: Any) -> ValueError:
 
 def check_names(names: Iterable[Any]) -> None:
     """Refuse (``ValueError`` listing :func:`available`) any name that is not registered."""
+    rest = [n for n in names if not (isinstance(n, str) and n in BUILTIN)]
+    if not rest:  # the built-ins need no scan of the installed distributions
+        return
     known = set(available())
-    for name in names:
+    for name in rest:
         if not isinstance(name, str) or name not in known:
             raise _unknown(name)
 
