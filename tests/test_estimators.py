@@ -62,6 +62,19 @@ def test_unknown_names_list_available_everywhere(builtin_robot):
             call()
 
 
+def test_collection_policies_are_registry_names():
+    from optistate_env.data.policies import make_policy
+
+    assert make_policy("optistate_kf").in_keys == ["kf_state"]
+    assert make_policy("truth").in_keys == ["true_state"]
+    with pytest.raises(ValueError, match="policy: expected one of"):
+        make_policy("linear_kf")  # registered, but a collection's env runs the OptiState KF
+    with pytest.raises(ValueError, match="policy: estimator 'kf' was renamed 'optistate_kf'"):
+        make_policy("kf")
+    with pytest.raises(ValueError, match="checkpoint"):
+        make_policy("gru")
+
+
 def test_short_form_and_config_lists():
     a, b, c = parse_specs("optistate_kf,linear_kf:baseline:config=none,gru:full:checkpoint=r/f.pt")
     assert (a.name, a.label, a.options) == ("optistate_kf", "optistate_kf", {})
@@ -209,6 +222,14 @@ def test_plugin_in_the_heldout_tables(tmp_path, monkeypatch):
     assert m["rmse"]["still"]["all"]["mean"] > 0.0
     assert "still" in m["improvement_over_kf_pct"]
     assert "| still |" in "\n".join(heldout_section(m))
+    from optistate_env.cli import main
+
+    out = tmp_path / "ev"
+    assert (
+        main(["evaluate", f"dataset={ds}", "estimators=optistate_kf,dead:still", f"out={out}"]) == 0
+    )
+    assert "| still |" in (out / "report.md").read_text()
+    assert "still" in json.loads((out / "metrics.json").read_text())["heldout"]["rmse"]
 
 
 # -- gru -----------------------------------------------------------------------------------
