@@ -4,5 +4,6 @@ the rows it measured and the table the CLI prints; the CLI only parses, dispatch
 
 - :func:`~optistate_env.commands.simulate.simulate`: ``optistate simulate``;
 - :func:`~optistate_env.commands.walk.walk`: ``optistate walk``;
-- :func:`~optistate_env.commands.fit_noise.fit_noise_runs`: ``optistate fit-noise``.
+- :func:`~optistate_env.commands.fit_noise.fit_noise_runs`: ``optistate fit-noise``;
+- :func:`~optistate_env.commands.evaluate.evaluate_terrains`: ``optistate evaluate`` on fresh runs.
 """
