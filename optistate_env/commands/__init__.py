@@ -1,6 +1,7 @@
 """What the CLI's simulation sub-commands run (application layer): each function takes the
-settings ``optistate <command>`` resolved (:func:`optistate_env.cli.resolve_config`) and returns
-the rows it measured and the table the CLI prints; the CLI only parses, dispatches and prints.
+settings ``optistate <command>`` resolved (:func:`optistate_env.cli.resolve_config`), runs the
+simulations, writes the files the command writes and returns what the CLI prints (the table's
+lines and rows, or the metrics); the CLI only parses, dispatches and prints.
 
 - :func:`~optistate_env.commands.simulate.simulate`: ``optistate simulate``;
 - :func:`~optistate_env.commands.walk.walk`: ``optistate walk``;
