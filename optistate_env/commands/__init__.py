@@ -1,7 +1,8 @@
 """What the CLI's simulation sub-commands run (application layer): each function takes the
 settings ``optistate <command>`` resolved (:func:`optistate_env.cli.resolve_config`), runs the
-simulations, writes the files the command writes and returns what the CLI prints (the table's
-lines and rows, or the metrics); the CLI only parses, dispatches and prints.
+simulations and returns what the CLI prints and reports (the table's lines and rows, or the
+metrics); ``fit-noise`` and ``evaluate`` also write their files to ``out``. The CLI only parses,
+dispatches and prints.
 
 - :func:`~optistate_env.commands.simulate.simulate`: ``optistate simulate``;
 - :func:`~optistate_env.commands.walk.walk`: ``optistate walk``;
