@@ -121,7 +121,9 @@ def soak(
     if not (isinstance(sample_every, (int, float)) and sample_every > 0):
         raise ValueError(f"soak sample_every: expected a positive number, got {sample_every!r}")
     policy = _policy(estimator)
-    filt = "optistate_kf" if callable(estimator) or estimator == "truth" else estimator
+    # the env runs its OptiState KF under a policy or truth, else the named estimator itself
+    reads_obs = callable(estimator) or estimators.parse_specs([estimator])[0].name == "truth"
+    filt = "optistate_kf" if reads_obs else estimator
     kwargs = {"estimator": filt, "episode_seconds": episode_seconds} | env_kwargs
     env = gym.make("OptiState/ClosedLoop-v0", terrain=terrain, feedback="action", **kwargs)
     dt = env.unwrapped.dt
