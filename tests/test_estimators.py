@@ -298,3 +298,15 @@ def test_config_files_give_instances_as_a_list(tmp_path):
     assert main(args) == 0
     metrics = json.loads((out / "closed_loop.json").read_text())["metrics"]
     assert list(metrics) == ["optistate_kf", "baseline", "reference"]
+
+
+def test_gru_instances_replay_offline_under_their_labels(tmp_path, builtin_robot):
+    from optistate_env.estimation.evaluate import offline_metrics, record_runs
+
+    logs = record_runs(builtin_robot, ["flat"], 0.6, 0, progress=False)
+    ckpt = _gru_checkpoint(tmp_path)
+    specs = f"gru:first:checkpoint={ckpt},gru:second:checkpoint={ckpt},linear_kf"
+    metrics, estimates = offline_metrics(builtin_robot, logs, specs)
+    assert list(metrics) == ["first", "second", "linear_kf"]
+    assert np.array_equal(estimates["first"]["flat"], estimates["second"]["flat"])
+    assert np.isfinite(metrics["first"]["flat"]["mean"])
