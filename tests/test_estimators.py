@@ -310,3 +310,22 @@ def test_gru_instances_replay_offline_under_their_labels(tmp_path, builtin_robot
     assert list(metrics) == ["first", "second", "linear_kf"]
     assert np.array_equal(estimates["first"]["flat"], estimates["second"]["flat"])
     assert np.isfinite(metrics["first"]["flat"]["mean"])
+
+
+def test_dataset_records_of_the_old_policy_names_are_the_same_policies(tmp_path):
+    """Datasets collected before the renaming record policy 'kf': the writer's repeat check
+    (and resume, and the splitter) take it as 'optistate_kf'."""
+    from optistate_env.data.collect import collect
+    from optistate_env.data.dataset import DatasetWriter, open_dataset
+
+    ds_dir = tmp_path / "d"
+    collect({"out": str(ds_dir), "terrains": "flat", "seconds": 0.1, "trajectories": 1,
+             "workers": 1, "frames_per_batch": 20, "progress": False, "depth": False,
+             "baseline": False, "seed": 5})  # fmt: skip
+    ds = open_dataset(ds_dir)
+    ticks = ds.ticks.to_tensordict().exclude("traj_id", "step")
+    settings = ds.meta["settings"][ds.trajectory_records()[0]["settings_key"]]
+    writer = DatasetWriter(ds_dir, {}, len(ticks), 0)
+    with pytest.raises(ValueError, match="already there"):
+        writer.add_trajectory(ticks, None, seed=5, policy="kf", settings=settings)
+    writer.close()

@@ -58,6 +58,7 @@ from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.data import Composite, Unbounded
 from tqdm import tqdm
 
+from optistate_env import estimators
 from optistate_env.data.dataset import DatasetWriter, open_dataset, settings_key
 from optistate_env.data.policies import make_policy
 from optistate_env.envs.base import ENV_KWARGS
@@ -387,7 +388,8 @@ def _plan(
     key, policy = settings_key(settings), str(cfg["policy"])
     have: dict[tuple[int, str], int] = {}
     for tid, r in ds.trajectory_records().items():
-        if r["settings_key"] == key and r["policy"] == policy:
+        # records of earlier versions name the policy kf / oracle / learned
+        if r["settings_key"] == key and estimators.canonical(r["policy"]) == policy:
             have[(r["seed"], r["terrain"])] = tid
     if cfg["append"] and not cfg["resume"]:
         repeats = [(s, t) for t, seeds in target.items() for s in seeds if (s, t) in have]

@@ -51,6 +51,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict
 
+from optistate_env import estimators
 from optistate_env.conventions import FEATURE_NAMES, N_FEATURES
 from optistate_env.sim.terrain import TERRAINS
 
@@ -296,7 +297,9 @@ class DatasetWriter:
 
 
 def _record_key(record: dict[str, Any]) -> tuple[int, str, str, str]:
-    return (record["seed"], record["terrain"], record["policy"], record["settings_key"])
+    # earlier versions named the policies kf / oracle / learned: the same policies
+    policy = estimators.canonical(record["policy"])
+    return (record["seed"], record["terrain"], policy, record["settings_key"])
 
 
 def _recollect_command(root: Path, meta: dict[str, Any]) -> str:

@@ -14,6 +14,7 @@ import logging
 
 import torch
 
+from optistate_env import estimators
 from optistate_env.data.dataset import Dataset
 
 __all__ = ["split_trajectories"]
@@ -39,7 +40,7 @@ def split_trajectories(
     seen: dict[tuple, int] = {}
     groups: dict[str, dict[int, list[int]]] = {}
     for tid, r in ds.trajectory_records().items():
-        key = (r["seed"], r["terrain"], r["policy"], r["settings_key"])
+        key = (r["seed"], r["terrain"], estimators.canonical(r["policy"]), r["settings_key"])
         if key in seen:
             raise ValueError(
                 f"dataset {ds.root}: trajectories {seen[key]} and {tid} repeat each other (seed "

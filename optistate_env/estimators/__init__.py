@@ -48,6 +48,7 @@ __all__ = [
     "PluginEstimator",
     "attach_truth",
     "available",
+    "canonical",
     "check_names",
     "make",
     "parse_specs",
@@ -117,6 +118,12 @@ def _unknown(name: Any) -> ValueError:
             f"estimator {name!r} was renamed {RENAMED[name]!r}: expected one of {available()}"
         )
     return ValueError(f"unknown estimator {name!r}: expected one of {available()}")
+
+
+def canonical(name: str) -> str:
+    """The current name of an estimator given by any of its names (:data:`RENAMED`): what
+    records written before the renaming (a dataset's ``policy``) are compared by."""
+    return RENAMED.get(name, name)
 
 
 def check_names(names: Iterable[Any]) -> None:

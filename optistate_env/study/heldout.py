@@ -78,7 +78,7 @@ def _resimulated(ds: Dataset, ticks: Any, specs: list[EstimatorSpec]) -> dict[st
         rows = torch.nonzero(ticks["traj_id"] == tid).squeeze(1).numpy()
         steps = ticks["step"][rows].numpy()
         rec = records[tid]
-        policy = str(rec["policy"])
+        policy = registry.canonical(str(rec["policy"]))
         if policy not in ("optistate_kf", "truth"):
             raise ValueError(
                 f"held-out trajectory {tid}: collected with policy {policy!r}; estimators "
