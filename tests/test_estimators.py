@@ -174,6 +174,8 @@ def test_plugins_appear_and_bad_ones_are_refused_by_name(tmp_path, monkeypatch, 
         estimators.make("broken", builtin_robot)
     with pytest.raises(ValueError, match=r"'bad'.*deadplug 0\.1.*without reset and step"):
         estimators.make("bad", builtin_robot)
+    with pytest.raises(ValueError, match=r"'dead'.*deadplug 0\.1.*could not be made: TypeError"):
+        estimators.make("dead", builtin_robot, colour="red")
     assert estimators.make("linear_kf", builtin_robot) is not None  # the others still work
     env = gym.make("OptiState/Estimation-v0", estimator="dead", episode_seconds=0.05)
     obs, info = env.reset(seed=0)

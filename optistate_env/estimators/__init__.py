@@ -156,7 +156,10 @@ def make(name: str, robot: Any, **options: Any) -> Any:
         factory = ep.load()
     except Exception as e:  # any failure of third-party code: refuse, naming it
         raise ValueError(f"{where} failed to load: {type(e).__name__}: {e}") from e
-    est = factory(robot, **options)
+    try:
+        est = factory(robot, **options)
+    except Exception as e:  # its own refusal of the options, or a bug: name the plugin
+        raise ValueError(f"{where} could not be made: {type(e).__name__}: {e}") from e
     missing = [m for m in ("reset", "step") if not callable(getattr(est, m, None))]
     if missing:
         raise ValueError(
