@@ -67,6 +67,9 @@ def evaluate_terrains(cfg: dict[str, Any]) -> dict[str, Any]:
                 "est_rmse": est,
                 "rejected": r.rejected,
                 "mpc_fallbacks": r.mpc_fallbacks,
+                "substituted_ticks": r.substituted_ticks,
+                # every tick the estimator could not feed the MPC is its failure, as a fall is
+                "failures": int(r.fell) + r.substituted_ticks,
             }
         metrics["closed_loop"] = cl
     plots = []

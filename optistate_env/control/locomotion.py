@@ -319,7 +319,8 @@ class LocomotionController:
         self._cmd_state = np.array([0.0, 0.0, 0.0, np.nan])
         self._last_x: np.ndarray | None = None
         self._last_cmd = np.zeros(3)
-        self.input_fallbacks = 0
+        self.input_fallbacks = 0  # ticks with a non-finite state, command or joint reading
+        self.state_fallbacks = 0  # of those, ticks whose state estimate was non-finite
         self.last_forces = np.zeros(12)
         self.last_contact = np.ones(4)
         self.last_solve = None
@@ -349,6 +350,7 @@ class LocomotionController:
             if strict:
                 raise ValueError(f"expected a finite state and command, got {x} and {command}")
             self.input_fallbacks += 1
+            self.state_fallbacks += int(not all_finite(x))
             x = self._last_x if self._last_x is not None else np.zeros(12)
             command = self._last_cmd
         self._last_x, self._last_cmd = x, command

@@ -48,6 +48,9 @@ class WalkResult:
     mpc_fallbacks: int
     input_fallbacks: int
     mpc_solves: int
+    # ticks whose state estimate was non-finite and the controller kept its last valid state:
+    # failures of the estimator, never a rescue (evaluate counts them as such)
+    substituted_ticks: int
     wall_seconds: float
     estimator: str = "truth"
     est_rmse: tuple[float, ...] | None = None  # (12,) estimate vs truth, angles wrapped
@@ -129,6 +132,7 @@ def run_walk(
         mpc_fallbacks=ctl.mpc_fallbacks,
         input_fallbacks=ctl.input_fallbacks,
         mpc_solves=solves,
+        substituted_ticks=ctl.state_fallbacks,
         wall_seconds=time.perf_counter() - t0,
         estimator="truth" if estimator is None else estimator.name,
         est_rmse=(tuple(float(v) for v in rmse(est_err)) if est_err else None),

@@ -8,8 +8,13 @@ Metrics (``metrics.json``, stable keys)::
 
     {"offline": {estimator: {terrain: {component: rmse, ..., "mean": ...}}},
      "closed_loop": {estimator: {terrain: {"fell": bool, "seconds": s, "vel_rmse": [3],
-                                           "est_rmse": {component: rmse}}}},
+                                           "est_rmse": {component: rmse},
+                                           "substituted_ticks": int, "failures": int}}},
      "config": {...}}
+
+In the loop, a tick whose estimate is non-finite never reaches the MPC (the controller keeps its
+last valid state); ``substituted_ticks`` counts them and ``failures`` = fell + substituted ticks,
+so a broken estimator is never rescued silently.
 
 Angles are compared wrapped to (−π, π]; components are named as in :data:`STATE_NAMES`.
 """
@@ -143,13 +148,17 @@ def write_report(out: Path, metrics: dict, config: dict, plots: list[str] | None
     if metrics.get("closed_loop"):
         cl = metrics["closed_loop"]
         lines += ["### In the loop (the estimate feeds the MPC)", ""]
-        lines += ["| estimator | terrain | fell | seconds | vx | vy | wz | est. mean RMSE |"]
-        lines += ["|---|---|---|---|---|---|---|---|"]
+        lines += [
+            "| estimator | terrain | fell | substituted ticks | failures | seconds | vx | vy | wz "
+            "| est. mean RMSE |"
+        ]
+        lines += ["|---|---|---|---|---|---|---|---|---|---|"]
         for est, by_terrain in cl.items():
             for terrain, m in by_terrain.items():
                 v = m["vel_rmse"]
                 lines.append(
-                    f"| {est} | {terrain} | {m['fell']} | {m['seconds']:.1f} | {v[0]:.3f} | "
+                    f"| {est} | {terrain} | {m['fell']} | {m.get('substituted_ticks', 0)} | "
+                    f"{m.get('failures', int(m['fell']))} | {m['seconds']:.1f} | {v[0]:.3f} | "
                     f"{v[1]:.3f} | {v[2]:.3f} | {m['est_rmse']['mean']:.4f} |"
                 )
         lines += [""]
