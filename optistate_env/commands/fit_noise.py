@@ -8,9 +8,9 @@ import json
 from pathlib import Path
 from typing import Any
 
+from optistate_env.conventions import STATE_NAMES
 from optistate_env.estimation.evaluate import record_runs
 from optistate_env.estimation.fit import fit_noise, innovation_stats
-from optistate_env.estimation.noise import STATE_NAMES
 from optistate_env.estimation.runlog import RunLog
 from optistate_env.robots import load_robot
 from optistate_env.sim.terrain import terrain_list

@@ -20,8 +20,6 @@ from pathlib import Path
 
 import numpy as np
 
-from optistate_env.conventions import STATE_NAMES  # noqa: F401  (old home: importers not yet updated)
-
 __all__ = [
     "NOISE_SCHEMA",
     "NoiseModel",
