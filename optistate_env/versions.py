@@ -20,6 +20,7 @@ __all__ = [
     "VersionMismatch",
     "mismatches",
     "running_versions",
+    "runtime_closure",
     "tested_versions",
     "warn_if_untested",
 ]
@@ -94,22 +95,48 @@ def mismatches(
 ) -> list[VersionMismatch]:
     """The packages of the tested set whose running version differs (local labels ignored).
 
-    Test-only tools (pytest, hypothesis, ruff and what they pull in) are part of the tested set
-    but may be absent from a run that does not test: only an installed package that differs,
-    or a missing runtime package, counts.
+    Test-only tools (pytest, hypothesis, ruff, import-linter and what they pull in) are part of
+    the tested set but may be absent from a run that does not test: only an installed package
+    that differs, or a missing package of the runtime closure (:func:`runtime_closure`), counts.
     """
     tested = tested_versions() if tested is None else tested
     running = running_versions(list(tested)) if running is None else running
-    test_only = {"pytest", "hypothesis", "ruff", "iniconfig", "pluggy", "pygments",
-                 "sortedcontainers"}  # fmt: skip
+    needed = runtime_closure()
     out = []
     for name, want in sorted(tested.items()):
         have = running.get(name)
-        if have is None and name in test_only:
-            continue
+        if have is None and name not in needed:
+            continue  # a test tool (or what one pulls in), absent from a run that does not test
         if have is None or _public(have) != _public(want):
             out.append(VersionMismatch(name, want, have))
     return out
+
+
+def runtime_closure(root: str = "optistate-env") -> set[str]:
+    """Normalised names of what ``root`` needs at run time: its requirements without extras,
+    and theirs, as far as they are installed (markers evaluated for this interpreter)."""
+    from packaging.requirements import InvalidRequirement, Requirement  # matplotlib's dependency
+
+    seen: set[str] = set()
+    todo = [root]
+    while todo:
+        name = todo.pop()
+        try:
+            reqs = metadata.requires(name) or []
+        except metadata.PackageNotFoundError:
+            continue
+        for text in reqs:
+            try:
+                req = Requirement(text)
+            except InvalidRequirement:
+                continue
+            if req.marker is not None and not req.marker.evaluate({"extra": ""}):
+                continue
+            dep = _norm(req.name)
+            if dep not in seen:
+                seen.add(dep)
+                todo.append(dep)
+    return seen
 
 
 def warn_if_untested(what: str = "this run") -> list[VersionMismatch]:

@@ -64,3 +64,17 @@ def test_malformed_constraints_are_refused(tmp_path):
         versions.tested_versions(f)
     with pytest.raises(ValueError, match="not found"):
         versions.tested_versions(tmp_path / "missing.txt")
+
+
+def test_a_run_without_the_test_tools_is_not_warned_about():
+    """The README's main command installs without the test extra: its absent test tools are no
+    mismatch, an absent runtime package is."""
+    closure = versions.runtime_closure()
+    assert {"mujoco", "torch", "pin", "numpy"} <= closure
+    assert not {"pytest", "hypothesis", "ruff", "import-linter"} & closure
+    tested = versions.tested_versions()
+    running = {n: (None if n not in closure else v) for n, v in tested.items()}
+    running["torch"] += "+cpu"
+    assert versions.mismatches(tested, running) == []
+    running["numba"] = None
+    assert versions.mismatches(tested, running) == [("numba", tested["numba"], None)]
