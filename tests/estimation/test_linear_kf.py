@@ -10,6 +10,7 @@ import json
 import numpy as np
 import pytest
 
+from optistate_env.conventions import STATE_NAMES
 from optistate_env.estimation.linear_kf import (
     LINEAR_KF_MEAS_NAMES,
     LINEAR_KF_STATE_NAMES,
@@ -18,7 +19,6 @@ from optistate_env.estimation.linear_kf import (
     default_linear_kf_noise,
 )
 from optistate_env.estimation.noise import (
-    STATE_NAMES,
     NoiseModel,
     default_noise_path,
     load_noise,
