@@ -11,6 +11,12 @@
 #   mean RMSE 0.157 with yaw-only residual, 0.037 with all residual; KF 0.079).
 # - mu_head mlp: held-out Spearman of μ with |x̄ − x| 0.16 / 0.02 (seeds 0 / 1) with the
 #   paper's shared head, 0.25 / 0.27 with its own MLP (runs/study/dataset, full, 1500 steps).
+# - relative pose (x̂'s r_x, r_y, θz as offsets from the window's last tick; needs residual all):
+#   nothing depends on where a trajectory started, so the model cannot learn one dataset's
+#   drift. It is what the study's tables were made with (optistate reproduce trains every
+#   variant from this file; for no_kf, which has no x̂, it sets relative_pose false and residual
+#   none). The trade-off (docs/learning.md, Results): better on 9 of 12 components, worse mean
+#   RMSE (0.041 against 0.029, mostly r_x); model.relative_pose=false gives the other.
 # - standard normalisation: min/max lets a few outliers squeeze the residual targets (v_z
 #   held-out RMSE 0.107 with min/max, 0.040 standardised, after 2000 steps).
 seed: 0
@@ -26,7 +32,7 @@ model:
   layers: 4
   contact: false      # also feed the gait's reference contact (4 columns)
   residual: all       # tuned (paper: auto = yaw only)
-  relative_pose: false  # x̂'s r_x, r_y, θz as offsets from the window's last tick (residual all)
+  relative_pose: true  # tuned (paper: false): x̂'s r_x, r_y, θz relative to the last tick
   normaliser: standard  # tuned (paper: minmax)
   dropout: 0.0
   mu_head: mlp        # tuned (paper: shared): μ from its own MLP on the detached GRU output

@@ -13,7 +13,8 @@
 ``optistate reproduce``   the whole study in one command
 
 Every sub-command takes ``key=value`` settings and ``config=file.yaml`` (merged first); values
-are checked against the type of their default (:mod:`optistate_env.overrides`), and
+are checked against the type of their default (:mod:`optistate_env.overrides`; the training
+recipes by OmegaConf against their structured configs, :mod:`trainers.config`), and
 ``optistate <command> --help`` lists the command's settings with their defaults and meaning
 (:func:`command_settings`; :func:`resolve_config` gives the settings a command line would run
 with, without running it). Bad input (a ``ValueError`` or a file-system ``OSError``) ends as one
@@ -424,9 +425,13 @@ def resolve_config(command: str, overrides: Mapping[str, Any]) -> dict[str, Any]
             malformed config file.
     """
     if command == "train-vit":
-        from trainers.train_vit import make_config  # also takes flat keys (lr=...)
+        from trainers.train_vit import make_config  # OmegaConf; also takes flat keys (lr=...)
 
         return make_config(overrides)
+    if command == "train-gru":
+        from trainers.train_gru import make_config as make_gru_config  # OmegaConf
+
+        return make_gru_config(overrides)
     defaults, _, optional = command_settings(command)
     return with_config_file(defaults, overrides, optional)
 

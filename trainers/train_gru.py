@@ -2,10 +2,14 @@
 
 A short linear recipe over ``make_*`` factories::
 
-    from trainers.train_gru import DEFAULTS, train
-    result = train({**DEFAULTS, "data": {**DEFAULTS["data"], "dataset": "runs/gru_ds"}})
+    from trainers.train_gru import make_config, train
+    cfg = make_config({"config": "configs/train_gru_tuned.yaml", "data.dataset": "runs/gru_ds"})
+    result = train(cfg)
 
-Config groups (``configs/train_gru.yaml`` = :data:`DEFAULTS`): ``data`` (dataset, window, split),
+The recipes live in ``configs/`` only: :data:`DEFAULTS` is ``configs/train_gru.yaml`` (the
+paper's), :func:`make_config` merges a ``config=`` file and ``key=value`` overrides over it
+with OmegaConf, typed by :class:`trainers.config.GRURecipe`. Config groups: ``data`` (dataset,
+window, split),
 ``model`` (:class:`~optistate_env.learning.gru.GRUConfig`), ``optim`` (paper: Adam, lr 1e-5,
 weight decay 1e-5, batch 64), ``loss``, ``logger`` (TorchRL ``CSVLogger``), ``checkpoint``
 (best + last, validation interval, resume). Training windows are sampled by ``SliceSampler``
@@ -26,6 +30,7 @@ import logging
 import math
 import sys
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +56,7 @@ from optistate_env.learning.metrics import (
     with_latents,
 )
 from optistate_env.overrides import check_range
+from trainers.config import GRURecipe, load_recipe_file, make_recipe, optional_examples
 
 __all__ = [
     "DEFAULTS",
@@ -62,6 +68,7 @@ __all__ = [
     "check_mu_loss",
     "gru_loss",
     "make_batches",
+    "make_config",
     "make_dataset",
     "make_logger",
     "make_model",
@@ -80,62 +87,11 @@ MU_LOSSES = ("mse", "laplace")
 _MU_EPS = 1e-6  # floor on μ_n inside the Laplace NLL (normalised units)
 MU_ONLY_KEY = "mu_only"  # tick column: windows ending here train μ only (loss.mu_calibration)
 
-DEFAULTS: dict[str, Any] = {
-    "seed": 0,
-    "threads": 1,  # torch intra-op threads (None: torch's default); see docs/learning.md
-    "data": {
-        "dataset": "runs/gru_ds",
-        "window": 10,
-        "test_per_terrain": 1,  # held-out trajectories per terrain (the paper: one)
-        "split_seed": 0,
-    },
-    "model": {
-        "variant": "full",  # full | no_kf | no_vision
-        "hidden": 128,
-        "layers": 4,
-        "contact": False,
-        "residual": "auto",  # auto | none | yaw | all
-        "relative_pose": False,
-        "normaliser": "minmax",  # minmax | standard
-        "dropout": 0.0,
-        "mu_head": "shared",  # shared (the paper: one linear head) | mlp (own MLP, detached input)
-        "mu_hidden": 64,
-    },
-    "optim": {
-        "lr": 1.0e-5,
-        "weight_decay": 1.0e-5,
-        "batch_size": 64,
-        "steps": 20000,
-        "scheduler": "none",  # none | cosine
-        "grad_clip": None,  # max gradient norm, or None
-    },
-    "loss": {
-        "mu": "mse",  # mse (the paper) | laplace (NLL |x̄ − x|/μ + log μ, x̄ detached)
-        "mu_weight": 1.0,  # MSE(x̄, x) + mu_weight · (μ term), normalised units
-        # fraction of each training trajectory (its last ticks) whose windows train μ only: x̄
-        # never fits them, so μ learns out-of-sample errors (0: μ on the same windows as x̄)
-        "mu_calibration": 0.0,
-    },
-    "logger": {
-        "out": "runs/train_gru",
-        "exp_name": "gru",
-        "log_every": 100,
-        "progress": True,
-    },
-    "checkpoint": {
-        "dir": None,  # None: logger.out (best.pt and last.pt)
-        "eval_every": 1000,
-        "eval_max_windows": None,  # None: every held-out window
-        "resume": None,  # a checkpoint path to continue from (same config, data and normaliser)
-    },
-}
+# The paper's recipe: every value is in configs/train_gru.yaml (types: trainers.config.GRURecipe).
+DEFAULTS: dict[str, Any] = load_recipe_file(GRURecipe, "train_gru.yaml")
 
 # Settings that may be null, with an example of the type they take otherwise.
-OPTIONAL: dict[str, Any] = {
-    "threads": 1,
-    "optim.grad_clip": 1.0,
-    "checkpoint.eval_max_windows": 1,
-}
+OPTIONAL: dict[str, Any] = optional_examples(GRURecipe)
 
 # One line per setting: `optistate train-gru --help` prints these beside the defaults.
 SETTINGS_HELP: dict[str, str] = {
@@ -173,6 +129,17 @@ SETTINGS_HELP: dict[str, str] = {
     "checkpoint.eval_max_windows": "held-out windows scored per validation (null: all)",
     "checkpoint.resume": "a last.pt to continue from (same config, data and normaliser)",
 }
+
+
+def make_config(overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The paper's recipe (``configs/train_gru.yaml``), then ``config=FILE.yaml`` (merged group
+    by group, e.g. ``configs/train_gru_tuned.yaml``), then ``key=value`` overrides (dotted keys:
+    ``optim.lr=1e-3``), validated by OmegaConf against :class:`~trainers.config.GRURecipe`.
+
+    Raises:
+        ValueError: an unknown key, a value of the wrong type, a missing or malformed file.
+    """
+    return make_recipe(GRURecipe, DEFAULTS, overrides or {})
 
 
 def check_config(cfg: dict[str, Any]) -> None:

@@ -6,7 +6,8 @@ or from Python::
     from trainers.train_vit import make_config, train
     summary = train(make_config({"dataset": "runs/vit_ds", "out": "runs/vit", "epochs": 2}))
 
-Settings (:data:`TRAIN_VIT_DEFAULTS`, mirrored by ``configs/train_vit.yaml``) come in groups
+Settings (:data:`TRAIN_VIT_DEFAULTS`: the values of ``configs/train_vit.yaml``, their one home;
+types in :class:`trainers.config.ViTRecipe`) come in groups
 ``data``, ``model``, ``optim``, ``loss``, ``logger``, ``checkpoint`` plus top-level ``seed``,
 ``out``, ``threads``, ``device``. Overrides are dotted (``optim.lr=1e-4``) or flat (``lr=1e-4``)
 where the name belongs to one group only; ``config=file.yaml`` is merged first. Values of the
@@ -36,15 +37,15 @@ from tqdm import tqdm
 
 from optistate_env.data.dataset import Dataset, open_dataset
 from optistate_env.data.loaders import split_trajectories
-from optistate_env.overrides import check_range, with_config_file
+from optistate_env.overrides import check_range
 from optistate_env.perception.encoder import (
-    DEFAULT_MAX_RANGE,
     load_checkpoint,
     normalise_mm,
     save_checkpoint,
 )
 from optistate_env.perception.vit import AugmentConfig, ViTAutoencoder, ViTConfig, augment
 from optistate_env.plotting import pyplot
+from trainers.config import ViTRecipe, load_recipe_file, make_recipe, optional_examples
 
 __all__ = [
     "TRAIN_VIT_DEFAULTS",
@@ -64,44 +65,11 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-TRAIN_VIT_DEFAULTS: dict[str, Any] = {
-    "seed": 0,
-    "out": "runs/vit",
-    "threads": None,  # torch intra-op threads (None: torch's default)
-    "device": "cpu",
-    "data": {
-        "dataset": None,  # dataset folder (required)
-        "test_per_terrain": 1,  # validation trajectories held out per terrain
-        "split_seed": 0,
-        "batch_size": 32,
-        "max_range": DEFAULT_MAX_RANGE,  # m mapped to 1.0 (missing pixels stay 0)
-        "augment": True,
-        "rotation_deg": 10.0,
-        "flip_p": 0.5,
-        "zoom": [0.9, 1.1],
-        "val_max_frames": 512,  # validation frames (evenly spaced) scored each epoch
-    },
-    "model": ViTConfig().to_dict(),
-    "optim": {
-        "lr": 4e-4,
-        "weight_decay": 0.1,  # on weight matrices only (not biases, norms)
-        "betas": [0.9, 0.95],
-        "epochs": 10,
-        "max_steps": None,  # stop after this many optimiser steps (smoke runs)
-        "grad_clip": 1.0,  # max gradient norm (null: off)
-    },
-    "loss": {"type": "mse"},
-    "logger": {
-        "exp_name": "train_vit",
-        "log_every": 1,  # steps between train-loss scalars
-        "progress": True,
-        "recon_frames": 4,
-    },
-    "checkpoint": {"best": "best.pt", "last": "last.pt"},
-}
+# Every value is in configs/train_vit.yaml (types: trainers.config.ViTRecipe).
+TRAIN_VIT_DEFAULTS: dict[str, Any] = load_recipe_file(ViTRecipe, "train_vit.yaml")
 
 # Settings that may be null, with an example of the type they take otherwise.
-TRAIN_VIT_OPTIONAL: dict[str, Any] = {"threads": 1, "optim.max_steps": 1, "optim.grad_clip": 1.0}
+TRAIN_VIT_OPTIONAL: dict[str, Any] = optional_examples(ViTRecipe)
 
 # One line per setting: `optistate train-vit --help` prints these beside the defaults.
 TRAIN_VIT_HELP: dict[str, str] = {
@@ -168,14 +136,15 @@ def _dotted(key: str) -> str:
 
 
 def make_config(overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """Defaults, then ``config=file.yaml`` (nested groups), then ``key=value`` overrides.
+    """``configs/train_vit.yaml``, then ``config=file.yaml`` (merged group by group), then
+    ``key=value`` overrides, validated by OmegaConf against :class:`trainers.config.ViTRecipe`.
 
     Raises:
         ValueError: an unknown or ambiguous key, a value of the wrong type, a missing or
             malformed config file.
     """
     overrides = {k if k == "config" else _dotted(k): v for k, v in (overrides or {}).items()}
-    return with_config_file(TRAIN_VIT_DEFAULTS, overrides, TRAIN_VIT_OPTIONAL)
+    return make_recipe(ViTRecipe, TRAIN_VIT_DEFAULTS, overrides)
 
 
 def check_config(cfg: dict[str, Any]) -> None:

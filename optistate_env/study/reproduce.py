@@ -42,6 +42,7 @@ from optistate_env.study.report import write_report
 from optistate_env.study.video import record_gif
 from optistate_env.versions import warn_if_untested
 from trainers import train_gru, train_vit
+from trainers.config import config_path
 
 __all__ = ["PROFILES", "STAGES", "STUDY_SCHEMA", "reproduce"]
 
@@ -203,37 +204,26 @@ def _stage_encode(study: Study, s: dict[str, Any]) -> Any:
 
 
 def _gru_cfg(study: Study, s: dict[str, Any], variant: str) -> dict[str, Any]:
+    """The tuned recipe, ``configs/train_gru_tuned.yaml`` (docs/learning.md), with what the study
+    sets: its dataset and folders, seed, one thread, the profile's steps, batch, lr and
+    validation interval, and the variant."""
     g = s["train_gru"]
-    cfg = copy.deepcopy(train_gru.DEFAULTS)
-    cfg["seed"] = s["seed"]
-    cfg["data"]["dataset"] = str(study.out / "dataset")
-    cfg["threads"] = 1
-    # The tuned recipe of configs/train_gru_tuned.yaml (docs/learning.md): residual on the KF,
-    # standardised inputs, cosine decay, clipping; relative pose so that nothing depends on
-    # where a trajectory started (it generalises; absolute pose learns this dataset's drift);
-    # μ from its own head on the detached GRU output (ranks held-out errors better).
-    has_kf = variant != "no_kf"  # without x̂ there is nothing to add a residual to
-    cfg["model"].update(
-        {
-            "variant": variant,
-            "residual": "all" if has_kf else "none",
-            "normaliser": "standard",
-            "relative_pose": has_kf,
-            "mu_head": "mlp",
-        }
-    )
-    cfg["optim"].update(
-        {
-            "steps": g["steps"],
-            "batch_size": g["batch_size"],
-            "lr": g["lr"],
-            "scheduler": "cosine",
-            "grad_clip": 1.0,
-        }
-    )
-    cfg["checkpoint"]["eval_every"] = g["eval_every"]
-    cfg["logger"]["out"] = str(study.out / "gru" / variant)
-    return cfg
+    over: dict[str, Any] = {
+        "config": str(config_path("train_gru_tuned.yaml")),
+        "seed": s["seed"],
+        "threads": 1,
+        "data.dataset": str(study.out / "dataset"),
+        "logger.out": str(study.out / "gru" / variant),
+        "model.variant": variant,
+        "optim.steps": g["steps"],
+        "optim.batch_size": g["batch_size"],
+        "optim.lr": g["lr"],
+        "checkpoint.eval_every": g["eval_every"],
+    }
+    if variant == "no_kf":
+        # without x̂ there is nothing to add a residual to, nor a KF pose to make relative
+        over.update({"model.residual": "none", "model.relative_pose": False})
+    return train_gru.make_config(over)
 
 
 def _gru_checkpoint(study: Study, variant: str) -> str:

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from optistate_env.overrides import apply_overrides
-from trainers.train_gru import DEFAULTS
+from trainers.train_gru import make_config
 
 
 def tiny_config(dataset, out, **over: Any) -> dict:
@@ -24,4 +23,4 @@ def tiny_config(dataset, out, **over: Any) -> dict:
         "logger.progress": False,
         "checkpoint.eval_every": 40,
     }
-    return apply_overrides(DEFAULTS, {**base, **over})
+    return make_config({**base, **over})

@@ -30,12 +30,12 @@ def _keys(d: dict, prefix: str = "") -> set[str]:
     return out
 
 
-def test_config_files_match_the_recipe_defaults():
-    assert yaml.safe_load((CONFIGS / "train_gru.yaml").read_text()) == DEFAULTS
+def test_the_recipes_are_the_config_files():
+    assert yaml.safe_load((CONFIGS / "train_gru.yaml").read_text()) == DEFAULTS  # read from it
     tuned = yaml.safe_load((CONFIGS / "train_gru_tuned.yaml").read_text())
-    assert _keys(tuned) == _keys(DEFAULTS)  # complete: a config file replaces whole groups
+    assert _keys(tuned) == _keys(DEFAULTS)  # complete: every key of the recipe is in the file
     assert tuned["optim"]["lr"] > DEFAULTS["optim"]["lr"]
-    assert tuned["model"]["residual"] == "all"
+    assert tuned["model"]["residual"] == "all" and tuned["model"]["relative_pose"] is True
 
 
 def test_short_training_run_lowers_the_loss_and_checkpoints(small_dataset, tmp_path):
