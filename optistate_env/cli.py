@@ -3,7 +3,7 @@
 ``optistate simulate``    a short simulated run on each terrain, and what it did
 ``optistate walk``        trot under the MPC on each terrain, velocity-tracking RMSE per terrain
 ``optistate bench``       benchmarks, JSON on stdout
-``optistate fit-noise``   fit the OptiState KF's Q and R from truth-fed logged runs
+``optistate fit-noise``   fit the OptiState KF's Q and R from truth-fed runs or a dataset
 ``optistate evaluate``    every estimator on every terrain: RMSE tables (report.md, metrics.json)
 ``optistate collect``     TorchRL collectors run an env with a policy into a dataset on disk
 ``optistate train-gru``   train the GRU estimator (trainers/train_gru.py, configs/train_gru.yaml)
@@ -116,19 +116,20 @@ def _cmd_walk(overrides: dict[str, Any]) -> int:
 
 FIT_NOISE_DEFAULTS: dict[str, Any] = {
     "robot": "builtin",
-    "logs": None,  # comma-separated run-log files (.npz); None: record fresh truth-fed runs
+    "dataset": None,  # a dataset folder (its every trajectory); None: record fresh truth-fed runs
     "terrain": "all",
     "seconds": 30.0,
     "seed": 100,  # fitting seeds are kept apart from the evaluation seeds (0, 1, ...)
-    "out": "runs/noise",  # folder: noise_optistate_kf.json, fit.json, the logs recorded
+    "out": "runs/noise",  # folder: noise_optistate_kf.json, fit.json
 }
 FIT_NOISE_HELP: dict[str, str] = {
     "robot": "builtin, or a path to an MJCF quadruped",
-    "logs": "comma-separated run logs (.npz); null: record fresh truth-fed runs",
+    "dataset": "a dataset folder (fit on its every trajectory; truth-fed or not, the truth is "
+    "there); null: record fresh truth-fed runs",
     "terrain": "terrains of the fresh runs: a name, a comma-separated list, or all",
     "seconds": "seconds per fresh run",
     "seed": "seed of the fresh runs (apart from the evaluation seeds 0, 1, ...)",
-    "out": "folder: noise_optistate_kf.json, fit.json and the logs recorded",
+    "out": "folder: noise_optistate_kf.json and fit.json",
 }
 
 
@@ -153,12 +154,14 @@ EVALUATE_DEFAULTS: dict[str, Any] = {
     "seconds": 30.0,
     "seed": 0,
     "closed_loop": True,  # also run each estimator feeding the MPC
+    "feedback": "action",  # what the MPC acts on in the loop: action | kf | truth
     "plots": True,
     "out": "runs/evaluate",
     # Held-out mode: a dataset and GRU checkpoints "name=path,name=path" (or one path); then
     # the KF, the baseline and every checkpoint are scored on the held-out trajectories.
     "dataset": None,
     "checkpoints": None,
+    "split": "heldout",  # heldout | all (the dataset's trajectories scored)
     "split_seed": 0,
 }
 EVALUATE_HELP: dict[str, str] = {
@@ -169,10 +172,14 @@ EVALUATE_HELP: dict[str, str] = {
     "seconds": "seconds per run",
     "seed": "seed of the runs",
     "closed_loop": "also run each estimator feeding the MPC",
+    "feedback": "in the loop, what the MPC acts on: action (the estimate as the env's action, "
+    "float32), kf (the env's own estimator, float64) or truth (docs/study.md)",
     "plots": "write the PNG plots",
     "out": "folder: report.md, metrics.json, plots",
     "dataset": "held-out mode: a dataset folder (then the KFs and checkpoints are scored on it)",
     "checkpoints": "held-out mode: GRU checkpoints, name=path,name=path (or one path)",
+    "split": "dataset mode: heldout (one trajectory per terrain, the training split's) or all "
+    "(every trajectory)",
     "split_seed": "held-out mode: seed of the train / held-out split",
 }
 
@@ -187,7 +194,12 @@ def _cmd_evaluate_heldout(cfg: dict[str, Any]) -> int:
         ckpts[name or f"gru_{i}"] = path
     out = Path(cfg["out"])
     metrics = evaluate_heldout(
-        cfg["dataset"], ckpts, out, seed=int(cfg["split_seed"]), estimators=cfg["estimators"]
+        cfg["dataset"],
+        ckpts,
+        out,
+        seed=int(cfg["split_seed"]),
+        estimators=cfg["estimators"],
+        split=str(cfg["split"]),
     )
     write_heldout_report(out, metrics, cfg)
     sys.stdout.write((out / "report.md").read_text() + "\n")
@@ -264,6 +276,7 @@ CLOSED_LOOP_DEFAULTS: dict[str, Any] = {
     "checkpoint": None,  # GRU checkpoint of a gru instance without its own checkpoint=
     "encoder": None,  # ViT checkpoint, for a vision GRU
     "robot": None,
+    "feedback": "action",  # what the MPC acts on: action | kf | truth
     "out": "runs/closed_loop",
 }
 CLOSED_LOOP_HELP: dict[str, str] = {
@@ -275,6 +288,8 @@ CLOSED_LOOP_HELP: dict[str, str] = {
     "checkpoint": "GRU checkpoint of a gru instance without its own checkpoint= option",
     "encoder": "ViT checkpoint for a vision GRU (the one it was trained with)",
     "robot": "null (the built-in robot), or a path to an MJCF quadruped",
+    "feedback": "what the MPC acts on: action (the estimate as the env's action, float32), kf "
+    "(the env's own estimator, float64) or truth (docs/study.md)",
     "out": "folder: closed_loop.json, closed_loop.md, closed_loop.png",
 }
 
@@ -287,7 +302,7 @@ def _cmd_closed_loop(overrides: dict[str, Any]) -> int:
     # run_trials refuses unknown names and bad GRU checkpoints before any trial runs
     metrics, rows = run_trials(
         cfg["estimators"], _terrain_list(cfg["terrain"]), seeds, float(cfg["seconds"]),
-        cfg["checkpoint"], cfg["encoder"], cfg["robot"],
+        cfg["checkpoint"], cfg["encoder"], cfg["robot"], feedback=str(cfg["feedback"]),
     )  # fmt: skip
     lines = write_trials(Path(cfg["out"]), metrics, rows)
     sys.stdout.write("\n".join(lines) + "\n")

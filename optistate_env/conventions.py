@@ -10,6 +10,11 @@
 - **Readings**: :class:`IMUReading` and :class:`SensorReading`, what a robot's own sensors report
   at one instant. The simulator produces them (:mod:`optistate_env.sim`), the estimators consume
   them; a real robot's driver can build them without MuJoCo installed.
+- **Inputs** of one estimator tick, as recorded (:data:`INPUT_COLUMNS`, float64): the reading,
+  the MPC's forces over the tick that ends at it and the gait's reference contact, everything an
+  :class:`~optistate_env.estimation.base.Estimator` steps on. :func:`pack_inputs` packs them
+  into one (:data:`N_INPUTS`,) row and :func:`unpack_inputs` gives them back, bit for bit, so a
+  filter replayed on a recording equals the filter run live.
 
 Feature columns (F = 58), in this order, all float32:
 
@@ -35,11 +40,16 @@ import numpy as np
 __all__ = [
     "FEATURE_NAMES",
     "FEATURE_SLICES",
+    "INPUT_COLUMNS",
+    "INPUT_SLICES",
     "LEG_NAMES",
     "N_FEATURES",
+    "N_INPUTS",
     "STATE_NAMES",
     "IMUReading",
     "SensorReading",
+    "pack_inputs",
+    "unpack_inputs",
 ]
 
 STATE_NAMES: tuple[str, ...] = (
@@ -103,3 +113,76 @@ class SensorReading:
     imu: IMUReading
     q: np.ndarray  # (12,) joint encoder angles, rad, legs FL, FR, RL, RR × (hip, thigh, knee)
     dq: np.ndarray  # (12,) joint encoder rates, rad/s
+
+
+# The inputs of one estimator tick (name -> shape), float64, in the order of a packed row; the
+# reading's own time is the tick's time (recorded beside them as ``time``).
+INPUT_COLUMNS: dict[str, tuple[int, ...]] = {
+    "imu_time": (),  # s, the IMU sample's instant
+    "imu_euler": (3,),  # AHRS ZYX Euler (roll, pitch, yaw), rad, body -> world
+    "imu_quat_wxyz": (4,),  # the same orientation as a quaternion (w, x, y, z)
+    "gyro_b": (3,),  # rad/s, body frame
+    "accel_b": (3,),  # m/s², specific force, body frame
+    "joint_pos": (12,),  # encoder angles, rad, legs FL, FR, RL, RR × (hip, thigh, knee)
+    "joint_vel": (12,),  # encoder rates, rad/s
+    "forces_w": (12,),  # N, world, the MPC's forces applied over the tick that ends here
+    "contact": (4,),  # the gait's reference contact, FL, FR, RL, RR, 0/1
+}
+INPUT_SLICES: dict[str, slice] = {}
+_at = 0
+for _name, _shape in INPUT_COLUMNS.items():
+    _n = int(np.prod(_shape, dtype=int))
+    INPUT_SLICES[_name] = slice(_at, _at + _n)
+    _at += _n
+N_INPUTS = _at
+assert N_INPUTS == 54
+del _at, _name, _shape, _n
+
+
+def pack_inputs(
+    reading: SensorReading,
+    forces_w: np.ndarray,
+    contact: np.ndarray,
+    out: np.ndarray | None = None,
+) -> np.ndarray:
+    """The tick's inputs as one float64 row (:data:`N_INPUTS`,), in :data:`INPUT_COLUMNS`
+    order; non-finite values are kept as they are (a replay must see what the filter saw).
+
+    Raises:
+        ValueError: a part of the wrong size.
+    """
+    row = np.empty(N_INPUTS) if out is None else out
+    imu = reading.imu
+    parts = (
+        imu.time, imu.euler, imu.quat_wxyz, imu.gyro_b, imu.accel_b, reading.q, reading.dq,
+        forces_w, contact,
+    )  # fmt: skip
+    for (name, sl), part in zip(INPUT_SLICES.items(), parts, strict=True):
+        a = np.asarray(part, dtype=np.float64).reshape(-1)
+        if a.size != sl.stop - sl.start:
+            raise ValueError(
+                f"inputs {name}: expected {sl.stop - sl.start} values, got shape {np.shape(part)}"
+            )
+        row[sl] = a
+    return row
+
+
+def unpack_inputs(time: float, row: np.ndarray) -> tuple[SensorReading, np.ndarray, np.ndarray]:
+    """(reading, forces_w (12,), contact (4,)) of a packed row (:func:`pack_inputs`) recorded
+    at ``time``; the arrays are copies.
+
+    Raises:
+        ValueError: a row that is not (:data:`N_INPUTS`,).
+    """
+    row = np.asarray(row, dtype=np.float64)
+    if row.shape != (N_INPUTS,):
+        raise ValueError(f"inputs: expected a row of shape ({N_INPUTS},), got {row.shape}")
+    c = {name: row[sl].copy() for name, sl in INPUT_SLICES.items()}
+    imu = IMUReading(
+        float(c["imu_time"][0]), c["imu_quat_wxyz"], c["imu_euler"], c["gyro_b"], c["accel_b"]
+    )
+    return (
+        SensorReading(float(time), imu, c["joint_pos"], c["joint_vel"]),
+        c["forces_w"],
+        c["contact"],
+    )

@@ -3,8 +3,10 @@
 The columns (names, slices, F = 58) are a convention of the whole project and live in
 :mod:`optistate_env.conventions` (its table); :func:`feature_row` builds one row in that layout and
 :class:`FeatureWindow` keeps the last N rows; a new episode fills the window with its first row.
-It sits below the env (:mod:`optistate_env.envs`) and the estimator registry
-(:mod:`optistate_env.estimators`), which both build rows.
+:class:`FeatureRows` derives each tick's row from the inputs an estimator steps on (the one rule
+for the env's ``sensor_window`` and the ``gru`` estimator's own window). It sits below the env
+(:mod:`optistate_env.envs`) and the estimator registry (:mod:`optistate_env.estimators`), which
+both build rows.
 """
 
 from __future__ import annotations
@@ -13,8 +15,9 @@ import numba as nb
 import numpy as np
 
 from optistate_env.conventions import FEATURE_SLICES, N_FEATURES
+from optistate_env.numerics import all_finite
 
-__all__ = ["FeatureWindow", "feature_row"]
+__all__ = ["FeatureRows", "FeatureWindow", "feature_row"]
 
 _SIZES = [sl.stop - sl.start for sl in FEATURE_SLICES.values()]
 
@@ -71,6 +74,50 @@ def feature_row(
             f"feature row: expected parts of sizes {_SIZES}, got {[a.size for a in parts]}"
         )
     return row
+
+
+class FeatureRows:
+    """Each tick's feature row from the tick's inputs and a filter's estimate.
+
+    The foot positions and velocities come from the encoders through ``kinematics`` (an object
+    with ``foot_positions(q)`` and ``foot_state(q, dq) -> (p, pdot, ...)``, e.g. a robot's
+    :class:`~optistate_env.robots.kinematics.Kinematics`); a tick with a non-finite encoder
+    reading keeps the last feet. The angular acceleration is the gyro's finite difference over
+    ``dt`` (zero on the first tick and wherever it is not finite); a non-finite accelerometer
+    entry is taken as 0.
+
+    Args:
+        kinematics: the robot's kinematics (see above).
+        stand_pose: (12,) joint angles whose feet stand in before the first finite reading.
+        dt: the estimator tick, s.
+        bound: each entry's clip (the observation bound).
+    """
+
+    def __init__(self, kinematics, stand_pose: np.ndarray, dt: float, bound: float) -> None:
+        self.kinematics, self.dt, self.bound = kinematics, float(dt), float(bound)
+        self._stand = np.asarray(stand_pose, dtype=float)
+        self.reset()
+
+    def reset(self) -> None:
+        self._prev_gyro: np.ndarray | None = None
+        self.p = self.kinematics.foot_positions(self._stand)
+        self.pdot = np.zeros((4, 3))
+
+    def row(self, state: np.ndarray, reading, forces_w: np.ndarray, contact: np.ndarray):
+        """The row (F,) float32 of this tick (``state``: the filter's estimate of it)."""
+        q, dq = np.asarray(reading.q, dtype=float), np.asarray(reading.dq, dtype=float)
+        if all_finite(q) and all_finite(dq):  # else: keep the last feet
+            self.p, self.pdot, _ = self.kinematics.foot_state(q, dq)
+        gyro = np.asarray(reading.imu.gyro_b, dtype=float)
+        prev = self._prev_gyro
+        alpha = np.zeros(3) if prev is None else (gyro - prev) / self.dt
+        if not all_finite(alpha):
+            alpha = np.zeros(3)
+        self._prev_gyro = gyro if all_finite(gyro) else prev
+        accel = np.asarray(reading.imu.accel_b, dtype=float)
+        if not all_finite(accel):
+            accel = np.nan_to_num(accel)
+        return feature_row(state, self.p, self.pdot, accel, alpha, forces_w, contact, self.bound)
 
 
 class FeatureWindow:

@@ -191,8 +191,7 @@ def test_encode_refuses_a_dataset_without_depth(datasets, tmp_path, caplog):
 # -- closed loop: a vision GRU needs its encoder -----------------------------------------------
 def test_a_vision_gru_without_an_encoder_is_refused_naming_it(datasets, tmp_path, caplog):
     from optistate_env.data.dataset import open_dataset, write_latents
-    from optistate_env.estimators import EstimatorSpec
-    from optistate_env.study.closed_loop import _policy
+    from optistate_env.study.trial import _gru_policy
     from tests.learning.configs import tiny_config
     from trainers.train_gru import train
 
@@ -219,7 +218,7 @@ def test_a_vision_gru_without_an_encoder_is_refused_naming_it(datasets, tmp_path
     assert "encoder: expected a ViT checkpoint file, got '/nope/vit.pt'" in caplog.text
 
     # the policy itself refuses an observation without latents (no KeyError)
-    act = _policy(EstimatorSpec("gru"), str(ckpt))
+    act = _gru_policy(str(ckpt))
     obs = {"sensor_window": torch.zeros(10, 58).numpy()}
     with pytest.raises(ValueError, match="encoder=PATH"):
         act(obs, {})

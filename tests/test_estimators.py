@@ -303,7 +303,7 @@ def test_config_files_give_instances_as_a_list(tmp_path):
 
 
 def test_gru_instances_replay_offline_under_their_labels(tmp_path, builtin_robot):
-    from optistate_env.estimation.evaluate import offline_metrics, record_runs
+    from optistate_env.study.evaluate import offline_metrics, record_runs
 
     logs = record_runs(builtin_robot, ["flat"], 0.6, 0, progress=False)
     ckpt = _gru_checkpoint(tmp_path)

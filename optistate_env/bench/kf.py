@@ -11,12 +11,12 @@ from typing import Any
 import numba
 import numpy as np
 
-from optistate_env.control.trial import run_walk
 from optistate_env.estimation import kf_core
 from optistate_env.estimation.kf_batch import BatchKF
 from optistate_env.estimation.optistate_kf import OptiStateKF
 from optistate_env.robots import Robot, load_robot
 from optistate_env.rotations import matrix_from_euler
+from optistate_env.study.trial import run_trial
 
 __all__ = ["bench_kf"]
 
@@ -84,14 +84,15 @@ def bench_kf(
         blocks.append((time.perf_counter() - t0) / per_block)
     single_us = float(np.median(blocks) * 1e6)
 
-    run = run_walk(robot, "flat", seconds=2.0, seed=0, record=True).log
+    run = run_trial("optistate_kf", "flat", 0, 2.0, command="random", feedback="truth",
+                    robot=robot, record=True)["recording"]  # fmt: skip
     kf = OptiStateKF(robot)
-    kf.reset(run["truth"][0])
+    kf.reset(run["true_state"][0])
     times = []
     for k in range(len(run)):
-        r = run.reading(k)
+        inputs = run.inputs(k)
         t0 = time.perf_counter()
-        kf.step(r, run["forces_w"][k], run["contact"][k])
+        kf.step(*inputs)
         times.append(time.perf_counter() - t0)
     step_us = float(np.median(times[10:]) * 1e6)
 

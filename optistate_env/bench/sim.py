@@ -10,9 +10,9 @@ import mujoco
 import numpy as np
 
 from optistate_env.control.pd import JointPD
-from optistate_env.control.trial import run_walk
 from optistate_env.robots import load_robot
 from optistate_env.sim import DepthConfig, World, WorldConfig
+from optistate_env.study.trial import run_trial
 
 __all__ = ["bench_closed_loop", "bench_depth", "bench_physics"]
 
@@ -84,11 +84,13 @@ def bench_closed_loop(seconds: float = 5.0) -> dict[str, Any]:
     robot = load_robot()
     out: dict[str, Any] = {"seconds_simulated": seconds}
     for terrain in ("flat", "rough"):
-        r = run_walk(robot, terrain, seconds=seconds, seed=0)
+        # the one loop: the env's step, truth-fed, random commands
+        r = run_trial("optistate_kf", terrain, 0, seconds, command="random", feedback="truth",
+                      robot=robot)  # fmt: skip
         out[terrain] = {
-            "real_time_factor": r.seconds / r.wall_seconds,
-            "fell": r.fell,
-            "mpc_solves": r.mpc_solves,
-            "mpc_fallbacks": r.mpc_fallbacks,
+            "real_time_factor": r["seconds"] / r["wall_seconds"],
+            "fell": r["fell"],
+            "mpc_solves": r["mpc_solves"],
+            "mpc_fallbacks": r["mpc_fallbacks"],
         }
     return out

@@ -1,5 +1,6 @@
 """``optistate evaluate`` on fresh runs: every estimator on every terrain, offline on the same
-truth-fed logged run and (``closed_loop=true``) feeding the MPC; writes ``report.md``,
+truth-fed recorded run and (``closed_loop=true``) feeding the MPC, each trial on the one loop
+(:func:`~optistate_env.study.trial.run_trial`, as ``optistate closed-loop``); writes ``report.md``,
 ``metrics.json`` and the plots to ``cfg["out"]``. (Held-out mode, ``dataset=``, is
 :func:`optistate_env.study.heldout.evaluate_heldout`.)"""
 
@@ -11,19 +12,11 @@ from typing import Any
 
 from tqdm import tqdm
 
-from optistate_env.control.trial import run_walk
-from optistate_env.estimation.evaluate import (
-    offline_metrics,
-    paper_command,
-    plot_estimates,
-    record_runs,
-    write_report,
-)
-from optistate_env.estimators import attach_truth, parse_specs
-from optistate_env.metrics import per_component
+from optistate_env.estimators import parse_specs
 from optistate_env.robots import load_robot
 from optistate_env.sim.terrain import terrain_list
-from optistate_env.sim.world import World
+from optistate_env.study.evaluate import offline_metrics, plot_estimates, record_runs, write_report
+from optistate_env.study.trial import run_trial
 
 __all__ = ["evaluate_terrains"]
 
@@ -47,29 +40,21 @@ def evaluate_terrains(cfg: dict[str, Any]) -> dict[str, Any]:
         cl: dict[str, Any] = {}
         jobs = [(e, t) for e in names for t in terrains]
         for spec, terrain in tqdm(jobs, desc="closed loop", unit="run", file=sys.stderr):
-            world = World(robot=robot, terrain=terrain, seed=seed)  # as run_walk makes it
-            estimator = spec.make(robot)
-            attach_truth(estimator, world.true_state)  # a reference that reads the truth
-            r = run_walk(
-                robot,
-                terrain,
-                seconds=seconds,
-                command=paper_command(terrain),
-                seed=seed,
-                world=world,
-                estimator=estimator,
-            )
-            est = per_component(r.est_rmse or [float("nan")] * 12)
+            r = run_trial(
+                spec, terrain, seed, seconds, feedback=str(cfg["feedback"]), robot=robot,
+                checkpoint=cfg.get("checkpoint"),
+            )  # fmt: skip
             cl.setdefault(spec.label, {})[terrain] = {
-                "fell": r.fell,
-                "seconds": r.seconds,
-                "vel_rmse": list(r.vel_rmse),
-                "est_rmse": est,
-                "rejected": r.rejected,
-                "mpc_fallbacks": r.mpc_fallbacks,
-                "substituted_ticks": r.substituted_ticks,
+                "fell": r["fell"],
+                "seconds": r["seconds"],
+                "vel_rmse": r["vel_rmse"],
+                "est_rmse": r["est_rmse"],
+                "rejected": r["rejected"],
+                "mpc_fallbacks": r["mpc_fallbacks"],
+                "substituted_ticks": r["substituted_ticks"],
                 # every tick the estimator could not feed the MPC is its failure, as a fall is
-                "failures": int(r.fell) + r.substituted_ticks,
+                "failures": int(r["fell"]) + r["substituted_ticks"],
+                "trajectory": r["trajectory"],
             }
         metrics["closed_loop"] = cl
     plots = []

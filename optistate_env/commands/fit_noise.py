@@ -1,6 +1,6 @@
 """``optistate fit-noise``: fit the OptiState KF's process and measurement noise (Q, R) from
-truth-fed runs (fresh ones, or run logs on disk), and check the fit by the mean normalised
-innovation squared (NIS) per measurement block."""
+truth-fed runs (fresh ones through the one loop, or a dataset's trajectories), and check the
+fit by the mean normalised innovation squared (NIS) per measurement block."""
 
 from __future__ import annotations
 
@@ -9,29 +9,29 @@ from pathlib import Path
 from typing import Any
 
 from optistate_env.conventions import STATE_NAMES
-from optistate_env.estimation.evaluate import record_runs
+from optistate_env.data.dataset import open_dataset
 from optistate_env.estimation.fit import fit_noise, innovation_stats
-from optistate_env.estimation.runlog import RunLog
 from optistate_env.robots import load_robot
 from optistate_env.sim.terrain import terrain_list
+from optistate_env.study.evaluate import record_runs
 
 __all__ = ["fit_noise_runs"]
 
 
 def fit_noise_runs(cfg: dict[str, Any]) -> list[str]:
-    """Fit Q, R on ``cfg["logs"]`` (comma-separated run logs) or on fresh truth-fed runs (saved
-    to ``cfg["out"]`` too); writes ``noise_optistate_kf.json`` and ``fit.json`` (the settings
-    and each run's innovation statistics) to ``cfg["out"]``; returns the summary's lines."""
+    """Fit Q, R on the trajectories of ``cfg["dataset"]`` or on fresh truth-fed runs (one per
+    terrain, in memory: collect a dataset to keep them); writes ``noise_optistate_kf.json``
+    and ``fit.json`` (the settings and each run's innovation statistics) to ``cfg["out"]``;
+    returns the summary's lines."""
     robot = load_robot(cfg["robot"])
     out = Path(cfg["out"])
-    if cfg["logs"]:
-        logs = [RunLog.load(p) for p in str(cfg["logs"]).split(",") if p]
+    if cfg["dataset"]:
+        ds = open_dataset(cfg["dataset"])
+        logs = [ds.recording(int(t)) for t in ds.trajectory_ids()]
     else:
         runs = record_runs(
             robot, terrain_list(cfg["terrain"]), float(cfg["seconds"]), int(cfg["seed"])
         )
-        for terrain, run in runs.items():
-            run.save(out / f"log_{terrain}_seed{cfg['seed']}.npz")
         logs = list(runs.values())
     noise = fit_noise(robot, logs)
     path = noise.save(out / "noise_optistate_kf.json")

@@ -8,10 +8,9 @@ from typing import Any
 
 from tqdm import tqdm
 
-from optistate_env.control.trial import run_walk
 from optistate_env.robots import load_robot
 from optistate_env.sim import TERRAINS
-from optistate_env.sim.commands import CommandConfig
+from optistate_env.study.trial import run_trial
 
 __all__ = ["walk"]
 
@@ -22,18 +21,21 @@ def walk(cfg: dict[str, Any]) -> tuple[list[str], list[dict[str, Any]]]:
     per terrain)."""
     terrains = list(TERRAINS) if cfg["terrain"] == "all" else [cfg["terrain"]]
     if isinstance(cfg["command"], list):
-        command = CommandConfig(mode="fixed", fixed=tuple(float(v) for v in cfg["command"]))
+        command: str | tuple[float, ...] = tuple(float(v) for v in cfg["command"])
+        mode = "fixed"
     else:
-        command = CommandConfig(mode=str(cfg["command"]))
+        command = mode = str(cfg["command"])
     robot = load_robot(cfg["robot"])
     rows = []
     for terrain in tqdm(terrains, desc="walk", unit="terrain", file=sys.stderr):
-        r = run_walk(
-            robot, terrain, seconds=float(cfg["seconds"]), command=command, seed=int(cfg["seed"])
-        )
-        rows.append(r.as_dict())
+        # the one loop, truth-fed (the env's optistate_kf runs beside it)
+        r = run_trial(
+            "optistate_kf", terrain, int(cfg["seed"]), float(cfg["seconds"]), command=command,
+            feedback="truth", robot=robot,
+        )  # fmt: skip
+        rows.append(r)
     lines = [
-        f"robot {robot.name}, trot under convex MPC fed by ground truth, {command.mode} "
+        f"robot {robot.name}, trot under convex MPC fed by ground truth, {mode} "
         f"commands, seed {cfg['seed']}:",
         f"{'terrain':<9} {'time':>6} {'fell':>5} {'vx_rmse':>8} {'vy_rmse':>8} {'wz_rmse':>8} "
         f"{'tilt':>6} {'dist':>6} {'fallbk':>6} {'RTF':>5}",

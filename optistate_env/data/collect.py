@@ -59,6 +59,7 @@ from torchrl.data import Composite, Unbounded
 from tqdm import tqdm
 
 from optistate_env import estimators
+from optistate_env.conventions import INPUT_COLUMNS, INPUT_SLICES
 from optistate_env.data.dataset import DatasetWriter, open_dataset, settings_key
 from optistate_env.data.policies import make_policy
 from optistate_env.envs.base import ENV_KWARGS
@@ -328,7 +329,7 @@ class _TrajectoryBuffer:
 
 
 # The info keys a dataset stores (the collector carries only these: each key costs per step).
-_INFO_KEYS = ["true_state", "command", "time", "depth_frame", "depth_new"]
+_INFO_KEYS = ["true_state", "command", "inputs", "time", "depth_frame", "depth_new"]
 
 
 def _rows_of(batch: TensorDict, depth: bool, baseline: bool) -> TensorDict:
@@ -336,8 +337,10 @@ def _rows_of(batch: TensorDict, depth: bool, baseline: bool) -> TensorDict:
     collector keeps only reward and done flags under "next": ``fell`` is the transition's
     ``terminated``, the env's only cause of termination)."""
     nxt = batch["next"]
+    inputs = batch["inputs"]
     rows = TensorDict(
         {
+            **{k: inputs[:, sl].reshape(-1, *INPUT_COLUMNS[k]) for k, sl in INPUT_SLICES.items()},
             "features": batch["sensor_window"][:, -1],
             "kf_cov": batch["kf_cov"],
             "true_state": batch["true_state"],

@@ -1,4 +1,5 @@
-"""On-disk datasets: per-tick features and raw depth frames in TorchRL ``LazyMemmapStorage``.
+"""On-disk datasets: per-tick inputs, truth and features, and raw depth frames, in TorchRL
+``LazyMemmapStorage``: the one recording format (any estimator can be replayed on it).
 
 Layout of a dataset folder::
 
@@ -13,17 +14,24 @@ Per-tick rows are stored once, not as N-fold windows; windows are rebuilt by ``S
 ``meta.json`` is rewritten atomically after each one: a collection killed midway leaves every
 finished trajectory readable, and nothing half-written is counted.
 
-Tick columns (:data:`TICK_COLUMNS`): ``features`` (58,) = the last row of the env's
-``sensor_window`` (names in ``meta.json``), ``kf_cov`` (12,), ``true_state`` (12,), ``action``
-(12,) (the policy's estimate), ``command`` (3,), ``reward``, ``time`` (s), ``traj_id`` (unique in
+Tick columns (:data:`TICK_COLUMNS`): the estimator inputs of the tick, float64, exactly as the
+env's filter stepped on them (:data:`~optistate_env.conventions.INPUT_COLUMNS`: ``imu_time``,
+``imu_euler`` (3,), ``imu_quat_wxyz`` (4,), ``gyro_b`` (3,), ``accel_b`` (3,), ``joint_pos``
+(12,), ``joint_vel`` (12,), ``forces_w`` (12,) the MPC's forces over the tick, ``contact`` (4,)
+the reference contact; :meth:`Dataset.recording` gives a trajectory's as a
+:class:`~optistate_env.estimation.recording.Recording`), ``features`` (58,) = the last row of
+the env's ``sensor_window`` (names in ``meta.json``), ``kf_cov`` (12,), ``true_state`` (12,)
+float64, ``action`` (12,) (the policy's estimate), ``command`` (3,) float64, ``reward``,
+``time`` (s) float64, ``traj_id`` (unique in
 the dataset), ``step`` (tick index within its trajectory), ``terrain`` (index into
 ``meta["terrains"]``), ``depth_frame`` (row in the frame storage of the latest frame, −1 without
 depth), ``fell``, ``done`` (last tick of its trajectory). Frame columns
 (:data:`FRAME_COLUMNS`): ``depth_mm`` (H, W) int16 millimetres (0 = missing), ``traj_id``,
 ``time``, ``tick`` (dataset row of the tick when it arrived).
 
-Schema version 2 (version 1 is refused with the command that re-collects it) adds, in
-``meta.json``:
+Schema version 3 adds the float64 input columns and stores ``command`` as float64 (a replayed
+filter equals the live one to 1e-12; tested). Older versions are refused with the reason and the
+command that re-collects them. Version 2 added, in ``meta.json``:
 
 - ``trajectories``: a list indexed by ``traj_id``, one record per trajectory:
   ``{"seed": int, "terrain": str, "policy": str, "settings_key": str}``. The trajectory is the
@@ -48,11 +56,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from tensordict import TensorDict
 
 from optistate_env import estimators
-from optistate_env.conventions import FEATURE_NAMES, N_FEATURES
+from optistate_env.conventions import FEATURE_NAMES, INPUT_COLUMNS, N_FEATURES
+from optistate_env.estimation.recording import Recording
 from optistate_env.sim.terrain import TERRAINS
 
 __all__ = [
@@ -71,18 +81,21 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 DATASET_SCHEMA = "optistate-dataset"
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 # What each version added, for the refusal of older datasets.
 _VERSION_ADDED = {
     2: "a record of every trajectory's seed, terrain, policy and settings (resume, the repeat "
     "check and the splitter need them)",
+    3: "every tick's raw estimator inputs as float64 (IMU, encoders, MPC forces, reference "
+    "contact), so that any estimator can be replayed on the dataset",
 }
 TICK_COLUMNS: dict[str, tuple[tuple[int, ...], torch.dtype]] = {
+    **{k: (shape, torch.float64) for k, shape in INPUT_COLUMNS.items()},
     "features": ((N_FEATURES,), torch.float32),
     "kf_cov": ((12,), torch.float32),
     "true_state": ((12,), torch.float64),
     "action": ((12,), torch.float32),
-    "command": ((3,), torch.float32),
+    "command": ((3,), torch.float64),
     "reward": ((), torch.float32),
     "time": ((), torch.float64),
     "traj_id": ((), torch.int64),
@@ -400,6 +413,30 @@ class Dataset:
         ok = idx >= 0
         out[ok] = self.latents[idx[ok]]
         return out
+
+    def recording(self, traj_id: int) -> Recording:
+        """Trajectory ``traj_id``'s inputs, truth and command (float64) as a
+        :class:`~optistate_env.estimation.recording.Recording`, for
+        :func:`~optistate_env.estimation.recording.replay`; ``meta`` holds its record (seed,
+        terrain, policy, settings key), ``fell``, the dataset and ``dt``.
+
+        Raises:
+            ValueError: no trajectory of that id.
+        """
+        rows = torch.nonzero(self.ticks["traj_id"] == int(traj_id)).reshape(-1)
+        if not len(rows):
+            raise ValueError(
+                f"dataset {self.root}: no trajectory {traj_id} (it has {self.n_trajectories})"
+            )
+        td = self.ticks[rows]
+        cols = {k: td[k].numpy().astype(np.float64) for k in (*INPUT_COLUMNS, "time")}
+        cols["true_state"] = td["true_state"].numpy()
+        cols["command"] = td["command"].numpy()
+        rec = self.trajectory_records()[int(traj_id)]
+        dt = (self.meta["settings"].get(rec["settings_key"]) or {}).get("dt", 0.005)
+        meta = {**rec, "traj_id": int(traj_id), "dataset": str(self.root), "dt": dt,
+                "fell": bool(td["fell"].any())}  # fmt: skip
+        return Recording(cols, meta)
 
     @property
     def n_trajectories(self) -> int:

@@ -25,12 +25,11 @@ from gymnasium.error import ResetNeeded
 
 from optistate_env import estimators
 from optistate_env.control.locomotion import LocomotionController
-from optistate_env.conventions import N_FEATURES
+from optistate_env.conventions import N_FEATURES, pack_inputs
 from optistate_env.envs.readings import READING_KEYS, RawReadings
 from optistate_env.envs.render import RENDER_MODES, HumanViewer, TrackingCamera, display_available
 from optistate_env.estimators import EstimatorSpec
-from optistate_env.features import FeatureWindow, feature_row
-from optistate_env.numerics import all_finite
+from optistate_env.features import FeatureRows, FeatureWindow
 from optistate_env.robots.robot import Robot, load_robot
 from optistate_env.rotations import wrap_angle_kernel
 from optistate_env.sim.commands import CommandConfig, CommandGenerator
@@ -212,6 +211,7 @@ class OptiStateBaseEnv(gym.Env):
             self.baseline = _make_filter(other, self.robot, lambda: self._truth)
         self.command_config = _command_config(cfg["command"])
         self.window = FeatureWindow(int(cfg["window"]))
+        self.rows = FeatureRows(self.robot.kinematics, self.robot.stand_pose, self.dt, OBS_BOUND)
         self.readings = RawReadings(OBS_BOUND)
         self.encoder = None
         if cfg["encoder"] is not None:
@@ -348,9 +348,7 @@ class OptiStateBaseEnv(gym.Env):
         self.kf.reset(self._truth)  # aligned with the motion-capture frame at t = 0
         if self.baseline is not None:
             self.baseline.reset(self._truth)
-        self._prev_gyro: np.ndarray | None = None
-        self._p = self.robot.kinematics.foot_positions(self.robot.stand_pose)
-        self._pdot = np.zeros((4, 3))
+        self.rows.reset()
         self._sense(np.zeros(12))
         if self.render_mode == "human":
             self.render()
@@ -367,22 +365,8 @@ class OptiStateBaseEnv(gym.Env):
         self.kf.step(reading, self._forces, self._contact)
         if self.baseline is not None:
             self.baseline.step(reading, self._forces, self._contact)
-        q, dq = np.asarray(reading.q, dtype=float), np.asarray(reading.dq, dtype=float)
-        if all_finite(q) and all_finite(dq):  # else: keep the last feet
-            self._p, self._pdot, _ = self.robot.kinematics.foot_state(q, dq)
-        gyro = np.asarray(reading.imu.gyro_b, dtype=float)
-        alpha = np.zeros(3) if self._prev_gyro is None else (gyro - self._prev_gyro) / self.dt
-        if not all_finite(alpha):
-            alpha = np.zeros(3)
-        self._prev_gyro = gyro if all_finite(gyro) else self._prev_gyro
-        accel = np.asarray(reading.imu.accel_b, dtype=float)
-        if not all_finite(accel):
-            accel = np.nan_to_num(accel)
-        row = feature_row(
-            self.kf.state, self._p, self._pdot, accel, alpha, self._forces, self._contact,
-            OBS_BOUND,
-        )  # fmt: skip
-        self.window.push(row)
+        self._inputs = pack_inputs(reading, self._forces, self._contact)  # a fresh row
+        self.window.push(self.rows.row(self.kf.state, reading, self._forces, self._contact))
         self._new_frame = False
         if self._camera_on and t >= self._next_frame_t - 1e-9:
             self._frame = w.render_depth(noisy=True)
@@ -417,6 +401,9 @@ class OptiStateBaseEnv(gym.Env):
                 np.zeros(12) if self.baseline is None else self.baseline.state.copy()
             ),
             "command": self._command.copy(),
+            # this tick's estimator inputs, float64 (conventions.INPUT_COLUMNS): what a
+            # recording stores so that any estimator can be replayed on it exactly
+            "inputs": self._inputs,
             "time": np.float64(self.world.time),
             "rejected_measurements": np.int64(self.kf.rejected_total),
             "mpc_fallbacks": np.int64(self.controller.mpc_fallbacks),

@@ -67,7 +67,10 @@ _MANUAL = """
 
     **Info** (every step, and from ``reset``): ``true_state`` (12,) and ``kf_state`` (12,) at the
     new observation's time, ``baseline_state`` (12,) (see ``baseline``), ``command`` (3,)
-    (vx, vy, yaw rate in force), ``time`` (s),
+    (vx, vy, yaw rate in force), ``time`` (s), ``inputs`` (54,) float64 (the tick's estimator
+    inputs exactly as the env's filter stepped on them: the raw IMU and encoder readings, the
+    MPC's forces over the tick and the reference contact, layout
+    :data:`optistate_env.conventions.INPUT_COLUMNS`; what a dataset records for replay),
     ``rejected_measurements`` (KF), ``mpc_fallbacks``, ``action_fallbacks`` (ticks of this
     episode whose action was replaced by the filter's estimate, see **Action**),
     ``depth_frame`` (index of the latest frame, −1 before any), ``depth_new`` (a frame arrived

@@ -22,6 +22,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase, GymEnv
 from torchrl.envs.gym_like import default_info_dict_reader
 
+from optistate_env.conventions import N_INPUTS
 from optistate_env.envs.base import REWARD_TERMS
 
 __all__ = ["INFO_SPECS", "OptiStateTorchEnv", "info_reader", "make_torchrl_env"]
@@ -34,6 +35,7 @@ INFO_SPECS: dict[str, tuple[tuple[int, ...], torch.dtype]] = {
     "kf_state": ((12,), torch.float64),
     "baseline_state": ((12,), torch.float64),
     "command": ((3,), torch.float64),
+    "inputs": ((N_INPUTS,), torch.float64),
     "time": ((), torch.float64),
     "rejected_measurements": ((), torch.int64),
     "mpc_fallbacks": ((), torch.int64),

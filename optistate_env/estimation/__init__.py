@@ -11,10 +11,11 @@ from optistate_env.estimation.linear_kf import LinearKF, LinearKFConfig
 from optistate_env.estimation.noise import NoiseModel, load_noise
 from optistate_env.estimation.odometry import LegOdometry, OdometryReading
 from optistate_env.estimation.optistate_kf import MEAS_NAMES, KFConfig, OptiStateKF
-from optistate_env.estimation.runlog import RunLog, replay
+from optistate_env.estimation.recording import RECORDING_COLUMNS, Recording, replay
 
 __all__ = [
     "MEAS_NAMES",
+    "RECORDING_COLUMNS",
     "STATE_NAMES",
     "BatchKF",
     "Estimator",
@@ -25,7 +26,7 @@ __all__ = [
     "NoiseModel",
     "OdometryReading",
     "OptiStateKF",
-    "RunLog",
+    "Recording",
     "ScreeningConfig",
     "load_noise",
     "replay",

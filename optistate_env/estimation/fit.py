@@ -1,4 +1,4 @@
-"""Fitting Q and R from logged runs with ground truth (the reference code does this with mocap).
+"""Fitting Q and R from recorded runs with ground truth (the reference code does this with mocap).
 
 With the true state ``x_k`` at every tick:
 
@@ -21,7 +21,7 @@ from optistate_env.conventions import STATE_NAMES
 from optistate_env.estimation import kf_core
 from optistate_env.estimation.noise import NoiseModel
 from optistate_env.estimation.optistate_kf import _ROWS, MEAS_NAMES, KFConfig, OptiStateKF
-from optistate_env.estimation.runlog import RunLog
+from optistate_env.estimation.recording import Recording
 from optistate_env.metrics import state_error, state_rmse
 from optistate_env.robots.robot import Robot
 from optistate_env.rotations import matrix_from_euler, wrap_angle
@@ -44,9 +44,9 @@ def _with_floor(M: np.ndarray) -> np.ndarray:
     return 0.5 * (out + out.T) + _FLOOR * np.eye(n)
 
 
-def _residuals(robot: Robot, log: RunLog, config: KFConfig):
+def _residuals(robot: Robot, log: Recording, config: KFConfig):
     kf = OptiStateKF(robot, config)
-    truth = log["truth"]
+    truth = log["true_state"]
     n = len(log)
     meas_err = np.full((n, 10), np.nan)
     model_err = np.full((n - 1, 12), np.nan)
@@ -74,7 +74,7 @@ def _residuals(robot: Robot, log: RunLog, config: KFConfig):
 
 
 def fit_noise(
-    robot: Robot, logs: list[RunLog], config: KFConfig | None = None, skip_seconds: float = 0.5
+    robot: Robot, logs: list[Recording], config: KFConfig | None = None, skip_seconds: float = 0.5
 ) -> NoiseModel:
     """Fit the OptiState KF's Q (12, 12) and R (10, 10) from logs with ground truth.
 
@@ -82,11 +82,11 @@ def fit_noise(
     """
     config = config or KFConfig()
     if not logs:
-        raise ValueError("fit_noise: expected at least one run log")
+        raise ValueError("fit_noise: expected at least one recording")
     meas, model = [], []
     for log in logs:
         if len(log) < 10:
-            raise ValueError(f"fit_noise: a run log has {len(log)} ticks, expected at least 10")
+            raise ValueError(f"fit_noise: a recording has {len(log)} ticks, expected at least 10")
         m, d = _residuals(robot, log, config)
         k0 = int(skip_seconds / config.dt)
         meas.append(m[k0:])
@@ -112,19 +112,19 @@ def fit_noise(
 
 
 def innovation_stats(
-    robot: Robot, log: RunLog, noise: NoiseModel, config: KFConfig | None = None
+    robot: Robot, log: Recording, noise: NoiseModel, config: KFConfig | None = None
 ) -> tuple[dict[str, float], np.ndarray]:
     """Replay ``log`` with ``noise``: the mean NIS per measurement block (equal to the block's
     dimension for a consistent filter) and the estimate's RMSE (12,) against the truth."""
     kf = OptiStateKF(robot, config or KFConfig(), noise=noise)
     kf.track_innovations = True
-    kf.reset(log["truth"][0])
+    kf.reset(log["true_state"][0])
     nis: dict[str, list[float]] = {name: [] for name in _ROWS}
     est = np.empty((len(log), 12))
     for k in range(len(log)):
         kf.last_nis = {}
-        est[k] = kf.step(log.reading(k), log["forces_w"][k], log["contact"][k])
+        est[k] = kf.step(*log.inputs(k))
         for name, v in kf.last_nis.items():
             nis[name].append(v)
     mean_nis = {name: float(np.mean(v)) if v else float("nan") for name, v in nis.items()}
-    return mean_nis, state_rmse(est, log["truth"])
+    return mean_nis, state_rmse(est, log["true_state"])

@@ -3,8 +3,7 @@
 The GRU reads a window of feature rows (:mod:`optistate_env.features`) whose first 12
 columns are a filter's estimate. :class:`GRUStepEstimator` owns that filter (``features_from``,
 ``optistate_kf`` by default, as the env that collected its training data), builds each tick's
-row from the same inputs as the env (foot positions and velocities from the encoders, the IMU's
-accelerations, the gyro's finite difference, the MPC forces, the reference contact) and returns
+row by the env's own rule (:class:`~optistate_env.features.FeatureRows`) and returns
 x̄ of the last window; ``cov`` is ``diag(μ²)`` (μ: the GRU's predicted |x̄ − x|).
 
 A vision variant also reads the ViT depth latent of every tick, which ``step`` does not carry:
@@ -21,9 +20,8 @@ import numpy as np
 
 from optistate_env.estimation.base import Estimator, check_inputs
 from optistate_env.estimators import make
-from optistate_env.features import FeatureWindow, feature_row
+from optistate_env.features import FeatureRows, FeatureWindow
 from optistate_env.learning.policy import LearnedEstimator
-from optistate_env.numerics import all_finite
 from optistate_env.robots.robot import Robot
 
 __all__ = ["GRUStepEstimator", "gru"]
@@ -48,6 +46,7 @@ class GRUStepEstimator(Estimator):
         self.learned = LearnedEstimator.load(checkpoint)
         self.filter = make(features_from, robot)
         self.robot, self.dt = robot, float(dt)
+        self.rows = FeatureRows(robot.kinematics, robot.stand_pose, self.dt, _BOUND)
         cfg = self.learned.config
         self.uses_vision = bool(cfg.uses_vision)
         self.window = FeatureWindow(int(cfg.window))
@@ -70,9 +69,7 @@ class GRUStepEstimator(Estimator):
         self.window.reset()
         if self.latents is not None:
             self.latents.reset()
-        self._prev_gyro: np.ndarray | None = None
-        self._p = self.robot.kinematics.foot_positions(self.robot.stand_pose)
-        self._pdot = np.zeros((4, 3))
+        self.rows.reset()
         self.state = np.array(self.filter.state, dtype=float)
         self.cov = np.array(self.filter.cov, dtype=float)
 
@@ -85,17 +82,7 @@ class GRUStepEstimator(Estimator):
                 "of the latest depth frame)"
             )
         x_f = self.filter.step(reading, f, c)
-        q, dq = np.asarray(reading.q, dtype=float), np.asarray(reading.dq, dtype=float)
-        if all_finite(q) and all_finite(dq):  # else: keep the last feet
-            self._p, self._pdot, _ = self.robot.kinematics.foot_state(q, dq)
-        gyro = np.asarray(reading.imu.gyro_b, dtype=float)
-        prev = self._prev_gyro
-        alpha = np.zeros(3) if prev is None else (gyro - prev) / self.dt
-        if not all_finite(alpha):
-            alpha = np.zeros(3)
-        self._prev_gyro = gyro if all_finite(gyro) else prev
-        accel = np.nan_to_num(np.asarray(reading.imu.accel_b, dtype=float))
-        self.window.push(feature_row(x_f, self._p, self._pdot, accel, alpha, f, c, _BOUND))
+        self.window.push(self.rows.row(x_f, reading, f, c))
         lat = None
         if self.latents is not None:
             self.latents.push(np.asarray(self.depth_latent, dtype=np.float32))

@@ -32,172 +32,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from optistate_env.estimators import EstimatorSpec, parse_specs
-from optistate_env.metrics import per_component, rmse, state_error, velocity_tracking_error
-from optistate_env.sim.commands import paper_command_mode
 from optistate_env.sim.terrain import terrain_list
+from optistate_env.study.trial import check_learned, gru_checkpoint, run_trial
 
-__all__ = [
-    "check_learned",
-    "plot_trials",
-    "run_trial",
-    "run_trials",
-    "write_trials",
-]
+__all__ = ["check_learned", "plot_trials", "run_trial", "run_trials", "write_trials"]
 
 log = logging.getLogger(__name__)
-
-
-def _gru_checkpoint(spec: EstimatorSpec, checkpoint: str | None) -> str:
-    """A ``gru`` instance's checkpoint: its option, else the trials' ``checkpoint``."""
-    ckpt = spec.options.get("checkpoint") or checkpoint
-    if not ckpt:
-        raise ValueError(
-            f"estimator {spec.label!r} (gru): expected a GRU checkpoint "
-            "(gru:LABEL:checkpoint=PATH, or checkpoint=PATH)"
-        )
-    return str(ckpt)
-
-
-def _policy(spec: EstimatorSpec, checkpoint: str | None):
-    """A function (obs, info) -> action (12,): ``truth`` reads ``info["true_state"]``, ``gru``
-    runs its checkpoint on the observation's window, every other estimator is the env's own
-    (``estimator=``) and its estimate is ``obs["kf_state"]``."""
-    if spec.name == "truth":
-        return lambda obs, info: np.asarray(info["true_state"], dtype=np.float32)
-    if spec.name != "gru":
-        return lambda obs, info: obs["kf_state"]
-    checkpoint = _gru_checkpoint(spec, checkpoint)
-    import torch
-    from tensordict import TensorDict
-
-    from optistate_env.data.policies import learned_policy
-
-    module = learned_policy(checkpoint)
-    keys = [k for k in module.in_keys if isinstance(k, str)]
-
-    def act(obs, info):
-        missing = [k for k in keys if k not in obs]
-        if missing:
-            raise ValueError(_missing_inputs(checkpoint, missing))
-        td = TensorDict({k: torch.from_numpy(np.asarray(obs[k])) for k in keys}, [])
-        with torch.no_grad():
-            return module(td)["action"].numpy()
-
-    return act
-
-
-def check_learned(checkpoint: str, encoder: str | None) -> None:
-    """Refuse, before any trial runs, a vision GRU checkpoint given without ``encoder``.
-
-    Raises:
-        ValueError: an invalid checkpoint, a vision one without an encoder (the message names
-            the encoder it was trained with where the checkpoint or its dataset records it), an
-            encoder path that is not a file.
-    """
-    from optistate_env.learning.checkpoint import load_checkpoint
-    from optistate_env.learning.gru import GRUConfig
-
-    doc = load_checkpoint(checkpoint)
-    if GRUConfig.from_dict(doc["model_config"]).uses_vision and not encoder:
-        raise ValueError(_missing_inputs(checkpoint, ["depth_latent"], doc))
-    if encoder and not Path(encoder).is_file():
-        raise ValueError(f"encoder: expected a ViT checkpoint file, got {str(encoder)!r}")
-
-
-def _missing_inputs(checkpoint: str, missing: list[str], doc: dict | None = None) -> str:
-    if "depth_latent" not in missing:
-        return f"GRU checkpoint {checkpoint}: the observation lacks its input(s) {missing}"
-    if doc is None:
-        from optistate_env.learning.checkpoint import load_checkpoint
-
-        doc = load_checkpoint(checkpoint)
-    variant = doc["model_config"].get("variant")
-    return (
-        f"GRU checkpoint {checkpoint} is a vision variant (model.variant={variant!r}) and reads "
-        f"depth latents: give the ViT encoder it was trained with, encoder=PATH "
-        f"({_trained_encoder(doc)})"
-    )
-
-
-def _trained_encoder(doc: dict[str, Any]) -> str:
-    """Where the checkpoint (or its training dataset's meta.json) records the encoder."""
-    rec = doc.get("encoder")
-    if rec is None:
-        dataset = (doc.get("config") or {}).get("data", {}).get("dataset")
-        try:
-            meta = json.loads((Path(str(dataset)) / "meta.json").read_text())
-            rec = (meta.get("latents") or {}).get("encoder")
-        except (OSError, ValueError, TypeError, AttributeError):
-            rec = None
-    if isinstance(rec, dict) and rec.get("checkpoint"):
-        sha = f", sha256 {str(rec['sha256'])[:12]}" if rec.get("sha256") else ""
-        return f"it was trained with {rec['checkpoint']}{sha}"
-    return "the checkpoint does not record which encoder it was trained with"
-
-
-def run_trial(
-    estimator: str | EstimatorSpec,
-    terrain: str,
-    seed: int,
-    seconds: float = 30.0,
-    checkpoint: str | None = None,
-    encoder: str | None = None,
-    robot: str | None = None,
-) -> dict[str, Any]:
-    """One trial; see the module docstring for what is measured."""
-    import gymnasium as gym
-
-    import optistate_env  # noqa: F401
-
-    (spec,) = parse_specs([estimator])
-    kwargs: dict[str, Any] = {
-        "terrain": terrain,
-        "robot": robot,
-        "episode_seconds": seconds,
-        "command": paper_command_mode(terrain),
-        "feedback": "action",
-        # truth and gru act from the observation of the env's optistate_kf; every other
-        # estimator is the env's own and its estimate is the action
-        "estimator": "optistate_kf"
-        if spec.name in ("truth", "gru")
-        else (spec if spec.options else spec.name),
-    }
-    if spec.name == "gru" and encoder:
-        kwargs["encoder"] = encoder
-    policy = _policy(spec, checkpoint)
-    env = gym.make("OptiState/ClosedLoop-v0", **kwargs)
-    core = env.unwrapped
-    obs, info = env.reset(seed=seed)
-    est_err, vel_err = [], []
-    start = core.command_config.start_delay
-    fell = False
-    while True:
-        a = policy(obs, info)
-        est_err.append(state_error(a, info["true_state"]))
-        obs, _, term, trunc, info = env.step(a)
-        x = info["true_state"]
-        if info["time"] >= start:
-            vel_err.append(velocity_tracking_error(x, core.controller.commanded_velocity))
-        if term or trunc:
-            fell = bool(info["fell"])
-            break
-    env.close()
-    est = rmse(est_err)
-    vel = rmse(vel_err) if vel_err else np.full(3, np.nan)
-    return {
-        "estimator": spec.label,
-        "terrain": terrain,
-        "seed": seed,
-        "fell": fell,
-        "seconds": float(info["time"]),
-        "vel_rmse": vel.tolist(),
-        "est_rmse": per_component(est),
-        # ticks whose action the env replaced by its filter's estimate: each one a failure
-        "substituted_ticks": int(info["action_fallbacks"]),
-        "mpc_fallbacks": int(info["mpc_fallbacks"]),
-    }
 
 
 def run_trials(
@@ -209,22 +52,24 @@ def run_trials(
     encoder: str | None = None,
     robot: str | None = None,
     progress: bool = True,
+    feedback: str = "action",
 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """Every estimator instance × terrain × seed; returns (aggregated metrics, per-trial rows),
     keyed by the instances' labels. ``estimators``: see
     :func:`~optistate_env.estimators.parse_specs`; a ``gru`` instance without its own
     ``checkpoint`` option uses ``checkpoint``. Every GRU checkpoint (and its need of an
-    ``encoder``) is checked before any trial runs."""
-    from tqdm import tqdm
+    ``encoder``) is checked before any trial runs. Each trial is
+    :func:`~optistate_env.study.trial.run_trial` (``feedback``: its feedback)."""
 
     specs = parse_specs(estimators)
     for spec in specs:
         if spec.name == "gru":
-            check_learned(_gru_checkpoint(spec, checkpoint), encoder)
+            check_learned(gru_checkpoint(spec, checkpoint), encoder)
     terrains = terrain_list(terrains)
     jobs = [(e, t, s) for e in specs for t in terrains for s in seeds]
+    options = {"checkpoint": checkpoint, "encoder": encoder, "robot": robot}
     rows = [
-        run_trial(e, t, s, seconds, checkpoint, encoder, robot)
+        run_trial(e, t, s, seconds, feedback=feedback, **options)
         for e, t, s in tqdm(jobs, desc="closed loop", unit="trial", disable=not progress)
     ]
     metrics: dict[str, Any] = {}

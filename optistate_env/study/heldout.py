@@ -4,11 +4,10 @@ On the held-out trajectories (one per terrain, :func:`split_trajectories`), at t
 every full window, against ``true_state`` (angle errors wrapped): ``optistate_kf`` (the stored
 ``features[:, :12]``), ``linear_kf`` (the stored ``baseline_state``, when collected), each GRU
 instance (x̄, μ of its checkpoint on the stored windows) and any other estimator instance of the
-registry (:mod:`optistate_env.estimators`, plugins included). The dataset stores no raw sensor
-readings, so such an estimator is scored by stepping each held-out trajectory again from its
-record (seed, terrain, policy, settings): the env's own filter runs as collected (the trajectory
-is the same, checked against the stored truth) and the estimator steps beside it on the same
-inputs. Tables and keys use the instances' labels.
+registry (:mod:`optistate_env.estimators`, plugins included), replayed on each held-out
+trajectory's recorded float64 inputs (:meth:`~optistate_env.data.dataset.Dataset.recording`,
+:func:`~optistate_env.estimation.recording.replay`; a replay equals the filter run live).
+Tables and keys use the instances' labels.
 
 ``heldout.json`` keys (stable)::
 
@@ -33,8 +32,10 @@ from optistate_env import estimators as registry
 from optistate_env.conventions import STATE_NAMES
 from optistate_env.data.dataset import Dataset, open_dataset
 from optistate_env.data.loaders import split_trajectories, window_starts
+from optistate_env.estimation.recording import replay
 from optistate_env.estimators import EstimatorSpec, parse_specs
 from optistate_env.metrics import per_component, state_error, state_rmse
+from optistate_env.robots.robot import load_robot
 
 __all__ = ["evaluate_heldout", "plot_bars", "plot_mu_band", "plot_timeseries"]
 
@@ -42,81 +43,24 @@ __all__ = ["evaluate_heldout", "plot_bars", "plot_mu_band", "plot_timeseries"]
 _STORED = ("optistate_kf", "linear_kf")
 
 
-class _Beside:
-    """The env's own filter, with other estimators stepped beside it on the same inputs (the
-    filter's results, so the env and its trajectory, are unchanged)."""
-
-    def __init__(self, primary: Any, side: list[Any]) -> None:
-        self.primary, self.side = primary, side
-
-    def __getattr__(self, name: str) -> Any:  # state, cov, rejected_total, ...: the filter's
-        return getattr(self.primary, name)
-
-    def reset(self, x0: np.ndarray | None = None) -> None:
-        self.primary.reset(x0)
-        for est in self.side:
-            est.reset(x0)
-
-    def step(self, reading: Any, forces_w: np.ndarray, contact: np.ndarray) -> np.ndarray:
-        x = self.primary.step(reading, forces_w, contact)
-        for est in self.side:
-            est.step(reading, forces_w, contact)
-        return x
-
-
-def _resimulated(ds: Dataset, ticks: Any, specs: list[EstimatorSpec]) -> dict[str, np.ndarray]:
-    """Estimates (n_ticks, 12) of ``specs`` on the held-out ``ticks``, by stepping each
-    trajectory again from its record (see the module docstring)."""
-    import gymnasium as gym
-
-    import optistate_env  # noqa: F401  (registers the envs)
-    from optistate_env.sim.commands import paper_command_mode
-
-    records = ds.trajectory_records()
+def _replayed(ds: Dataset, ticks: Any, specs: list[EstimatorSpec]) -> dict[str, np.ndarray]:
+    """Estimates (n_ticks, 12) of ``specs`` on the held-out ``ticks``: each estimator replays
+    each held-out trajectory's recorded inputs from its first tick (its first true state, as
+    the env's filter starts)."""
     out = {s.label: np.full((len(ticks["traj_id"]), 12), np.nan) for s in specs}
+    robots: dict[Any, Any] = {}
     for tid in torch.unique(ticks["traj_id"]).tolist():
         rows = torch.nonzero(ticks["traj_id"] == tid).squeeze(1).numpy()
         steps = ticks["step"][rows].numpy()
-        rec = records[tid]
-        policy = registry.canonical(str(rec["policy"]))
-        if policy not in ("optistate_kf", "truth"):
-            raise ValueError(
-                f"held-out trajectory {tid}: collected with policy {policy!r}; estimators "
-                f"{[s.label for s in specs]} are scored by stepping it again, which needs a "
-                "collection policy of optistate_kf or truth"
-            )
-        st = ds.meta["settings"][rec["settings_key"]]
-        command = st["command"]
-        if command == "paper":
-            command = paper_command_mode(rec["terrain"])
-        env = gym.make(
-            st["env"], terrain=rec["terrain"], episode_seconds=st["seconds"],
-            feedback=st["feedback"], depth=st["depth"], baseline=st["baseline"], command=command,
-        )  # fmt: skip
-        core = env.unwrapped
-        side = [s.make(core.robot) for s in specs]
-        for est in side:
-            registry.attach_truth(est, lambda core=core: core._truth)
-        core.kf = _Beside(core.kf, side)
-        states = np.full((int(steps.max()) + 1, len(side), 12), np.nan)
-        truth = np.full((len(states), 12), np.nan)
-        obs, info = env.reset(seed=int(rec["seed"]))
-        for k in range(len(states)):
-            if k:
-                a = info["true_state"] if policy == "truth" else obs["kf_state"]
-                obs, _, term, trunc, info = env.step(np.asarray(a, dtype=np.float32))
-            states[k] = [est.state for est in side]
-            truth[k] = info["true_state"]
-            if k and (term or trunc):
-                break
-        env.close()
-        if not np.array_equal(truth[steps], ticks["true_state"][rows].numpy()):
-            raise ValueError(
-                f"held-out trajectory {tid}: stepping it again from its record did not give the "
-                "stored truth (collected by another version?); re-collect the dataset"
-            )
-        for j, s in enumerate(specs):
-            out[s.label][rows] = states[steps, j]
+        rec = ds.recording(tid)
+        path = (ds.meta["settings"].get(rec.meta["settings_key"]) or {}).get("robot")
+        if path not in robots:  # the robot it was collected with (None: the built-in one)
+            robots[path] = load_robot(path)
+        robot = robots[path]
+        for spec in specs:
+            est = spec.make(robot)
+            registry.attach_truth(est, iter(rec["true_state"]).__next__)
+            out[spec.label][rows] = replay(rec, est)[steps]
     return out
 
 
@@ -127,6 +71,7 @@ def evaluate_heldout(
     seed: int = 0,
     window: int = 10,
     estimators: Any = None,
+    split: str = "heldout",
 ) -> dict[str, Any]:
     """Score estimator instances on the held-out split; writes ``heldout.json`` and the plots
     into ``out``; returns the metrics.
@@ -135,6 +80,8 @@ def evaluate_heldout(
     more instances (:func:`~optistate_env.estimators.parse_specs`: a ``gru`` one with its
     ``checkpoint`` option, any other registered estimator). ``optistate_kf`` and ``linear_kf``
     (when the dataset stores ``baseline_state``) are always scored, from the stored columns.
+    ``split``: ``"heldout"`` (the held-out trajectories, one per terrain, of the split of
+    ``seed``) or ``"all"`` (every trajectory of the dataset, e.g. one collected for scoring).
     """
     from optistate_env.learning.metrics import mu_spearman
     from optistate_env.learning.policy import LearnedEstimator
@@ -146,10 +93,18 @@ def evaluate_heldout(
     specs = parse_specs([*specs, *parse_specs(estimators)])
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    if split not in ("heldout", "all"):
+        raise ValueError(f"split: expected 'heldout' or 'all', got {split!r}")
     ds = open_dataset(dataset)
-    _, test_ids = split_trajectories(ds, test_per_terrain=1, seed=seed)
+    if split == "all":
+        test_ids = ds.trajectory_ids().tolist()
+    else:
+        _, test_ids = split_trajectories(ds, test_per_terrain=1, seed=seed)
     if not test_ids:
-        raise ValueError(f"dataset {dataset}: no held-out trajectory (each terrain needs two)")
+        raise ValueError(
+            f"dataset {dataset}: no held-out trajectory (each terrain needs two; split=all "
+            "scores every trajectory)"
+        )
     mask = torch.isin(ds.ticks["traj_id"], torch.tensor(test_ids))
     ticks = ds.ticks[mask].to_tensordict()
     lat_all = ds.tick_latents()[mask] if ds.latents is not None else None
@@ -193,7 +148,7 @@ def evaluate_heldout(
         else:
             again.append(spec)
     if again:
-        for label, x in _resimulated(ds, ticks, again).items():
+        for label, x in _replayed(ds, ticks, again).items():
             est[label] = x[last.numpy()]
 
     metrics: dict[str, Any] = {

@@ -6,23 +6,28 @@ import numpy as np
 import pytest
 
 from optistate_env.control.locomotion import ControllerConfig, LocomotionController, swing_lift
-from optistate_env.control.trial import run_walk
 from optistate_env.sim import TERRAINS, World
-from optistate_env.sim.commands import CommandConfig
+from optistate_env.study.trial import run_trial
+
+
+def run_walk(robot, terrain, seconds, command="random", seed=0):
+    """A truth-fed trot on the one loop (the env's step)."""
+    return run_trial("optistate_kf", terrain, seed, seconds, command=command, feedback="truth",
+                     robot=robot)  # fmt: skip
 
 
 def test_trots_following_a_command_on_flat(builtin_robot):
-    cmd = CommandConfig(mode="fixed", fixed=(0.5, 0.0, 0.2))
-    r = run_walk(builtin_robot, "flat", seconds=5.0, command=cmd, seed=0)
-    assert not r.fell
-    assert r.vel_rmse[0] < 0.15 and r.vel_rmse[1] < 0.1 and r.vel_rmse[2] < 0.15
-    assert r.distance > 1.5  # 4.5 s at up to 0.5 m/s, ramped
-    assert r.mpc_solves >= 5.0 / 0.02 - 1 and r.mpc_fallbacks == 0
+    r = run_walk(builtin_robot, "flat", seconds=5.0, command=(0.5, 0.0, 0.2), seed=0)
+    assert not r["fell"]
+    v = r["vel_rmse"]
+    assert v[0] < 0.15 and v[1] < 0.1 and v[2] < 0.15
+    assert r["distance"] > 1.5  # 4.5 s at up to 0.5 m/s, ramped
+    assert r["mpc_solves"] >= 5.0 / 0.02 - 1 and r["mpc_fallbacks"] == 0
 
 
 def test_second_robot_trots(second_robot):
-    r = run_walk(second_robot, "flat", seconds=4.0, command=CommandConfig(mode="straight"), seed=0)
-    assert not r.fell and r.vel_rmse[0] < 0.15
+    r = run_walk(second_robot, "flat", seconds=4.0, command="straight", seed=0)
+    assert not r["fell"] and r["vel_rmse"][0] < 0.15
 
 
 def test_stance_torques_are_jacobian_transpose_of_forces(builtin_robot):
@@ -82,19 +87,19 @@ def test_bad_controller_config():
 def test_trots_30_s_random_commands(terrain, robot_name, builtin_robot, second_robot):
     robot = builtin_robot if robot_name == "builtin" else second_robot
     r = run_walk(robot, terrain, seconds=30.0, seed=0)
-    assert not r.fell, r
-    assert max(r.vel_rmse) < 0.25
+    assert not r["fell"], r
+    assert max(r["vel_rmse"]) < 0.25
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("terrain", ["slippery", "incline"])
 def test_straight_runs_30_s(terrain, builtin_robot, second_robot):
     for robot in (builtin_robot, second_robot):
-        r = run_walk(robot, terrain, seconds=30.0, command=CommandConfig(mode="straight"), seed=0)
-        assert not r.fell, r
+        r = run_walk(robot, terrain, seconds=30.0, command="straight", seed=0)
+        assert not r["fell"], r
 
 
 @pytest.mark.slow
 def test_rough_robust_across_seeds(builtin_robot):
-    falls = [run_walk(builtin_robot, "rough", seconds=30.0, seed=s).fell for s in (1, 2, 3)]
+    falls = [run_walk(builtin_robot, "rough", seconds=30.0, seed=s)["fell"] for s in (1, 2, 3)]
     assert not any(falls)

@@ -196,9 +196,10 @@ def test_other_schemas_and_missing_columns_are_refused(dataset_dir, tmp_path):
     # a version-1 dataset (no per-trajectory seeds): the reason and the command that
     # re-collects it
     (bad / "meta.json").write_text(json.dumps({**meta, "schema_version": 1}))
-    with pytest.raises(ValueError, match=r"schema version 1, this version reads 2 \(version 2 "
-                       r"added a record of every trajectory's seed.*optistate collect "
-                       r"out=bad_v2 env=OptiState/Estimation-v0 terrains=flat,rough "
+    with pytest.raises(ValueError, match=r"schema version 1, this version reads 3 \(version 2 "
+                       r"added a record of every trajectory's seed.*version 3 added every "
+                       r"tick's raw estimator inputs.*optistate collect "
+                       r"out=bad_v3 env=OptiState/Estimation-v0 terrains=flat,rough "
                        r"trajectories=2 seconds=0\.5"):  # fmt: skip
         open_dataset(bad)
     cols = dict(meta["tick_columns"])

@@ -8,12 +8,11 @@ import numpy as np
 import pytest
 
 from optistate_env.cli import main
-from optistate_env.control.trial import run_walk
 from optistate_env.conventions import STATE_NAMES
 from optistate_env.estimation.fit import fit_noise, innovation_stats
 from optistate_env.estimation.noise import load_noise
 from optistate_env.estimation.optistate_kf import MEAS_NAMES, KFConfig, OptiStateKF
-from optistate_env.sim.commands import CommandConfig, paper_command_mode
+from optistate_env.study.trial import run_trial
 
 
 def test_fitted_noise_is_spd_consistent_and_loads(builtin_robot, flat_log, tmp_path):
@@ -35,13 +34,16 @@ def test_fitted_noise_is_spd_consistent_and_loads(builtin_robot, flat_log, tmp_p
         fit_noise(builtin_robot, [])
 
 
-def test_fit_noise_command_from_a_saved_log(flat_log, tmp_path, capsys):
-    log_path = flat_log.save(tmp_path / "flat.npz")
+def test_fit_noise_command_from_a_dataset(tmp_path, capsys):
+    ds = tmp_path / "ds"
+    assert main(["collect", f"out={ds}", "terrains=flat", "seconds=1", "workers=1",
+                 "depth=false", "baseline=false", "progress=false"]) == 0  # fmt: skip
     out = tmp_path / "noise"
-    assert main(["fit-noise", f"logs={log_path}", f"out={out}"]) == 0
+    assert main(["fit-noise", f"dataset={ds}", f"out={out}"]) == 0
     assert "mean NIS" in capsys.readouterr().out
     load_noise(out / "noise_optistate_kf.json", "optistate_kf", STATE_NAMES, MEAS_NAMES)
-    assert json.loads((out / "fit.json").read_text())["innovations"][0]["mean_nis"]
+    fit = json.loads((out / "fit.json").read_text())
+    assert fit["innovations"][0]["mean_nis"] and fit["innovations"][0]["run"]["terrain"] == "flat"
 
 
 def test_evaluate_command_writes_the_tables(tmp_path, capsys):
@@ -58,8 +60,7 @@ def test_evaluate_command_writes_the_tables(tmp_path, capsys):
 @pytest.mark.slow
 @pytest.mark.parametrize("terrain", ["flat", "incline"])
 def test_the_kf_feeds_the_mpc_for_30_s(builtin_robot, terrain):
-    command = CommandConfig(mode=paper_command_mode(terrain))  # random on flat, straight up
-    r = run_walk(builtin_robot, terrain, seconds=30.0, seed=0, command=command,
-                 estimator=OptiStateKF(builtin_robot))  # fmt: skip
-    assert not r.fell and r.seconds >= 29.99
-    assert r.est_rmse is not None and max(r.est_rmse[9:12]) < 0.3
+    # paper commands: random on flat, straight up the incline; the env's KF feeds the MPC
+    r = run_trial("optistate_kf", terrain, 0, 30.0, feedback="kf", robot=builtin_robot)
+    assert not r["fell"] and r["seconds"] >= 29.99
+    assert max(r["est_rmse"][c] for c in ("v_x", "v_y", "v_z")) < 0.3

@@ -23,7 +23,7 @@ from optistate_env.estimation.noise import (
     default_noise_path,
     load_noise,
 )
-from optistate_env.estimation.runlog import replay
+from optistate_env.estimation.recording import replay
 from optistate_env.rotations import matrix_from_euler
 from optistate_env.sim.world import World
 
@@ -38,7 +38,7 @@ def _rmse(a: np.ndarray) -> np.ndarray:
 def test_step_matches_a_dense_reference_kf(builtin_robot, flat_log):
     """One tick against F, Q, H, R built as full matrices and the textbook Joseph update."""
     kf = LinearKF(builtin_robot, LinearKFConfig(touchdown_ramp=0.0))
-    kf.reset(flat_log["truth"][0])
+    kf.reset(flat_log["true_state"][0])
     k0 = 150
     for k in range(k0):
         kf.step(flat_log.reading(k), flat_log["forces_w"][k], flat_log["contact"][k])
@@ -110,7 +110,7 @@ def test_standing_still_velocity_near_zero_height_tracks_truth(robot_fixture, re
 
 
 def test_trot_replay_velocity_and_height(builtin_robot, flat_log):
-    truth = flat_log["truth"]
+    truth = flat_log["true_state"]
     x = replay(flat_log, LinearKF(builtin_robot))
     v_err = np.linalg.norm(x[:, 9:12] - truth[:, 9:12], axis=1)
     v_rmse = float(np.sqrt(np.mean(v_err**2)))
@@ -127,7 +127,7 @@ def test_trot_replay_velocity_and_height(builtin_robot, flat_log):
     assert float(_rmse(x_fh[:, 5] - truth[:, 5])) < 0.005
 
     # Angles and rates come straight from the IMU.
-    np.testing.assert_allclose(x[:, 0:2], flat_log["euler"][:, 0:2])
+    np.testing.assert_allclose(x[:, 0:2], flat_log["imu_euler"][:, 0:2])
     assert float(np.max(np.abs(x[:, 6:9] - truth[:, 6:9]))) < 0.1
 
 
@@ -137,7 +137,7 @@ def test_replay_is_deterministic_and_yaw_is_unwrapped(builtin_robot, flat_log):
     b = replay(flat_log, kf)
     np.testing.assert_array_equal(a, b)
 
-    kf.reset(flat_log["truth"][0])
+    kf.reset(flat_log["true_state"][0])
     base = flat_log.reading(0)
     yaws = [3.10, -3.10, -3.00, 3.05]  # AHRS yaw wraps at ±π
     out = []
@@ -153,7 +153,7 @@ def test_replay_is_deterministic_and_yaw_is_unwrapped(builtin_robot, flat_log):
 @pytest.mark.parametrize("bad", [np.nan, np.inf, 1e6])
 def test_bad_imu_readings_are_rejected_and_counted(builtin_robot, flat_log, field, bad):
     kf = LinearKF(builtin_robot)
-    kf.reset(flat_log["truth"][0])
+    kf.reset(flat_log["true_state"][0])
     n_bad = 0
     for k in range(200):
         r = flat_log.reading(k)
@@ -168,12 +168,12 @@ def test_bad_imu_readings_are_rejected_and_counted(builtin_robot, flat_log, fiel
     assert kf.rejections[reason] == n_bad
     assert kf.rejected_total == n_bad
     # The estimate recovers: it stays close to the truth.
-    assert np.max(np.abs(x[9:12] - flat_log["truth"][199, 9:12])) < 0.2
+    assert np.max(np.abs(x[9:12] - flat_log["true_state"][199, 9:12])) < 0.2
 
 
 def test_bad_orientation_and_encoders_are_rejected(builtin_robot, flat_log):
     kf = LinearKF(builtin_robot)
-    kf.reset(flat_log["truth"][0])
+    kf.reset(flat_log["true_state"][0])
     for k in range(60):
         r = flat_log.reading(k)
         if k == 20:

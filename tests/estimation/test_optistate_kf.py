@@ -15,7 +15,7 @@ from optistate_env.conventions import STATE_NAMES
 from optistate_env.estimation import kf_core
 from optistate_env.estimation.noise import NoiseModel
 from optistate_env.estimation.optistate_kf import MEAS_NAMES, KFConfig, OptiStateKF
-from optistate_env.estimation.runlog import RunLog, replay
+from optistate_env.estimation.recording import Recording, replay
 from optistate_env.rotations import matrix_from_euler, skew, wrap_angle
 
 
@@ -171,31 +171,31 @@ def _rmse(est: np.ndarray, truth: np.ndarray) -> np.ndarray:
     return np.sqrt(np.mean(e[100:] ** 2, axis=0))
 
 
-def test_kf_tracks_the_truth_and_beats_its_raw_measurements(builtin_robot, flat_log: RunLog):
+def test_kf_tracks_the_truth_and_beats_its_raw_measurements(builtin_robot, flat_log: Recording):
     kf = OptiStateKF(builtin_robot)
     est = replay(flat_log, kf)
     assert kf.rejected_total == 0
-    rmse = _rmse(est, flat_log["truth"])
+    rmse = _rmse(est, flat_log["true_state"])
     assert np.all(rmse[:3] < 0.01)  # rad
     assert rmse[5] < 0.03  # m, height
     assert np.all(rmse[6:9] < 0.02)  # rad/s
     assert np.all(rmse[9:12] < 0.15)  # m/s
     # The filter is better than its own velocity measurements (leg odometry alone).
     kf2 = OptiStateKF(builtin_robot)
-    kf2.reset(flat_log["truth"][0])
+    kf2.reset(flat_log["true_state"][0])
     v_odom = []
     for k in range(len(flat_log)):
         kf2.step(flat_log.reading(k), flat_log["forces_w"][k], flat_log["contact"][k])
         v_odom.append(kf2.last_z[7:10] if kf2.last_mask[7] else np.full(3, np.nan))
-    v_err = np.array(v_odom)[100:] - flat_log["truth"][100:, 9:12]
+    v_err = np.array(v_odom)[100:] - flat_log["true_state"][100:, 9:12]
     raw = np.sqrt(np.nanmean(v_err**2, axis=0))
     assert np.all(rmse[9:12] < raw)
 
 
-def test_leg_odometry_matches_the_true_velocity_in_mid_stance(builtin_robot, flat_log: RunLog):
+def test_leg_odometry_matches_the_true_velocity_in_mid_stance(builtin_robot, flat_log: Recording):
     kf = OptiStateKF(builtin_robot)
     errs = []
-    truth = flat_log["truth"]
+    truth = flat_log["true_state"]
     for k in range(100, len(flat_log)):
         phase = (flat_log["time"][k] / 0.36) % 0.5 / 0.5  # trot: two stance phases a period
         if not 0.3 < phase < 0.9:
@@ -228,7 +228,7 @@ def test_absurd_imu_readings_are_rejected_and_counted(
     builtin_robot, flat_log, field, value, reason
 ):
     kf = OptiStateKF(builtin_robot)
-    kf.reset(flat_log["truth"][0])
+    kf.reset(flat_log["true_state"][0])
     for k in range(200):
         r = flat_log.reading(k)
         if k % 3 == 1:
@@ -242,7 +242,7 @@ def test_absurd_imu_readings_are_rejected_and_counted(
 
 def test_bad_encoders_and_forces_are_rejected(builtin_robot, flat_log):
     kf = OptiStateKF(builtin_robot)
-    kf.reset(flat_log["truth"][0])
+    kf.reset(flat_log["true_state"][0])
     for k in range(100):
         r, f = flat_log.reading(k), flat_log["forces_w"][k]
         if k == 10:

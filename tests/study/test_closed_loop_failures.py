@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from optistate_env.envs import ActionSubstitutedWarning
-from optistate_env.study import closed_loop
+from optistate_env.study import trial
 from optistate_env.study.closed_loop import run_trials, write_trials
 
 
@@ -15,11 +15,11 @@ def test_a_broken_estimator_is_never_rescued_silently(tmp_path, monkeypatch):
     """An estimator that outputs NaN on every other tick and 1e9 on the rest walks fine (the
     env's KF stands in), but every one of its ticks is a failure in the metrics and table."""
 
-    def broken(estimator, checkpoint):
+    def broken(spec, feedback, checkpoint):
         ticks = iter(range(10**9))
-        return lambda obs, info: np.full(12, np.nan if next(ticks) % 2 else 1e9)
+        return "optistate_kf", lambda obs, info: np.full(12, np.nan if next(ticks) % 2 else 1e9)
 
-    monkeypatch.setattr(closed_loop, "_policy", broken)
+    monkeypatch.setattr(trial, "_setup", broken)
     with pytest.warns(ActionSubstitutedWarning):
         metrics, rows = run_trials(["optistate_kf"], ["flat"], [0, 1], seconds=0.5,
                                    progress=False)  # fmt: skip

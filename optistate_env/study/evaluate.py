@@ -1,20 +1,24 @@
-"""Comparing estimators against ground truth on logged runs and in the loop.
+"""Comparing estimators against ground truth on recorded runs and in the loop.
 
-Offline (like with like): one truth-fed run per terrain is logged, and every estimator replays
-the same log, starting at the first true state. In the loop: each estimator feeds the MPC and the
-trial reports falls and tracking error beside the estimation error.
+Offline (like with like): one truth-fed run per terrain is recorded through the one loop
+(:func:`~optistate_env.study.trial.run_trial`, ``feedback="truth"``, ``record=True``), and every
+estimator replays the same recording (:func:`~optistate_env.estimation.recording.replay`),
+starting at the first true state. In the loop: each estimator feeds the MPC (the same
+:func:`~optistate_env.study.trial.run_trial` as ``optistate closed-loop``, so the same seed is
+the same trial) and reports falls and tracking error beside the estimation error.
 
 Metrics (``metrics.json``, stable keys)::
 
     {"offline": {estimator: {terrain: {component: rmse, ..., "mean": ...}}},
      "closed_loop": {estimator: {terrain: {"fell": bool, "seconds": s, "vel_rmse": [3],
                                            "est_rmse": {component: rmse},
-                                           "substituted_ticks": int, "failures": int}}},
+                                           "substituted_ticks": int, "failures": int,
+                                           "trajectory": digest}}},
      "config": {...}}
 
-In the loop, a tick whose estimate is non-finite never reaches the MPC (the controller keeps its
-last valid state); ``substituted_ticks`` counts them and ``failures`` = fell + substituted ticks,
-so a broken estimator is never rescued silently.
+In the loop, a tick whose action is non-finite or outside the action ``Box`` never reaches the
+MPC (the env's own filter estimate stands in); ``substituted_ticks`` counts them and
+``failures`` = fell + substituted ticks, so a broken estimator is never rescued silently.
 
 Angles are compared wrapped to (−π, π]; components are named as in :data:`STATE_NAMES`.
 """
@@ -26,28 +30,24 @@ import logging
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from optistate_env.conventions import STATE_NAMES
-from optistate_env.estimation.runlog import RunLog, replay
+from optistate_env.estimation.recording import Recording, replay
 from optistate_env.estimators import EstimatorSpec, attach_truth, parse_specs
 from optistate_env.metrics import per_component, state_rmse
 from optistate_env.robots.robot import Robot
-from optistate_env.sim.commands import CommandConfig, paper_command_mode
+from optistate_env.study.trial import run_trial
 
 __all__ = [
     "offline_metrics",
-    "paper_command",
+    "plot_estimates",
     "record_runs",
     "rmse_per_component",
     "write_report",
 ]
 
 log = logging.getLogger(__name__)
-
-
-def paper_command(terrain: str) -> CommandConfig:
-    """The paper's data collection: straight runs on slippery and incline, random elsewhere."""
-    return CommandConfig(mode=paper_command_mode(terrain))
 
 
 def rmse_per_component(estimate: np.ndarray, truth: np.ndarray) -> dict[str, float]:
@@ -62,37 +62,32 @@ def record_runs(
     seconds: float,
     seed: int,
     progress: bool = True,
-) -> dict[str, RunLog]:
-    """One truth-fed, logged run per terrain (paper commands); a fallen run is kept up to the
-    fall and flagged in its meta."""
-    from tqdm import tqdm
-
-    from optistate_env.control.trial import run_walk
-
-    logs = {}
+) -> dict[str, Recording]:
+    """One truth-fed, recorded run per terrain (paper commands, the env's ``optistate_kf``
+    beside it); a fallen run is kept up to the fall and flagged in its meta (``fell``)."""
+    recordings = {}
     for terrain in tqdm(terrains, desc="record", unit="run", disable=not progress):
-        res = run_walk(
-            robot, terrain, seconds=seconds, command=paper_command(terrain), seed=seed, record=True
+        res = run_trial(
+            "optistate_kf", terrain, seed, seconds, feedback="truth", robot=robot, record=True
         )
-        assert res.log is not None
-        res.log.meta["fell"] = res.fell
-        if res.fell:
+        if res["fell"]:
             log.warning(
-                "truth-fed run on %s fell at %.1f s (kept up to the fall)", terrain, res.seconds
+                "truth-fed run on %s fell at %.1f s (kept up to the fall)", terrain, res["seconds"]
             )
-        logs[terrain] = res.log
-    return logs
+        recordings[terrain] = res["recording"]
+    return recordings
 
 
 def offline_metrics(
     robot: Robot,
-    logs: dict[str, RunLog],
+    logs: dict[str, Recording],
     estimators: str | list[str | dict | EstimatorSpec],
     skip_seconds: float = 0.5,
 ) -> tuple[dict, dict[str, dict[str, np.ndarray]]]:
-    """Replay every log through every estimator instance (registry names, the short form or
-    :class:`~optistate_env.estimators.EstimatorSpec`, see :func:`~optistate_env.estimators.
-    parse_specs`); returns (metrics, estimates), keyed by the instances' labels."""
+    """Replay every recording (by terrain) through every estimator instance (registry names,
+    the short form or :class:`~optistate_env.estimators.EstimatorSpec`, see
+    :func:`~optistate_env.estimators.parse_specs`); returns (metrics, estimates), keyed by the
+    instances' labels."""
     specs = parse_specs(estimators)
     metrics: dict = {}
     estimates: dict[str, dict[str, np.ndarray]] = {}
@@ -103,10 +98,10 @@ def offline_metrics(
             est = spec.make(robot)
             # an estimator that reads the truth gets the logged truth of each replayed tick
             # (replay steps it once a tick, in order)
-            attach_truth(est, iter(run["truth"]).__next__)
+            attach_truth(est, iter(run["true_state"]).__next__)
             x = replay(run, est)
             k0 = int(skip_seconds / run.meta.get("dt", 0.005))
-            m = rmse_per_component(x[k0:], run["truth"][k0:])
+            m = rmse_per_component(x[k0:], run["true_state"][k0:])
             m["rejected"] = _rejected(est)
             metrics[label][terrain] = m
             estimates[label][terrain] = x
@@ -140,7 +135,7 @@ def write_report(out: Path, metrics: dict, config: dict, plots: list[str] | None
     lines = ["# Estimator evaluation", "", f"Config: `{json.dumps(config)}`", ""]
     lines += [
         "RMSE against ground truth per state component (rad, m, rad/s, m/s; angles wrapped),",
-        "after the first 0.5 s. Offline: every estimator replays the same truth-fed run.",
+        "after the first 0.5 s. Offline: every estimator replays the same recorded truth-fed run.",
         "",
     ]
     if metrics.get("offline"):
@@ -173,7 +168,7 @@ def write_report(out: Path, metrics: dict, config: dict, plots: list[str] | None
 
 
 def plot_estimates(
-    out: Path, logs: dict[str, RunLog], estimates: dict[str, dict[str, np.ndarray]], terrain: str
+    out: Path, logs: dict[str, Recording], estimates: dict[str, dict[str, np.ndarray]], terrain: str
 ) -> str:
     """Estimate vs truth over time for the 12 components on one terrain; returns the file name."""
     from optistate_env.plotting import pyplot
@@ -184,7 +179,7 @@ def plot_estimates(
     t = run["time"]
     fig, axes = plt.subplots(4, 3, figsize=(13, 10), sharex=True)
     for j, ax in enumerate(axes.ravel()):
-        ax.plot(t, run["truth"][:, j], "k", lw=1.2, label="truth")
+        ax.plot(t, run["true_state"][:, j], "k", lw=1.2, label="truth")
         for name, by_t in estimates.items():
             ax.plot(t, by_t[terrain][:, j], lw=0.8, label=name)
         ax.set_title(STATE_NAMES[j], fontsize=9)
