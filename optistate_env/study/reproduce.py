@@ -236,10 +236,8 @@ def _stage_train_gru(study: Study, s: dict[str, Any]) -> Any:
 
 
 def _stage_evaluate(study: Study, s: dict[str, Any]) -> Any:
-    ckpts = {
-        f"optistate_{v}" if v != "full" else "optistate": _gru_checkpoint(study, v)
-        for v in VARIANTS
-    }
+    # labels of the three gru instances: the full one is "gru", as in the closed-loop table
+    ckpts = {f"gru_{v}" if v != "full" else "gru": _gru_checkpoint(study, v) for v in VARIANTS}
     return evaluate_heldout(study.out / "dataset", ckpts, study.out, seed=s["seed"])
 
 

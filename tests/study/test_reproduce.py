@@ -48,9 +48,9 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
     assert {
         "optistate_kf",
         "linear_kf",
-        "optistate",
-        "optistate_no_kf",
-        "optistate_no_vision",
+        "gru",
+        "gru_no_kf",
+        "gru_no_vision",
     } <= set(rmse)
     assert set(rmse["optistate_kf"]) == {"flat", "rough", "all"}
     assert set(metrics["closed_loop"]) == {"truth", "optistate_kf", "linear_kf", "gru"}
