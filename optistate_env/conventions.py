@@ -143,28 +143,30 @@ def pack_inputs(
     reading: SensorReading,
     forces_w: np.ndarray,
     contact: np.ndarray,
-    out: np.ndarray | None = None,
 ) -> np.ndarray:
-    """The tick's inputs as one float64 row (:data:`N_INPUTS`,), in :data:`INPUT_COLUMNS`
+    """The tick's inputs as one new float64 row (:data:`N_INPUTS`,), in :data:`INPUT_COLUMNS`
     order; non-finite values are kept as they are (a replay must see what the filter saw).
 
     Raises:
         ValueError: a part of the wrong size.
     """
-    row = np.empty(N_INPUTS) if out is None else out
     imu = reading.imu
     parts = (
-        imu.time, imu.euler, imu.quat_wxyz, imu.gyro_b, imu.accel_b, reading.q, reading.dq,
+        (imu.time,), imu.euler, imu.quat_wxyz, imu.gyro_b, imu.accel_b, reading.q, reading.dq,
         forces_w, contact,
     )  # fmt: skip
+    try:  # the env's hot path: one concatenate of 1-D parts (~2 µs)
+        row = np.concatenate(parts, dtype=np.float64)
+        if row.shape == (N_INPUTS,) and all(np.ndim(a) == 1 for a in parts[1:]):
+            return row
+    except (ValueError, TypeError):
+        pass
     for (name, sl), part in zip(INPUT_SLICES.items(), parts, strict=True):
-        a = np.asarray(part, dtype=np.float64).reshape(-1)
-        if a.size != sl.stop - sl.start:
+        if np.size(part) != sl.stop - sl.start:
             raise ValueError(
                 f"inputs {name}: expected {sl.stop - sl.start} values, got shape {np.shape(part)}"
             )
-        row[sl] = a
-    return row
+    return np.concatenate([np.asarray(a, dtype=np.float64).reshape(-1) for a in parts])
 
 
 def unpack_inputs(time: float, row: np.ndarray) -> tuple[SensorReading, np.ndarray, np.ndarray]:
