@@ -1,6 +1,7 @@
-"""Robot models: MJCF loading (one robot object, names resolved once) and pinocchio kinematics.
+"""Robot models: MJCF or URDF loading (one robot object, names resolved once), pinocchio
+kinematics, a standing pose checked or solved (:mod:`optistate_env.robots.stand`).
 
-Two loaders of the same MJCF: :func:`load_robot` (MuJoCo: the robot to simulate) and
+Two loaders of the same file: :func:`load_robot` (MuJoCo: the robot to simulate) and
 :func:`load_robot_model` (pinocchio alone: what the estimators need, for a real robot without
 MuJoCo). The MuJoCo loader's names are imported on first use, so that ``import
 optistate_env.robots`` (and the estimators above it) work where MuJoCo is not installed.
@@ -20,6 +21,7 @@ from optistate_env.robots.model import (
     builtin_robot_path,
     load_robot_model,
 )
+from optistate_env.robots.stand import StandPoseWarning
 
 if TYPE_CHECKING:
     from optistate_env.robots.robot import Robot, RobotIndex, load_robot
@@ -32,6 +34,7 @@ __all__ = [
     "Robot",
     "RobotIndex",
     "RobotModel",
+    "StandPoseWarning",
     "builtin_robot_path",
     "load_robot",
     "load_robot_model",

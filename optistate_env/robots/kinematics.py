@@ -115,17 +115,25 @@ class Kinematics:
     Args:
         robot: the loaded robot (a :class:`~optistate_env.robots.robot.Robot` or a
             :class:`~optistate_env.robots.model.RobotModel`); its ``mjcf_xml()`` is parsed by
-            ``pinocchio.buildModelFromMJCF``.
+            ``pinocchio.buildModelFromMJCF``, or, for a model loaded from a URDF, its
+            ``urdf_xml()`` by ``pinocchio.buildModelFromXML`` with a free-flyer root joint.
     """
 
     def __init__(self, robot: Robot | RobotModel) -> None:
-        with tempfile.TemporaryDirectory() as tmp:
-            path = Path(tmp) / "robot.xml"
-            path.write_text(robot.mjcf_xml())
+        urdf = robot.urdf_xml() if hasattr(robot, "urdf_xml") else None
+        if urdf is not None:
             try:
-                self.model = pin.buildModelFromMJCF(str(path))
+                self.model = pin.buildModelFromXML(urdf, pin.JointModelFreeFlyer())
             except Exception as exc:  # pinocchio raises std::exception wrappers
-                raise ValueError(f"pinocchio could not parse the robot MJCF: {exc}") from exc
+                raise ValueError(f"pinocchio could not parse the robot URDF: {exc}") from exc
+        else:
+            with tempfile.TemporaryDirectory() as tmp:
+                path = Path(tmp) / "robot.xml"
+                path.write_text(robot.mjcf_xml())
+                try:
+                    self.model = pin.buildModelFromMJCF(str(path))
+                except Exception as exc:  # pinocchio raises std::exception wrappers
+                    raise ValueError(f"pinocchio could not parse the robot MJCF: {exc}") from exc
         self.data = self.model.createData()
         self._q = pin.neutral(self.model)
         self._cache_key: bytes | None = None
@@ -161,6 +169,8 @@ class Kinematics:
         self._base_p = base.translation.copy()
         self.joint_range = robot.joint_range
         self._legs = robot.legs
+        self.legs = robot.legs  # (4,) LegSpec, FL, FR, RL, RR
+        self._geometry: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._chains = self._leg_chains(robot)
 
     def _leg_chains(self, robot: Robot | RobotModel) -> tuple[np.ndarray, ...] | None:
@@ -265,29 +275,69 @@ class Kinematics:
         inertia_b = self._base_R_T @ Ig.inertia @ self._base_R_T.T
         return float(Ig.mass), com_b, inertia_b
 
-    def stand_pose_ik(self, height_fraction: float = 0.75, iters: int = 200) -> np.ndarray:
-        """A nominal standing pose for robots without a ``home`` keyframe: each foot straight
-        below its hip at ``height_fraction`` of the leg's reach, solved by damped least squares
-        within the joint limits from several seeds. Returns (12,) joint angles."""
+    def leg_geometry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What the standing pose is measured against, from the joint placements alone (no
+        assumption on the joints' zero angles or signs):
+
+        - ``hips_b`` (4, 3): the hip (first leg joint) origins, base frame;
+        - ``reach`` (4,): the hip-to-foot distance with thigh and calf in line,
+          ``sqrt(|d|² + (l_thigh + l_calf)²)``, ``d`` the hip-to-thigh-joint offset and the
+          lengths measured square to the thigh and knee axes;
+        - ``plane_y`` (4,): the foot's lateral position with the hip abduction at zero (the leg's
+          plane), base frame.
+        """
+        if self._geometry is not None:
+            return self._geometry
+        m, d = self.model, self.data
+        q = self._config(np.zeros(12)).copy()
+        pin.computeJointJacobians(m, d, q)
+        pin.framesForwardKinematics(m, d, q)
+        hips, reach = np.empty((4, 3)), np.empty(4)
+        for i, leg in enumerate(self._legs):
+            ids = [m.getJointId(n) for n in leg.joints]
+            o = [self._base_R_T @ (d.oMi[j].translation - self._base_p) for j in ids]
+            foot = self._base_R_T @ (d.oMf[self.foot_frames[i]].translation - self._base_p)
+            lengths = []
+            for j, a, b in ((ids[1], o[1], o[2]), (ids[2], o[2], foot)):
+                jac = pin.getJointJacobian(m, d, j, pin.WORLD)
+                axis = self._base_R_T @ jac[3:, m.joints[j].idx_v]
+                axis /= np.linalg.norm(axis)
+                seg = b - a
+                lengths.append(float(np.linalg.norm(seg - axis * (axis @ seg))))
+            hips[i] = o[0]
+            reach[i] = float(np.sqrt(np.sum((o[1] - o[0]) ** 2) + sum(lengths) ** 2))
+        plane_y = self.foot_positions(np.zeros(12))[:, 1]
+        for a in (hips, reach, plane_y):
+            a.flags.writeable = False
+        self._geometry = (hips, reach, plane_y)
+        return self._geometry
+
+    def stand_pose_ik(
+        self,
+        height_fraction: float = 0.75,
+        iters: int = 200,
+        seed_pose: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """A standing pose: each foot straight below its hip (in the leg's plane) at
+        ``height_fraction`` of the leg's reach (:meth:`leg_geometry`), solved leg by leg by damped
+        least squares within the joint limits from several seeds. The knee bends the way its
+        limits allow; where they allow both ways, the first solution from ``seed_pose`` (e.g. a
+        rejected keyframe, whose knees bend the intended way), else from the middle of the
+        ranges. Returns (12,) joint angles.
+
+        Raises:
+            ValueError: a leg cannot reach its target within its joint limits (names the legs).
+        """
         lo = np.where(np.isfinite(self.joint_range[:, 0]), self.joint_range[:, 0], -np.pi)
         hi = np.where(np.isfinite(self.joint_range[:, 1]), self.joint_range[:, 1], np.pi)
-        q0 = np.clip(np.zeros(12), lo, hi)
-        p0 = self.foot_positions(q0)
-        self._config(q0)
-        pin.forwardKinematics(self.model, self.data, self._q)
-        hips = np.array(
-            [
-                self._base_R_T
-                @ (self.data.oMi[self.model.getJointId(leg.joints[0])].translation - self._base_p)
-                for leg in self._legs
-            ]
-        )
-        reach = np.linalg.norm(p0 - hips, axis=1)
-        target = np.column_stack([hips[:, 0], p0[:, 1], hips[:, 2] - height_fraction * reach])
-        best = None
-        best_err = np.inf
+        hips, reach, plane_y = self.leg_geometry()
+        target = np.column_stack([hips[:, 0], plane_y, hips[:, 2] - height_fraction * reach])
         rng = np.random.default_rng(0)
         seeds = [(lo + hi) / 2] + [rng.uniform(lo, hi) for _ in range(15)]
+        if seed_pose is not None:
+            seeds.insert(0, np.clip(np.asarray(seed_pose, dtype=float), lo, hi))
+        best = np.zeros(12)
+        best_err = np.full(4, np.inf)
         for seed in seeds:
             q = seed.copy()
             for _ in range(iters):
@@ -300,12 +350,21 @@ class Kinematics:
                     dq = Ji.T @ np.linalg.solve(Ji @ Ji.T + 1e-4 * np.eye(3), err[i])
                     q[3 * i : 3 * i + 3] += dq
                 q = np.clip(q, lo, hi)
-            e = float(np.max(np.abs(target - self.foot_positions(q))))
-            if e < best_err:
-                best, best_err = q.copy(), e
-        if best is None or best_err > 1e-3:
+            e = np.max(np.abs(target - self.foot_positions(q)), axis=1)
+            for i in range(4):
+                # the first seed that reaches the target keeps its leg (its knee branch)
+                if e[i] < best_err[i] and best_err[i] > 1e-6:
+                    best[3 * i : 3 * i + 3], best_err[i] = q[3 * i : 3 * i + 3], e[i]
+            if np.max(best_err) <= 1e-6:
+                break
+        if np.max(best_err) > 1e-3:
+            bad = [
+                f"{leg.name} (foot {1e3 * best_err[i]:.0f} mm off)"
+                for i, leg in enumerate(self._legs)
+                if best_err[i] > 1e-3
+            ]
             raise ValueError(
-                f"could not find a standing pose for this robot (foot error {best_err:.3g} m); "
-                "add a keyframe named 'home' to the MJCF"
+                f"no standing pose within the joint limits: legs {', '.join(bad)} cannot put the "
+                f"foot under the hip at {height_fraction:.2f} of the leg's reach"
             )
         return best

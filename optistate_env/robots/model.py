@@ -13,8 +13,13 @@ say nothing, by the hip's side (x > 0 front, y > 0 left) in the neutral pose; ea
 sphere geom of the last body (one named ``*foot*`` where there are several), with its ``pos`` and
 ``size`` resolved through the MJCF's default classes (pinocchio's geometry parser does not apply
 a class's ``pos``); the joint limits; the standing pose from a keyframe named ``home``,
-``stand``, ``standing``, ``init`` or ``default``, else solved as the MuJoCo loader does. The
-tests check it against :func:`~optistate_env.robots.load_robot` on the built-in robot.
+``stand``, ``standing``, ``init`` or ``default`` that passes the geometric checks of
+:mod:`optistate_env.robots.stand`, else solved as the MuJoCo loader does (which also checks
+self-collision and the motors' torque). A URDF is read the same way once
+:func:`~optistate_env.robots.urdf.prepare_urdf` has checked and rewritten it (no mesh files
+needed; each foot is the leg's sphere collision). The tests check it against
+:func:`~optistate_env.robots.load_robot` on the built-in robot, and the URDF's kinematics against
+the same robot's MJCF.
 """
 
 from __future__ import annotations
@@ -29,11 +34,12 @@ import pinocchio as pin
 from optistate_env.conventions import LEG_NAMES
 from optistate_env.robots.kinematics import Kinematics
 from optistate_env.robots.legs import LegSpec, leg_from_name
+from optistate_env.robots.stand import STAND_KEYFRAMES, StandPose, choose_stand_pose
+from optistate_env.robots.urdf import is_urdf, prepare_urdf
 
 __all__ = ["BUILTIN_ROBOT", "RobotModel", "builtin_robot_path", "load_robot_model"]
 
 BUILTIN_ROBOT = "builtin"
-_STAND_KEYS = ("home", "stand", "standing", "init", "default")
 
 
 def builtin_robot_path() -> Path:
@@ -46,13 +52,16 @@ class RobotModel:
 
     Attributes (as on :class:`~optistate_env.robots.robot.Robot`):
         name: model name.
-        source: path the MJCF was loaded from.
+        source: path the MJCF or URDF was loaded from.
         legs: four :class:`~optistate_env.robots.legs.LegSpec` in the order FL, FR, RL, RR.
         base_body: name of the floating base body.
         joint_names: (12,) joint names, legs FL, FR, RL, RR × (hip, thigh, knee).
         joint_range: (12, 2) rad, (lower, upper); ±inf where the joint is unlimited.
         mass: total mass, kg.
-        stand_pose: (12,) joint angles of the nominal standing pose, rad.
+        stand_pose: (12,) joint angles of the nominal standing pose, rad
+            (:mod:`optistate_env.robots.stand`, its geometric checks).
+        stand_pose_source: ``"keyframe"``, ``"ik"`` or ``"argument"``.
+        stand_pose_reason: the keyframe's name, or why the keyframe was rejected or absent.
         stand_height: base height above flat ground in that pose (feet touching), m.
         kinematics: the pinocchio :class:`~optistate_env.robots.kinematics.Kinematics`.
     """
@@ -66,29 +75,39 @@ class RobotModel:
         legs: tuple[LegSpec, ...],
         base_body: str,
         joint_range: np.ndarray,
-        stand_pose: np.ndarray | None,
+        stand_pose: np.ndarray | None = None,
+        keyframe: tuple[str, np.ndarray] | None = None,
+        urdf: str | None = None,
     ) -> None:
         self.name = name
         self.source = source
         self._xml = xml
+        self._urdf = urdf
         self.legs = legs
         self.base_body = base_body
         self.joint_names: tuple[str, ...] = tuple(j for leg in legs for j in leg.joints)
         self.joint_range = np.asarray(joint_range, dtype=float)
         self.kinematics = Kinematics(self)
         self.mass = float(sum(inertia.mass for inertia in self.kinematics.model.inertias))
-        self.stand_pose = (
-            np.asarray(stand_pose, dtype=float)
-            if stand_pose is not None
-            else self.kinematics.stand_pose_ik()
-        )
+        if stand_pose is not None:
+            stand = StandPose(np.asarray(stand_pose, dtype=float), "argument", "given")
+        else:
+            stand = choose_stand_pose(self.kinematics, keyframe, stacklevel=4)
+        self.stand_pose = stand.q
+        self.stand_pose_source = stand.source
+        self.stand_pose_reason = stand.reason
         feet_b = self.kinematics.foot_positions(self.stand_pose)
         radius = np.array([leg.foot_radius for leg in legs])
         self.stand_height = float(np.mean(-feet_b[:, 2] + radius))
 
     def mjcf_xml(self) -> str:
-        """The MJCF text the model was built from."""
+        """The MJCF text the model was built from (for a URDF: the URDF, as :meth:`urdf_xml`)."""
         return self._xml
+
+    def urdf_xml(self) -> str | None:
+        """The prepared URDF text the model was built from
+        (:func:`~optistate_env.robots.urdf.prepare_urdf`), None for an MJCF."""
+        return self._urdf
 
     def __repr__(self) -> str:
         return f"RobotModel({self.name!r}, mass={self.mass:.2f} kg, source={self.source})"
@@ -97,8 +116,13 @@ class RobotModel:
 def load_robot_model(
     path: str | Path | None = None, *, stand_pose: np.ndarray | None = None
 ) -> RobotModel:
-    """Build a :class:`RobotModel` from an MJCF file with pinocchio (``None`` or ``"builtin"``:
-    the built-in robot). ``stand_pose`` (12,) overrides the keyframe / solved standing pose.
+    """Build a :class:`RobotModel` from an MJCF or URDF file with pinocchio (``None`` or
+    ``"builtin"``: the built-in robot). A URDF needs no mesh files: it is prepared by
+    :func:`~optistate_env.robots.urdf.prepare_urdf` and given a free-flyer base at its root link.
+    ``stand_pose`` (12,) overrides the keyframe / solved standing pose.
+
+    Warns:
+        StandPoseWarning: the stand keyframe fails a geometric check; the pose is solved.
 
     Raises:
         ValueError: the file cannot be parsed, or is not a quadruped as the module describes.
@@ -106,17 +130,23 @@ def load_robot_model(
     if path is None or str(path) == BUILTIN_ROBOT:
         path = builtin_robot_path()
     path = Path(path)
+    urdf = prepare_urdf(path) if path.is_file() and is_urdf(path) else None
     try:
-        xml = path.read_text()
-        model = pin.buildModelFromMJCF(str(path))
-        root = ET.fromstring(xml)
+        if urdf is not None:
+            xml = urdf.text
+            model = pin.buildModelFromXML(xml, pin.JointModelFreeFlyer())
+        else:
+            xml = path.read_text()
+            model = pin.buildModelFromMJCF(str(path))
+            root = ET.fromstring(xml)
     except Exception as exc:  # OSError, pinocchio's std::exception wrappers, ParseError
         raise ValueError(f"{path}: could not build a pinocchio model: {exc}") from exc
     if model.njoints < 2 or model.joints[1].shortname() != "JointModelFreeFlyer":
         raise ValueError(f"{path}: expected a free-floating base (a <freejoint> on the trunk)")
-    bodies = {  # joint id -> name of the body it moves
-        f.parentJoint: f.name for f in model.frames if f.type == pin.FrameType.BODY
-    }
+    bodies: dict[int, str] = {}  # joint id -> name of the body it moves (not the fixed ones)
+    for f in model.frames:
+        if f.type == pin.FrameType.BODY:
+            bodies.setdefault(f.parentJoint, f.name)
     base_body = bodies[1]
     hips = [j for j in range(2, model.njoints) if model.parents[j] == 1]
     if len(hips) != 4:
@@ -148,13 +178,19 @@ def load_robot_model(
             leg = ("F" if hip_b[0] > 0 else "R") + ("L" if hip_b[1] > 0 else "R")
         if leg in legs:
             raise ValueError(f"{path}: expected one leg each of {LEG_NAMES}, found two {leg} legs")
-        foot_geom, foot_pos, foot_radius = _foot_sphere(root, bodies[chain[2]], path)
+        if urdf is not None:
+            foot = urdf.feet[[tuple(c) for c in urdf.legs].index(tuple(names[:3]))]
+            foot_geom, foot_body, foot_pos = foot.geom, foot.link, foot.pos
+            foot_radius = foot.radius
+        else:
+            foot_body = bodies[chain[2]]
+            foot_geom, foot_pos, foot_radius = _foot_sphere(root, foot_body, path)
         legs[leg] = LegSpec(
             name=leg,
             joints=tuple(model.names[j] for j in chain),
             bodies=tuple(bodies[j] for j in chain),
             foot_geom=foot_geom,
-            foot_body=bodies[chain[2]],
+            foot_body=foot_body,
             foot_pos_body=foot_pos,
             foot_radius=foot_radius,
         )
@@ -165,11 +201,14 @@ def load_robot_model(
     joint_range = np.column_stack(
         [np.where(lo < -1e10, -np.inf, lo), np.where(hi > 1e10, np.inf, hi)]
     )
-    if stand_pose is None:
-        for item in model.referenceConfigurations:
-            if item.key().lower() in _STAND_KEYS:
-                stand_pose = np.asarray(item.data())[idx_q]
-                break
+    keyframe = next(
+        (
+            (item.key(), np.asarray(item.data())[idx_q])
+            for item in model.referenceConfigurations
+            if item.key().lower() in STAND_KEYFRAMES
+        ),
+        None,
+    )
     return RobotModel(
         name=model.name or path.stem,
         source=path,
@@ -178,6 +217,8 @@ def load_robot_model(
         base_body=base_body,
         joint_range=joint_range,
         stand_pose=stand_pose,
+        keyframe=keyframe,
+        urdf=urdf.text if urdf is not None else None,
     )
 
 

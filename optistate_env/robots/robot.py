@@ -1,7 +1,12 @@
-"""Loading a quadruped MJCF into one robot object: every name resolved once, legs FL, FR, RL, RR.
+"""Loading a quadruped MJCF or URDF into one robot object: every name resolved once, legs FL, FR,
+RL, RR.
 
 A robot is any MJCF with a free-floating base, four legs of three hinge joints each and one foot
-geom per leg. :func:`load_robot` finds the legs by name (``FL``/``FR``/``RL``/``RR``,
+geom per leg, or a URDF that MuJoCo's import turns into one (:mod:`optistate_env.robots.urdf`:
+the floating base added at the root link, joints outside the legs fixed, missing meshes replaced
+by primitives). Its standing pose is a keyframe that passes the checks of
+:mod:`optistate_env.robots.stand` (here with self-collision and the motors' static torque), else
+solved. :func:`load_robot` finds the legs by name (``FL``/``FR``/``RL``/``RR``,
 ``LF``/``RF``/``LH``/``RH``, ``front_left`` …), by geometry where the names say nothing, or from an
 explicit mapping; it replaces whatever actuators the model has by torque motors, and adds an IMU
 site and a depth camera where the model has none. The edited :class:`mujoco.MjSpec` is the single
@@ -26,6 +31,13 @@ from optistate_env.conventions import LEG_NAMES
 from optistate_env.robots.kinematics import Kinematics
 from optistate_env.robots.legs import LegSpec, leg_from_name
 from optistate_env.robots.model import BUILTIN_ROBOT, builtin_robot_path
+from optistate_env.robots.stand import (
+    STAND_KEYFRAMES,
+    StandPose,
+    choose_stand_pose,
+    torque_failure,
+)
+from optistate_env.robots.urdf import is_urdf, prepare_urdf
 from optistate_env.rotations import quat_wxyz_from_matrix
 
 __all__ = [
@@ -87,7 +99,10 @@ class Robot:
         torque_limit: (12,) N m, symmetric limits of the torque motors.
         joint_range: (12, 2) rad, (lower, upper); ±inf where the joint is unlimited.
         mass: total mass, kg.
-        stand_pose: (12,) joint angles of the nominal standing pose, rad.
+        stand_pose: (12,) joint angles of the nominal standing pose, rad
+            (:mod:`optistate_env.robots.stand`).
+        stand_pose_source: where it came from: ``"keyframe"``, ``"ik"`` or ``"argument"``.
+        stand_pose_reason: why: the keyframe's name, or why the keyframe was rejected or absent.
         stand_height: base height above flat ground in that pose (feet touching), m.
     """
 
@@ -101,7 +116,8 @@ class Robot:
         base_body: str,
         torque_limit: np.ndarray,
         joint_range: np.ndarray,
-        stand_pose: np.ndarray | None,
+        stand_pose: np.ndarray | None = None,
+        keyframe: tuple[str, np.ndarray] | None = None,
         imu_site: str = IMU_SITE,
         camera: str = DEPTH_CAMERA,
     ) -> None:
@@ -120,9 +136,18 @@ class Robot:
         self.mass = float(np.sum(model.body_mass))
         self._kinematics = None
         kin = self.kinematics
-        self.stand_pose = (
-            np.asarray(stand_pose, dtype=float) if stand_pose is not None else kin.stand_pose_ik()
-        )
+        if stand_pose is not None:
+            stand = StandPose(np.asarray(stand_pose, dtype=float), "argument", "given")
+        else:
+            checks = (
+                lambda q: _self_collision(self, model, q),
+                lambda q: torque_failure(kin, q, self.mass, self.torque_limit, self.joint_names),
+            )
+            # stacklevel: the warning points at load_robot's caller
+            stand = choose_stand_pose(kin, keyframe, checks, stacklevel=4)
+        self.stand_pose = stand.q
+        self.stand_pose_source = stand.source
+        self.stand_pose_reason = stand.reason
         feet_b = kin.foot_positions(self.stand_pose)
         radius = np.array([leg.foot_radius for leg in legs])
         self.stand_height = float(np.mean(-feet_b[:, 2] + radius))
@@ -194,6 +219,31 @@ class Robot:
         )
 
 
+def _self_collision(robot: Robot, model: mujoco.MjModel, q: np.ndarray) -> str | None:
+    """``"self-collision: ..."`` naming the pairs of the robot's geoms in contact at joint
+    angles ``q`` (12,) (base upright, far above anything else in the file), else None."""
+    idx = robot.index(model)
+    data = mujoco.MjData(model)
+    data.qpos[idx.free_qpos : idx.free_qpos + 7] = [0.0, 0.0, 100.0, 1.0, 0.0, 0.0, 0.0]
+    data.qpos[idx.joint_qpos] = q
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_collision(model, data)
+    mine = set(idx.robot_geoms.tolist())
+
+    def name(g: int) -> str:
+        body = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, int(model.geom_bodyid[g]))
+        return mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or f"{body} geom {g}"
+
+    pairs = sorted(
+        {
+            f"{name(c.geom1)} with {name(c.geom2)}"
+            for c in data.contact[: data.ncon]
+            if c.geom1 in mine and c.geom2 in mine and c.dist < 0.0
+        }
+    )
+    return f"self-collision: {', '.join(pairs)}" if pairs else None
+
+
 def _is_descendant(model: mujoco.MjModel, body: int, ancestor: int) -> bool:
     while body > 0:
         if body == ancestor:
@@ -214,10 +264,12 @@ def load_robot(
     imu_site: str | None = None,
     camera: str | None = None,
 ) -> Robot:
-    """Load a quadruped MJCF (``None`` or ``"builtin"``: the built-in Go1-class robot).
+    """Load a quadruped MJCF or URDF (``None`` or ``"builtin"``: the built-in Go1-class robot).
 
     Args:
-        path: MJCF file.
+        path: MJCF or URDF file (a URDF through MuJoCo's import, prepared by
+            :func:`~optistate_env.robots.urdf.prepare_urdf`: the floating base added at the root
+            link, joints outside the legs fixed, missing meshes replaced by primitives).
         leg_map: explicit legs, overriding name and geometry detection, for all four legs
             (FL, FR, RL, RR). Each value is either the name of the leg's first body (the one
             hanging off the base; the three hinge joints in its subtree are the leg's, ordered
@@ -230,28 +282,37 @@ def load_robot(
         camera: name of an existing camera to use as the depth camera (default: a camera named
             ``depth``, else one is added at the front of the base pointing 45° down).
 
+    Warns:
+        StandPoseWarning: the stand keyframe is not a plausible stand (the message names the
+            failed checks); the pose is solved instead (:mod:`optistate_env.robots.stand`).
+
     Raises:
-        ValueError: the file is missing, a URDF, or not valid MJCF, or the model is not a
-            quadruped of this kind (free base, 4 legs × 3 hinges, a foot geom per leg); the
-            message names what was expected and what was found.
+        ValueError: the file is missing or not valid MJCF / URDF, the model is not a quadruped of
+            this kind (free base, 4 legs × 3 hinges, a foot geom per leg; for a URDF, the root
+            link the trunk), its legs cannot stand within the joint limits, or its motors cannot
+            hold it standing; the message names what was expected and what was found.
     """
     if path is None or str(path) == BUILTIN_ROBOT:
         path = builtin_robot_path()
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"robot MJCF not found: expected a file, got {str(path)!r}")
-    if _is_urdf(path):
-        raise ValueError(
-            f"robot {str(path)!r} is a URDF: simulation needs an MJCF (MuJoCo XML) whose trunk "
-            "body has a free joint, and URDF is not supported yet; convert it (load it with "
-            "mujoco.MjModel.from_xml_path, save it with mujoco.mj_saveLastXML) and add "
-            "<freejoint/> to the trunk body"
-        )
-    try:
-        spec = mujoco.MjSpec.from_file(str(path))
-        model = spec.compile()
-    except Exception as exc:  # mujoco raises ValueError / mujoco.FatalError variants
-        raise ValueError(f"could not parse robot MJCF {str(path)!r}: {exc}") from exc
+    if is_urdf(path):
+        spec = _spec_from_urdf(path)
+        try:
+            model = spec.compile()
+        except Exception as exc:
+            raise ValueError(
+                f"could not build a simulation model from the URDF {str(path)!r}: {exc}; to be "
+                "simulated a URDF needs an <inertial> of positive mass on every moving link and "
+                "collision meshes MuJoCo reads (STL, OBJ) or none"
+            ) from exc
+    else:
+        try:
+            spec = mujoco.MjSpec.from_file(str(path))
+            model = spec.compile()
+        except Exception as exc:  # mujoco raises ValueError / mujoco.FatalError variants
+            raise ValueError(f"could not parse robot MJCF {str(path)!r}: {exc}") from exc
 
     base = _find_base(model, path)
     legs = _find_legs(model, base, leg_map)
@@ -265,7 +326,7 @@ def load_robot(
             for n in joint_names
         ]
     )
-    stand_pose = _keyframe_stand_pose(model, joint_names)
+    keyframe = _keyframe_stand_pose(model, joint_names)
 
     _replace_actuators(spec, joint_names, torque_limit)
     base_name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, base)
@@ -281,7 +342,7 @@ def load_robot(
         base_body=base_name,
         torque_limit=torque_limit,
         joint_range=joint_range,
-        stand_pose=stand_pose,
+        keyframe=keyframe,
         imu_site=site_name,
         camera=cam_name,
     )
@@ -292,17 +353,32 @@ def _jid(model: mujoco.MjModel, name: str) -> int:
     return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
 
 
-def _is_urdf(path: Path) -> bool:
-    """A ``.urdf`` file, or XML whose root element is URDF's ``<robot>`` (MJCF's is
-    ``<mujoco>``)."""
-    if path.suffix.lower() == ".urdf":
-        return True
+def _spec_from_urdf(path: Path) -> mujoco.MjSpec:
+    """The URDF through MuJoCo's import, prepared by :func:`~optistate_env.robots.urdf.prepare_urdf`
+    (legs checked, set-aside joints fixed, missing meshes replaced by primitives), with the
+    floating base added at the trunk. Fixed links are fused into their parents; links without an
+    ``<inertial>`` weigh nothing, as in pinocchio."""
+    prepared = prepare_urdf(path)
+    root = ET.fromstring(prepared.text)
+    ext = ET.Element("mujoco")
+    ET.SubElement(
+        ext,
+        "compiler",
+        fusestatic="true",
+        discardvisual="true",
+        strippath="false",
+        inertiafromgeom="false",
+    )
+    root.insert(0, ext)
     try:
-        for _, elem in ET.iterparse(path, events=("start",)):
-            return elem.tag == "robot"
-    except ET.ParseError:
-        return False  # MuJoCo's parser reports the problem
-    return False
+        spec = mujoco.MjSpec.from_string(ET.tostring(root, encoding="unicode"))
+    except Exception as exc:
+        raise ValueError(f"MuJoCo could not import the URDF {str(path)!r}: {exc}") from exc
+    spec.body(prepared.trunk).add_freejoint(name="root")
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    if prepared.replaced_meshes:
+        log.info("%s: collision meshes replaced by primitives: %s", path, prepared.replaced_meshes)
+    return spec
 
 
 def _find_base(model: mujoco.MjModel, path: Path | None = None) -> int:
@@ -584,11 +660,14 @@ def _spec_actuator_kind(a: mujoco.MjsActuator) -> str:
     return "position/velocity/other"
 
 
-def _keyframe_stand_pose(model: mujoco.MjModel, joint_names: list[str]) -> np.ndarray | None:
+def _keyframe_stand_pose(
+    model: mujoco.MjModel, joint_names: list[str]
+) -> tuple[str, np.ndarray] | None:
+    """(name, (12,) joint angles) of the first keyframe named as a stand, else None."""
     for k in range(model.nkey):
-        kname = (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_KEY, k) or "").lower()
-        if kname in ("home", "stand", "standing", "init", "default"):
-            return np.array(
+        kname = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_KEY, k) or ""
+        if kname.lower() in STAND_KEYFRAMES:
+            return kname, np.array(
                 [model.key_qpos[k, model.jnt_qposadr[_jid(model, n)]] for n in joint_names]
             )
     return None
