@@ -12,13 +12,14 @@
 ``optistate closed-loop`` estimators feeding the MPC: falls, tracking and estimation errors
 ``optistate reproduce``   the whole study in one command
 
-Every sub-command takes ``key=value`` settings and ``config=file.yaml`` (merged first); values
-are checked against the type of their default (:mod:`optistate_env.overrides`; the training
-recipes by OmegaConf against their structured configs, :mod:`trainers.config`), and
-``optistate <command> --help`` lists the command's settings with their defaults and meaning
-(:func:`command_settings`; :func:`resolve_config` gives the settings a command line would run
-with, without running it). Bad input (a ``ValueError`` or a file-system ``OSError``) ends as one
-line on stderr and exit status 2; ``--debug`` (or ``OPTISTATE_DEBUG=1``) shows its traceback.
+Every sub-command takes ``key=value`` settings and ``config=file.yaml`` (merged first), merged
+over its defaults by OmegaConf and typed by a structured config (:mod:`optistate_env.overrides`:
+made from the defaults and the ``*_TYPES`` below; the training recipes' in
+:mod:`trainers.config`); ``optistate <command> --help`` lists the command's settings with their
+defaults and meaning (:func:`command_settings`; :func:`resolve_config` gives the settings a
+command line would run with, without running it). Bad input (a ``ValueError`` or a file-system
+``OSError``) ends as one line on stderr and exit status 2; ``--debug`` (or
+``OPTISTATE_DEBUG=1``) shows its traceback.
 Genuine bugs keep their traceback.
 
 The CLI parses, dispatches and prints: :data:`COMMANDS` maps each sub-command to its summary and
@@ -40,9 +41,15 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from optistate_env.overrides import flat_settings, parse_overrides, with_config_file
+from optistate_env.overrides import (
+    flat_settings,
+    make_settings,
+    optional_examples,
+    parse_overrides,
+    settings_schema,
+)
 
-__all__ = ["COMMANDS", "SETTINGS", "command_settings", "main", "resolve_config"]
+__all__ = ["COMMANDS", "SETTINGS", "command_schema", "command_settings", "main", "resolve_config"]
 
 log = logging.getLogger("optistate")
 
@@ -62,11 +69,9 @@ SIMULATE_HELP: dict[str, str] = {
     "depth": "render the depth camera (60 Hz)",
     "out": "folder for simulate.json (null: none)",
 }
-
-
-def _with_config_file(defaults: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
-    """Merge ``config=path.yaml`` (if given) over the defaults, then the other overrides."""
-    return with_config_file(defaults, overrides)
+# The type of each setting whose default does not give it (a null default, several kinds of
+# value); the others are typed by their default (optistate_env.overrides.settings_schema).
+SIMULATE_TYPES: dict[str, Any] = {"out": str | None}
 
 
 def _report(lines: list[str], cfg: dict[str, Any], rows: list[dict], name: str) -> int:
@@ -104,6 +109,7 @@ WALK_HELP: dict[str, str] = {
     "command": "random | straight | [vx, vy, yaw_rate] (m/s, m/s, rad/s)",
     "out": "folder for walk.json (null: none)",
 }
+WALK_TYPES: dict[str, Any] = {"command": str | list[float], "out": str | None}
 
 
 def _cmd_walk(overrides: dict[str, Any]) -> int:
@@ -131,6 +137,7 @@ FIT_NOISE_HELP: dict[str, str] = {
     "seed": "seed of the fresh runs (apart from the evaluation seeds 0, 1, ...)",
     "out": "folder: noise_optistate_kf.json and fit.json",
 }
+FIT_NOISE_TYPES: dict[str, Any] = {"dataset": str | None, "terrain": str | list[str]}
 
 
 def _terrain_list(value: Any) -> list[str]:
@@ -182,6 +189,12 @@ EVALUATE_HELP: dict[str, str] = {
     "(every trajectory)",
     "split_seed": "held-out mode: seed of the train / held-out split",
 }
+EVALUATE_TYPES: dict[str, Any] = {
+    "terrain": str | list[str],
+    "estimators": str | list[Any],  # a config file's list of names or {name, label, options}
+    "dataset": str | None,
+    "checkpoints": str | None,
+}
 
 
 def _cmd_evaluate_heldout(cfg: dict[str, Any]) -> int:
@@ -226,9 +239,9 @@ def _cmd_collect(overrides: dict[str, Any]) -> int:
     ``collect`` has then logged what it kept and how to resume; no traceback."""
     import signal
 
-    from optistate_env.data.collect import COLLECT_DEFAULTS, CollectionInterrupted, collect
+    from optistate_env.data.collect import CollectionInterrupted, collect
 
-    cfg = _with_config_file(COLLECT_DEFAULTS, overrides)
+    cfg = resolve_config("collect", overrides)
     try:
         written = collect(cfg)
     except CollectionInterrupted as e:
@@ -292,6 +305,13 @@ CLOSED_LOOP_HELP: dict[str, str] = {
     "(the env's own estimator, float64) or truth (docs/study.md)",
     "out": "folder: closed_loop.json, closed_loop.md, closed_loop.png",
 }
+CLOSED_LOOP_TYPES: dict[str, Any] = {
+    "estimators": str | list[Any],  # a config file's list of names or {name, label, options}
+    "terrain": str | list[str],
+    "checkpoint": str | None,
+    "encoder": str | None,
+    "robot": str | None,
+}
 
 
 def _cmd_closed_loop(overrides: dict[str, Any]) -> int:
@@ -326,6 +346,7 @@ BENCH_HELP: dict[str, str] = {
     "only": "comma-separated sections (physics,depth,mpc,closed_loop,kf,env,pipeline,vit,gru,"
     "online, and soak: one simulated hour, run only when named); null: all but soak",
 }
+BENCH_TYPES: dict[str, Any] = {"only": str | list[str] | None}
 
 
 def _cmd_bench(overrides: dict[str, Any]) -> int:
@@ -365,51 +386,78 @@ REPRODUCE_HELP: dict[str, str] = {
     "out": "study folder: empty, missing, or a study of the same profile and settings (resumed)",
     "seed": "seed of the whole study",
 }
+COLLECT_TYPES: dict[str, Any] = {
+    "terrains": str | list[str],
+    "checkpoint": str | None,
+    "feedback": str | None,
+    "_timing": Any,  # internal (set by code, not by users)
+    "_on_trajectory": Any,
+}
+ENCODE_TYPES: dict[str, Any] = {"dataset": str | None, "checkpoint": str | None}
 
 
+# A sub-command's (defaults, one-line meaning by dotted key, structured config).
+Spec = tuple[dict[str, Any], dict[str, str], type]
+# What command_settings returns: (defaults, meanings, optional settings with an example each).
 Settings = tuple[dict[str, Any], dict[str, str], dict[str, Any]]
 
 
-def _collect_settings() -> Settings:
+def _spec(name: str, defaults: dict[str, Any], meanings: dict[str, str], types: dict) -> Spec:
+    return defaults, meanings, settings_schema(name, defaults, types)
+
+
+_SIMULATE = _spec("SimulateSettings", SIMULATE_DEFAULTS, SIMULATE_HELP, SIMULATE_TYPES)
+_WALK = _spec("WalkSettings", WALK_DEFAULTS, WALK_HELP, WALK_TYPES)
+_FIT_NOISE = _spec("FitNoiseSettings", FIT_NOISE_DEFAULTS, FIT_NOISE_HELP, FIT_NOISE_TYPES)
+_EVALUATE = _spec("EvaluateSettings", EVALUATE_DEFAULTS, EVALUATE_HELP, EVALUATE_TYPES)
+_CLOSED_LOOP = _spec(
+    "ClosedLoopSettings", CLOSED_LOOP_DEFAULTS, CLOSED_LOOP_HELP, CLOSED_LOOP_TYPES
+)
+_BENCH = _spec("BenchSettings", BENCH_DEFAULTS, BENCH_HELP, BENCH_TYPES)
+
+
+def _collect_settings() -> Spec:
     from optistate_env.data.collect import COLLECT_DEFAULTS
 
-    return COLLECT_DEFAULTS, COLLECT_HELP, {}
+    return _spec("CollectSettings", COLLECT_DEFAULTS, COLLECT_HELP, COLLECT_TYPES)
 
 
-def _reproduce_settings() -> Settings:
+def _reproduce_settings() -> Spec:
     from optistate_env.study.reproduce import REPRODUCE_DEFAULTS
 
-    return REPRODUCE_DEFAULTS, REPRODUCE_HELP, {}
+    return _spec("ReproduceSettings", REPRODUCE_DEFAULTS, REPRODUCE_HELP, {})
 
 
-def _encode_settings() -> Settings:
+def _encode_settings() -> Spec:
     from optistate_env.data.encode import ENCODE_DEFAULTS, ENCODE_HELP
 
-    return ENCODE_DEFAULTS, ENCODE_HELP, {}
+    return _spec("EncodeSettings", ENCODE_DEFAULTS, ENCODE_HELP, ENCODE_TYPES)
 
 
-def _train_gru_settings() -> Settings:
-    from trainers.train_gru import DEFAULTS, OPTIONAL, SETTINGS_HELP
+def _train_gru_settings() -> Spec:
+    from trainers.config import GRURecipe
+    from trainers.train_gru import DEFAULTS, SETTINGS_HELP
 
-    return DEFAULTS, SETTINGS_HELP, OPTIONAL
-
-
-def _train_vit_settings() -> Settings:
-    from trainers.train_vit import TRAIN_VIT_DEFAULTS, TRAIN_VIT_HELP, TRAIN_VIT_OPTIONAL
-
-    return TRAIN_VIT_DEFAULTS, TRAIN_VIT_HELP, TRAIN_VIT_OPTIONAL
+    return DEFAULTS, SETTINGS_HELP, GRURecipe
 
 
-# Each sub-command's settings, (defaults, meaning by dotted key, optional settings), by a
+def _train_vit_settings() -> Spec:
+    from trainers.config import ViTRecipe
+    from trainers.train_vit import TRAIN_VIT_DEFAULTS, TRAIN_VIT_HELP
+
+    return TRAIN_VIT_DEFAULTS, TRAIN_VIT_HELP, ViTRecipe
+
+
+# Each sub-command's settings, (defaults, meaning by dotted key, structured config), by a
 # function: the defaults of collect, reproduce, encode and the trainers live beside their code
 # and are loaded only when asked for.
-SETTINGS: dict[str, Callable[[], Settings]] = {
-    "simulate": lambda: (SIMULATE_DEFAULTS, SIMULATE_HELP, {}),
-    "walk": lambda: (WALK_DEFAULTS, WALK_HELP, {}),
-    "fit-noise": lambda: (FIT_NOISE_DEFAULTS, FIT_NOISE_HELP, {}),
-    "evaluate": lambda: (EVALUATE_DEFAULTS, EVALUATE_HELP, {}),
-    "closed-loop": lambda: (CLOSED_LOOP_DEFAULTS, CLOSED_LOOP_HELP, {}),
-    "bench": lambda: (BENCH_DEFAULTS, BENCH_HELP, {}),
+SETTINGS: dict[str, Callable[[], Spec]] = {
+    "simulate": lambda: _SIMULATE,
+    "walk": lambda: _WALK,
+    "fit-noise": lambda: _FIT_NOISE,
+    "evaluate": lambda: _EVALUATE,
+    "closed-loop": lambda: _CLOSED_LOOP,
+    "bench": lambda: _BENCH,
     "collect": _collect_settings,
     "reproduce": _reproduce_settings,
     "encode": _encode_settings,
@@ -418,21 +466,36 @@ SETTINGS: dict[str, Callable[[], Settings]] = {
 }
 
 
-def command_settings(command: str) -> Settings:
-    """A sub-command's settings: (defaults, one-line meaning by dotted key, optional settings:
-    those that may be null, each with an example value of its type).
-
-    Raises:
-        ValueError: an unknown sub-command.
-    """
+def _spec_of(command: str) -> Spec:
     if command not in SETTINGS:
         raise ValueError(f"unknown sub-command {command!r}: expected one of {list(COMMANDS)}")
     return SETTINGS[command]()
 
 
+def command_settings(command: str) -> Settings:
+    """A sub-command's settings: (defaults, one-line meaning by dotted key, optional settings:
+    the numeric ones that may be null, each with an example value of its type).
+
+    Raises:
+        ValueError: an unknown sub-command.
+    """
+    defaults, meanings, schema = _spec_of(command)
+    return defaults, meanings, optional_examples(schema)
+
+
+def command_schema(command: str) -> type:
+    """A sub-command's structured config: the dataclass that types its every setting.
+
+    Raises:
+        ValueError: an unknown sub-command.
+    """
+    return _spec_of(command)[2]
+
+
 def resolve_config(command: str, overrides: Mapping[str, Any]) -> dict[str, Any]:
     """The settings ``optistate <command> key=value ...`` runs with: the defaults, then
-    ``config=file.yaml``, then the overrides, every value checked against its default's type.
+    ``config=file.yaml``, then the overrides, merged by OmegaConf and every value checked
+    against the command's structured config (:func:`optistate_env.overrides.make_settings`).
     Nothing runs (the docs tests check every documented command line with it).
 
     Raises:
@@ -440,15 +503,14 @@ def resolve_config(command: str, overrides: Mapping[str, Any]) -> dict[str, Any]
             malformed config file.
     """
     if command == "train-vit":
-        from trainers.train_vit import make_config  # OmegaConf; also takes flat keys (lr=...)
+        from trainers.train_vit import make_config  # its recipe file; also flat keys (lr=...)
 
         return make_config(overrides)
     if command == "train-gru":
-        from trainers.train_gru import make_config as make_gru_config  # OmegaConf
+        from trainers.train_gru import make_config as make_gru_config  # its recipe file
 
         return make_gru_config(overrides)
-    defaults, _, optional = command_settings(command)
-    return with_config_file(defaults, overrides, optional)
+    return make_settings(command_schema(command), overrides)
 
 
 def _shown(value: Any) -> str:

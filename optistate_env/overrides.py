@@ -1,41 +1,62 @@
-"""``key=value`` command-line overrides, parsed and checked against the keys a command accepts.
+"""Every command's settings: ``key=value`` overrides and ``config=FILE.yaml`` merged over the
+command's defaults by OmegaConf, and typed by a structured config.
 
-Every value is checked against the type of its default (:func:`check_types`), so a command that
-merges its settings with :func:`with_config_file` or :func:`apply_overrides` refuses
-``seconds=abc`` with ``seconds: expected a number, got 'abc'`` before any work. By the type of
-the default (values are converted to it where that loses nothing):
+A command's settings have a schema, a structured config (a dataclass giving every setting's
+type): the training recipes' are written out in :mod:`trainers.config`; every other command's
+is made from its defaults by :func:`settings_schema` (each setting typed by its default, or by
+the type the command names where the default cannot say: a ``None`` default, or a setting that
+takes several kinds of value). :func:`make_settings` builds the settings a command runs with:
 
-- ``bool``: ``true`` or ``false`` (YAML's spellings), e.g. ``depth=false``;
-- ``int``: an integer, or a whole number written as ``1e4`` or ``2.0``, e.g. ``seed=3``;
+1. the schema's defaults (or ``base``, complete settings such as a recipe file's),
+2. ``config=FILE.yaml`` if given (merged group by group: a group keeps the keys FILE leaves out),
+3. the other ``key=value`` overrides (dotted keys: ``optim.lr=1e-3``),
+
+each layer merged with ``OmegaConf.merge`` and so validated against the schema as it comes, and
+returns plain dicts and lists (``OmegaConf.to_container``). Before OmegaConf sees a value, the
+command line's spellings are read as the setting's type (values are converted where that loses
+nothing):
+
+- ``bool``: ``true`` or ``false`` only (OmegaConf alone would take ``1`` or ``yes``);
+- ``int``: an integer, or a whole number written ``2e3`` or ``2.0``, e.g. ``seed=3``;
 - ``float``: any finite number, also ``1e-5`` (which YAML reads as text), e.g. ``lr=1e-5``;
-- a list of one type: a YAML list or comma-separated items, each checked, e.g. ``seeds=0,1,2``;
-- a group (mapping): a mapping of that group's keys (from a config file);
-- ``str``: text (a number is taken as its text), or whatever else the command checks itself
-  (``command=[0.3, 0, 0]``), e.g. ``robot=a.xml``;
-- ``None``: anything (the command checks the value itself).
+- ``str``: text; a number or ``true``/``false`` is taken as its text (``robot=123``);
+- ``list[T]``: a YAML list, comma-separated text or one item, each item checked (``seeds=0,1``);
+- ``str | list[T]``: text as it is, or a list of ``T`` (``command=[0.3, 0, 0]``);
+- ``T | None``: also ``null``; ``Any``: anything (the command checks it);
+- a group: a mapping of the group's keys (from a config file).
 
-``optional`` names settings that may also be ``null`` (None), with an example value of the type
-they take otherwise (``{"optim.grad_clip": 1.0}``): a ``None`` default gets a type this way.
+An unknown key or a value of the wrong type is a ``ValueError`` of one line naming the key and
+the type expected (``seconds: expected a number, got 'abc'``; ``unknown setting 'speed':
+expected one of [...]``). The command line itself is :func:`parse_overrides`' (YAML scalars);
+Hydra's override grammar is not used: it reads ``a,b`` as a sweep where these commands read a
+list.
 """
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import math
+import types
+import typing
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import yaml
+from omegaconf import OmegaConf
+from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
 
 __all__ = [
-    "apply_overrides",
+    "SettingType",
     "check_range",
-    "check_types",
-    "check_value",
-    "deep_merge",
     "flat_settings",
+    "make_settings",
+    "optional_examples",
     "parse_overrides",
     "read_config_file",
+    "setting_types",
+    "settings_schema",
     "with_config_file",
 ]
 
@@ -44,7 +65,7 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
     """``["seed=3", "terrain=rough", "depth.width=64"]`` -> ``{"seed": 3, ...}``.
 
     Values are read as YAML scalars (``3`` -> int, ``0.5`` -> float, ``true`` -> bool,
-    ``[1, 2]`` -> list); dotted keys stay dotted (:func:`apply_overrides` nests them).
+    ``[1, 2]`` -> list); dotted keys stay dotted (:func:`make_settings` nests them).
 
     Raises:
         ValueError: an item without ``=`` or with an empty key.
@@ -61,50 +82,6 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
     return out
 
 
-def apply_overrides(
-    defaults: Mapping[str, Any],
-    overrides: Mapping[str, Any],
-    optional: Mapping[str, Any] | None = None,
-    *,
-    base: Mapping[str, Any] | None = None,
-) -> dict[str, Any]:
-    """Merge ``overrides`` (dotted keys allowed) into a copy of nested ``defaults`` (or of
-    ``base``, settings already merged over them), then check every value's type against
-    ``defaults`` (:func:`check_types`).
-
-    Raises:
-        ValueError: a key that ``defaults`` does not have (the message lists the valid keys), or
-            a value of the wrong type (the message names the key and the type).
-    """
-
-    def copy(d: Mapping[str, Any]) -> dict[str, Any]:
-        return {k: copy(v) if isinstance(v, Mapping) else v for k, v in d.items()}
-
-    merged = copy(defaults if base is None else base)
-    for dotted, value in overrides.items():
-        node = merged
-        parts = dotted.split(".")
-        for i, part in enumerate(parts):
-            if not isinstance(node, dict) or part not in node:
-                valid = sorted(_flat_keys(defaults))
-                raise ValueError(f"unknown setting {dotted!r}: expected one of {valid}")
-            if i == len(parts) - 1:
-                node[part] = value
-            else:
-                node = node[part]
-    return check_types(defaults, merged, optional)
-
-
-def _flat_keys(d: Mapping[str, Any], prefix: str = "") -> list[str]:
-    keys = []
-    for k, v in d.items():
-        if isinstance(v, Mapping) and v:
-            keys += _flat_keys(v, f"{prefix}{k}.")
-        else:
-            keys.append(f"{prefix}{k}")
-    return keys
-
-
 def flat_settings(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     """``{"optim": {"lr": 1e-5}}`` -> ``{"optim.lr": 1e-5}`` (every leaf by its dotted key)."""
     out: dict[str, Any] = {}
@@ -114,46 +91,6 @@ def flat_settings(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
         else:
             out[f"{prefix}{k}"] = v
     return out
-
-
-def deep_merge(base: Mapping[str, Any], new: Mapping[str, Any], where: str = "") -> dict[str, Any]:
-    """``new`` merged into a copy of ``base`` group by group (a group named in ``new`` keeps the
-    keys it does not mention).
-
-    Raises:
-        ValueError: a key ``base`` does not have; the message lists the valid keys.
-    """
-    out = dict(base)
-    for k, v in new.items():
-        if k not in base:
-            valid = sorted(_flat_keys(base, where))
-            raise ValueError(f"unknown setting {where + str(k)!r}: expected one of {valid}")
-        out[k] = (
-            deep_merge(base[k], v, f"{where}{k}.")
-            if isinstance(base[k], Mapping) and isinstance(v, Mapping)
-            else v
-        )
-    return out
-
-
-def with_config_file(
-    defaults: Mapping[str, Any],
-    overrides: Mapping[str, Any],
-    optional: Mapping[str, Any] | None = None,
-) -> dict[str, Any]:
-    """The defaults, then ``config=path.yaml`` (if given; merged group by group), then the
-    other ``key=value`` overrides; every value checked against its default's type.
-
-    Raises:
-        ValueError: a missing or malformed config file (the message names the file, line and
-            problem), an unknown key, a value of the wrong type.
-    """
-    overrides = dict(overrides)
-    path = overrides.pop("config", None)
-    cfg: Mapping[str, Any] = defaults
-    if path is not None:
-        cfg = deep_merge(defaults, read_config_file(path))
-    return apply_overrides(defaults, overrides, optional, base=cfg)
 
 
 def read_config_file(path: str | Path) -> dict[str, Any]:
@@ -193,94 +130,232 @@ def _yaml_where(exc: yaml.YAMLError) -> str:
     return f"{where}: malformed YAML: {what}"
 
 
-# -- typed values ----------------------------------------------------------------------------
-_TYPE_NAMES = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
+# -- the type of a setting ---------------------------------------------------------------------
+_PRIMITIVES = (bool, int, float, str)
+_WORDS = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
+_PLURAL = {bool: "booleans", int: "integers", float: "numbers", str: "strings"}
+_DECLARED = "optistate_type"  # field metadata: the declared type, where OmegaConf holds Any
 
 
-def check_types(
-    defaults: Mapping[str, Any], cfg: Mapping[str, Any], optional: Mapping[str, Any] | None = None
-) -> dict[str, Any]:
-    """``cfg`` with every value checked against the type of its default in ``defaults`` and
-    converted to it where that loses nothing (the table in the module docstring).
+@dataclasses.dataclass(frozen=True)
+class SettingType:
+    """A setting's type as the checks read it: one value (``scalar``), a list (``items``), text
+    or a list (both), a group, or anything."""
 
-    Args:
-        defaults: the command's defaults (nested groups allowed).
-        cfg: the merged settings, the same keys as ``defaults``.
-        optional: dotted keys that may be ``None``, each with an example value of its type.
-
-    Raises:
-        ValueError: ``"seconds: expected a number, got 'abc'"``: the dotted key, the type
-            expected and the value that came.
-    """
-    optional = dict(optional or {})
-    return _check_group(defaults, cfg, "", optional)
+    scalar: type | None = None  # one value's type: bool, int, float or str
+    items: Any = None  # a list's item type (bool, int, float, str; Any: unchecked); None: no list
+    optional: bool = False  # null is allowed too
+    group: type | None = None  # a group's dataclass
+    anything: bool = False  # Any: not checked (the command checks it)
 
 
-def _check_group(
-    defaults: Mapping[str, Any], cfg: Mapping[str, Any], where: str, optional: dict[str, Any]
-) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in cfg.items():
-        key = f"{where}{k}"
-        if k not in defaults:  # a key the caller added itself (no type known)
-            out[k] = v
-            continue
-        default = defaults[k]
-        if isinstance(default, Mapping) and default:
-            if not isinstance(v, Mapping):
-                names = ", ".join(f"{key}.{s}" for s in default)
-                raise ValueError(f"{key}: expected a group of settings ({names}), got {v!r}")
-            out[k] = _check_group(default, v, f"{key}.", optional)
-        elif key in optional:
-            out[k] = None if v is None else check_value(key, optional[key], v, nullable=True)
-        else:
-            out[k] = check_value(key, default, v)
+def _setting_type(hint: Any) -> SettingType:
+    if hint is Any:
+        return SettingType(anything=True)
+    if dataclasses.is_dataclass(hint):
+        return SettingType(group=hint)  # type: ignore[arg-type]
+    union = typing.get_origin(hint) in (typing.Union, types.UnionType)
+    parts = [p for p in (typing.get_args(hint) if union else (hint,)) if p is not type(None)]
+    scalars = [p for p in parts if p in _PRIMITIVES]
+    lists = [p for p in parts if p is list or typing.get_origin(p) is list]
+    items = [(typing.get_args(p) or (Any,))[0] for p in lists]
+    ok = (
+        len(scalars) + len(lists) == len(parts)
+        and len(scalars) <= 1
+        and len(lists) <= 1
+        and all(i is Any or i in _PRIMITIVES for i in items)
+        and (not scalars or not lists or scalars[0] is str)  # text or a list
+    )
+    if not ok or not parts:
+        raise TypeError(
+            f"no check for settings of type {hint}: use bool, int, float, str, a list of one "
+            "of them, str | list[...], any of these | None, or Any"
+        )
+    optional = union and type(None) in typing.get_args(hint)
+    return SettingType(scalars[0] if scalars else None, items[0] if items else None, optional)
+
+
+def _omegaconf_type(kind: SettingType) -> Any:
+    """The type OmegaConf holds: the setting's own, or Any where it has none (text or a list)."""
+    if kind.group is not None:
+        return kind.group
+    if kind.anything or (kind.scalar is not None and kind.items is not None):
+        return Any  # checked by _normalise
+    t = kind.scalar if kind.items is None else list[kind.items]
+    return typing.Optional[t] if kind.optional else t  # noqa: UP045 (OmegaConf reads Optional)
+
+
+def _fields(schema: type) -> dict[str, SettingType]:
+    hints = typing.get_type_hints(schema)
+    return {
+        f.name: _setting_type(f.metadata.get(_DECLARED, hints[f.name]))
+        for f in dataclasses.fields(schema)
+    }
+
+
+def setting_types(schema: type, prefix: str = "") -> dict[str, SettingType]:
+    """Every setting of ``schema`` by dotted key (groups and leaves), with its type."""
+    out: dict[str, SettingType] = {}
+    for name, kind in _fields(schema).items():
+        out[prefix + name] = kind
+        if kind.group is not None:
+            out.update(setting_types(kind.group, f"{prefix}{name}."))
     return out
 
 
-def check_value(key: str, default: Any, value: Any, *, nullable: bool = False) -> Any:
-    """``value`` checked against (and converted to) the type of ``default``.
+def optional_examples(schema: type) -> dict[str, Any]:
+    """The numeric settings that may be null, each with an example of the type they take
+    otherwise (``{"optim.grad_clip": 1.0}``): what ``optistate COMMAND --help`` and the tests
+    read (:func:`optistate_env.cli.command_settings`)."""
+    return {
+        k: kind.scalar(1)
+        for k, kind in setting_types(schema).items()
+        if kind.optional and kind.items is None and kind.scalar in (int, float)
+    }
+
+
+def settings_schema(
+    name: str, defaults: Mapping[str, Any], types: Mapping[str, Any] | None = None
+) -> type:
+    """The structured config of a command's ``defaults``: a dataclass named ``name`` with one
+    field per setting (a nested dataclass per group), its default the setting's default and its
+    type the default's (``3.0``: float, ``[0, 1]``: list[int]), or ``types[dotted key]`` where
+    the default cannot say (``{"out": str | None, "command": str | list[float]}``).
 
     Raises:
-        ValueError: ``"{key}: expected <type>, got <value>"``.
+        TypeError: a default that gives no type (``None``, an empty or mixed list) and no entry
+            in ``types``, or an entry of ``types`` that is no setting (mistakes in the code).
     """
-    null = " (or null)" if nullable else ""
-    if default is None:
-        return value
-    if isinstance(default, str):
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return str(value)  # robot=123 is the file name "123"
-        return value
-    if isinstance(default, bool):
+    types = dict(types or {})
+    schema = _schema(name, defaults, types, "")
+    stray = sorted(set(types) - set(setting_types(schema)))
+    if stray:
+        raise TypeError(f"{name}: types of no setting: {stray}")
+    return schema
+
+
+def _schema(name: str, defaults: Mapping[str, Any], types: Mapping[str, Any], prefix: str) -> type:
+    fields = []
+    for key, value in defaults.items():
+        dotted = f"{prefix}{key}"
+        if isinstance(value, Mapping) and value and dotted not in types:
+            group = _schema(f"{name}_{key}", value, types, f"{dotted}.")
+            fields.append((key, group, dataclasses.field(default_factory=group)))
+            continue
+        hint = types[dotted] if dotted in types else _type_of(dotted, value)
+        if isinstance(value, tuple):
+            value = list(value)
+        default: Any = (
+            {"default_factory": lambda v=value: copy.deepcopy(v)}
+            if getattr(value, "__hash__", None) is None  # a list: each instance its own
+            else {"default": value}
+        )
+        kind = _setting_type(hint)
+        field = dataclasses.field(**default, metadata={_DECLARED: hint})
+        fields.append((key, _omegaconf_type(kind), field))
+    return dataclasses.make_dataclass(name, fields)
+
+
+def _type_of(key: str, value: Any) -> Any:
+    if isinstance(value, _PRIMITIVES):
+        return type(value)
+    if isinstance(value, (list, tuple)) and value:
+        kinds = {type(v) for v in value}
+        if len(kinds) == 1 and kinds <= set(_PRIMITIVES):
+            return list[kinds.pop()]
+    raise TypeError(f"setting {key!r}: its default {value!r} gives no type; name one in types")
+
+
+def _expected(key: str, kind: SettingType, example: Any = None) -> str:
+    null = " (or null)" if kind.optional else ""
+    if kind.group is not None:
+        names = ", ".join(f"{key}.{f.name}" for f in dataclasses.fields(kind.group))
+        return f"a group of settings ({names})"
+    if kind.items is not None:
+        what = "a list" if kind.items is Any else f"a list of {_PLURAL[kind.items]}"
+        if kind.scalar is not None:
+            return f"{_WORDS[kind.scalar]} or {what}{null}"
+        e = f" (e.g. {','.join(_shown(x) for x in example)})" if isinstance(example, list) else ""
+        return f"{what}{null}{e}"
+    return f"{_WORDS[kind.scalar]}{null}" if kind.scalar is not None else "anything"
+
+
+def _shown(value: Any) -> str:
+    return ("true" if value else "false") if isinstance(value, bool) else str(value)
+
+
+# -- reading values as the command line writes them --------------------------------------------
+class _Refused(ValueError):
+    """A value that cannot be of its setting's type (the key and the value ride along)."""
+
+    def __init__(self, key: str, value: Any) -> None:
+        super().__init__(key)
+        self.key, self.value = key, value
+
+
+def _scalar(key: str, base: type, value: Any) -> Any:
+    if isinstance(value, (Mapping, list, tuple)) or value is None:
+        raise _Refused(key, value)
+    if base is str:
+        return _shown(value) if isinstance(value, (bool, int, float)) else str(value)
+    if base is bool:
         if isinstance(value, bool):
             return value
-        raise ValueError(f"{key}: expected true or false{null}, got {value!r}")
-    if isinstance(default, (int, float)):
-        number = _number(value, int if isinstance(default, int) else float)
-        if number is None:
-            raise ValueError(f"{key}: expected {_TYPE_NAMES[type(default)]}{null}, got {value!r}")
-        return number
-    if isinstance(default, (list, tuple)):
-        kinds = {type(d) for d in default}
-        if len(kinds) != 1 or not kinds <= {bool, int, float, str}:
-            return value  # mixed or empty: no item type to check
-        item = default[0]
+        raise _Refused(key, value)
+    if isinstance(value, bool):
+        raise _Refused(key, value)
+    number = value
+    if isinstance(value, str):
+        try:
+            number = float(value.strip())
+        except ValueError:
+            raise _Refused(key, value) from None
+    if not isinstance(number, (int, float)) or not math.isfinite(number):
+        raise _Refused(key, value)
+    if base is int:
+        if isinstance(number, float) and not number.is_integer():
+            raise _Refused(key, value)
+        return int(number)
+    return float(number)
+
+
+def _value(key: str, kind: SettingType, value: Any) -> Any:
+    if kind.items is not None and (kind.scalar is None or isinstance(value, (list, tuple))):
         items = value
         if isinstance(value, str):
-            items = [s.strip() for s in value.strip().strip("[]").split(",") if s.strip()]
-            items = [_yaml_scalar(s) for s in items]
+            parts = [s.strip() for s in value.strip().strip("[]").split(",") if s.strip()]
+            items = [_yaml_scalar(s) for s in parts]
         elif not isinstance(value, (list, tuple)):
             items = [value]
-        kind = type(item)
+        if kind.items is Any:
+            return list(items)
         try:
-            return [check_value(key, item, x) for x in items]
-        except ValueError:
-            example = ",".join(str(d).lower() if kind is bool else str(d) for d in default)
-            what = {bool: "booleans", int: "integers", float: "numbers", str: "strings"}[kind]
-            raise ValueError(
-                f"{key}: expected a list of {what}{null} (e.g. {example}), got {value!r}"
-            ) from None
-    return value
+            return [_scalar(key, kind.items, x) for x in items]
+        except _Refused:
+            raise _Refused(key, value) from None
+    return _scalar(key, kind.scalar, value)  # type: ignore[arg-type]
+
+
+def _normalise(schema: type, values: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``values`` with the command line's spellings read as their settings' types (keys the
+    schema lacks pass through: OmegaConf refuses them)."""
+    kinds = _fields(schema)
+    out: dict[str, Any] = {}
+    for name, value in values.items():
+        key, kind = f"{prefix}{name}", kinds.get(str(name))
+        if kind is None or kind.anything:
+            out[name] = value
+        elif value is None:
+            if not kind.optional:
+                raise _Refused(key, value)
+            out[name] = None
+        elif kind.group is not None:
+            if not isinstance(value, Mapping):
+                raise _Refused(key, value)
+            out[name] = _normalise(kind.group, value, f"{key}.")
+        else:
+            out[name] = _value(key, kind, value)
+    return out
 
 
 def _yaml_scalar(text: str) -> Any:
@@ -290,22 +365,101 @@ def _yaml_scalar(text: str) -> Any:
         return text
 
 
-def _number(value: Any, kind: type) -> int | float | None:
-    """``value`` as a finite ``kind`` (int: whole numbers only), or None if it is not one."""
-    if isinstance(value, bool):
-        return None
-    if isinstance(value, str):
+def _nest(dotted: Mapping[str, Any]) -> dict[str, Any]:
+    """``{"optim.lr": 1e-3}`` -> ``{"optim": {"lr": 1e-3}}``."""
+    out: dict[str, Any] = {}
+    for key, value in dotted.items():
+        *groups, leaf = str(key).split(".")
+        node = out
+        for g in groups:
+            node = node.setdefault(g, {})
+            if not isinstance(node, dict):
+                raise ValueError(f"setting {key!r}: {g!r} is given a value and a group")
+        node[leaf] = value
+    return out
+
+
+def _value_at(values: Any, key: str) -> Any:
+    node: Any = values
+    for part in key.split("."):
+        node = node.get(part) if isinstance(node, Mapping) else None
+    return node
+
+
+# -- building a command's settings -------------------------------------------------------------
+def make_settings(
+    schema: type, overrides: Mapping[str, Any], base: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
+    """The schema's defaults (or ``base``: complete settings over them), then ``config=FILE``
+    (if given), then the other ``key=value`` overrides (dotted keys), merged and validated by
+    OmegaConf against ``schema``; returns plain dicts and lists.
+
+    Raises:
+        ValueError: one line: an unknown key (with the valid ones), a value of the wrong type
+            (``optim.lr: expected a number, got 'abc'``), a missing or malformed config file, a
+            setting left without a value (a schema without defaults and an incomplete ``base``).
+    """
+    overrides = dict(overrides)
+    path = overrides.pop("config", None)
+    kinds = setting_types(schema)
+    for dotted in overrides:  # a dotted key names groups on its way (seed.x: no such setting)
+        groups = str(dotted).split(".")[:-1]
+        if any(
+            kinds.get(".".join(groups[: i + 1]), _LEAF).group is None for i in range(len(groups))
+        ):
+            raise _unknown("", dotted, kinds)
+    layers = [] if base is None else [("", base)]
+    if path is not None:
+        layers.append((f"config file {str(path)!r}: ", read_config_file(path)))
+    layers.append(("", _nest(overrides)))
+    cfg = OmegaConf.structured(schema)
+    examples = base if base is not None else OmegaConf.to_container(cfg)
+    for where, values in layers:
         try:
-            value = float(value.strip())
-        except ValueError:
-            return None
-    if not isinstance(value, (int, float)) or not math.isfinite(value):
-        return None
-    if kind is int:
-        if isinstance(value, float) and not value.is_integer():
-            return None
-        return int(value)
-    return float(value)
+            cfg = OmegaConf.merge(cfg, _normalise(schema, values))
+        except _Refused as e:
+            expected = _expected(e.key, kinds[e.key], _value_at(examples, e.key))
+            raise ValueError(f"{where}{e.key}: expected {expected}, got {e.value!r}") from None
+        except ConfigKeyError as e:
+            raise _unknown(where, str(e.full_key), kinds) from None
+        except OmegaConfBaseException as e:
+            key = str(e.full_key or "").split("[")[0]
+            if key not in kinds:
+                raise ValueError(f"{where}{' '.join(str(e).split())}") from None
+            expected = _expected(key, kinds[key], _value_at(examples, key))
+            got = _value_at(values, key)
+            raise ValueError(f"{where}{key}: expected {expected}, got {got!r}") from None
+    missing = sorted(OmegaConf.missing_keys(cfg))
+    if missing:
+        raise ValueError(f"no value for {missing}: every setting needs one")
+    try:
+        return OmegaConf.to_container(cfg, resolve=True)  # type: ignore[return-value]
+    except OmegaConfBaseException as e:  # an interpolation ${...} that does not resolve
+        raise ValueError(f"{e.full_key}: {' '.join(str(e).split())}") from None
+
+
+_LEAF = SettingType(anything=True)
+
+
+def _unknown(where: str, key: str, kinds: Mapping[str, SettingType]) -> ValueError:
+    valid = sorted(k for k, kind in kinds.items() if kind.group is None and not k.startswith("_"))
+    return ValueError(f"{where}unknown setting {key!r}: expected one of {valid}")
+
+
+def with_config_file(
+    defaults: Mapping[str, Any],
+    overrides: Mapping[str, Any],
+    types: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """:func:`make_settings` over the schema of ``defaults`` (:func:`settings_schema`; ``types``:
+    the types the defaults cannot give): the defaults, then ``config=path.yaml`` (if given;
+    merged group by group), then the other ``key=value`` overrides, every value typed.
+
+    Raises:
+        ValueError: a missing or malformed config file (the message names the file, line and
+            problem), an unknown key, a value of the wrong type.
+    """
+    return make_settings(settings_schema("Settings", defaults, types), overrides)
 
 
 def check_range(

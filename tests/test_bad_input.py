@@ -105,6 +105,45 @@ def test_the_cli_refuses_a_wrong_type_before_any_work(caplog):
     assert "seeds: expected a list of integers (e.g. 0,1), got 'a,b'" in caplog.text
 
 
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["walk", "seconds=abc"], "seconds: expected a number, got 'abc'"),
+        (["walk", "command=[a, 0, 0]"], "command: expected a string or a list of numbers, got"),
+        (["collect", "workers=1.5"], "workers: expected an integer, got 1.5"),
+        (["collect", "depth=yes please"], "depth: expected true or false, got 'yes please'"),
+        (["closed-loop", "seeds=a,b"], "seeds: expected a list of integers (e.g. 0,1), got"),
+        (["closed-loop", "terrain={a: 1}"], "terrain: expected a string or a list of strings"),
+        (["evaluate", "split_seed=inf"], "split_seed: expected an integer, got 'inf'"),
+        (["fit-noise", "seconds=1e400"], "seconds: expected a number, got '1e400'"),
+        (["encode", "batch_size=true"], "batch_size: expected an integer, got True"),
+        (["reproduce", "seed=x"], "seed: expected an integer, got 'x'"),
+        (["simulate", "speed=3"], "unknown setting 'speed': expected one of ['depth', 'out',"),
+        (["walk", "seed.x=1"], "unknown setting 'seed.x': expected one of ["),
+        (["bench", "only=[1, [2]]"], "only: expected a string or a list of strings (or null)"),
+    ],
+)
+def test_every_command_refuses_a_bad_setting_through_main(args, message, caplog):
+    """Every command's settings go through one mechanism (OmegaConf structured configs): a
+    wrong type or an unknown key is one line naming the key and the type, exit status 2."""
+    assert main(args) == 2
+    (line,) = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"]
+    assert line.startswith(message) and "\n" not in line, line
+
+
+def test_a_config_file_is_typed_for_every_command_and_named_in_the_refusal(tmp_path, caplog):
+    f = tmp_path / "c.yaml"
+    f.write_text("seeds: [0, x]\n")
+    assert main(["closed-loop", f"config={f}"]) == 2
+    assert f"config file '{f}': seeds: expected a list of integers (e.g. 0,1), got [0, 'x']" in (
+        caplog.text
+    )
+    f.write_text("estimators:\n  - optistate_kf\n  - {name: gru, label: g, options: {}}\n")
+    cfg = resolve_config("closed-loop", {"config": str(f), "seeds": "4,5"})
+    assert cfg["estimators"] == ["optistate_kf", {"name": "gru", "label": "g", "options": {}}]
+    assert cfg["seeds"] == [4, 5] and cfg["terrain"] == "all"
+
+
 # -- config files ----------------------------------------------------------------------------
 def test_a_malformed_config_file_names_the_file_line_and_problem(tmp_path, caplog):
     bad = tmp_path / "bad.yaml"
@@ -118,7 +157,8 @@ def test_a_malformed_config_file_names_the_file_line_and_problem(tmp_path, caplo
     with pytest.raises(ValueError, match="expected a mapping of settings"):
         with_config_file({"terrain": "all"}, {"config": str(bad)})
     bad.write_text("seconds: abc\n")
-    with pytest.raises(ValueError, match=r"^seconds: expected a number, got 'abc'$"):
+    msg = rf"^config file '{bad}': seconds: expected a number, got 'abc'$"
+    with pytest.raises(ValueError, match=msg):
         resolve_config("simulate", {"config": str(bad)})
 
 

@@ -8,7 +8,7 @@ import json
 import pytest
 
 from optistate_env.cli import COMMANDS, main
-from optistate_env.overrides import apply_overrides, parse_overrides
+from optistate_env.overrides import parse_overrides, with_config_file
 
 
 def test_help_lists_subcommands(capsys):
@@ -32,10 +32,10 @@ def test_help_lists_subcommands(capsys):
 def test_overrides_parse_and_reject_unknown_keys():
     o = parse_overrides(["seed=3", "terrain=rough", "depth=false", "x.y=0.5"])
     assert o == {"seed": 3, "terrain": "rough", "depth": False, "x.y": 0.5}
-    merged = apply_overrides({"seed": 0, "x": {"y": 1.0, "z": 2}}, {"x.y": 0.5})
+    merged = with_config_file({"seed": 0, "x": {"y": 1.0, "z": 2}}, {"x.y": 0.5})
     assert merged == {"seed": 0, "x": {"y": 0.5, "z": 2}}
     with pytest.raises(ValueError, match=r"unknown setting 'x.w'.*x\.y.*x\.z"):
-        apply_overrides({"x": {"y": 1, "z": 2}}, {"x.w": 1})
+        with_config_file({"x": {"y": 1, "z": 2}}, {"x.w": 1})
     with pytest.raises(ValueError, match="key=value"):
         parse_overrides(["seed"])
 
@@ -103,8 +103,6 @@ def test_config_file_then_overrides(tmp_path, capsys):
 
 
 def test_a_config_file_merges_group_by_group(tmp_path):
-    from optistate_env.overrides import with_config_file
-
     defaults = {"seed": 0, "model": {"variant": "full", "hidden": 128}, "optim": {"lr": 1e-5}}
     path = tmp_path / "c.yaml"
     path.write_text("model:\n  hidden: 64\n")

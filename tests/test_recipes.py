@@ -10,10 +10,11 @@ import pytest
 import yaml
 
 from optistate_env.learning.gru import GRUConfig
+from optistate_env.overrides import setting_types
 from optistate_env.perception.encoder import DEFAULT_MAX_RANGE
 from optistate_env.perception.vit import ViTConfig
 from trainers import train_gru, train_vit
-from trainers.config import CONFIGS, GRURecipe, ViTRecipe, make_recipe, setting_types
+from trainers.config import CONFIGS, GRURecipe, ViTRecipe, make_recipe
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -56,13 +56,12 @@ from optistate_env.learning.metrics import (
     with_latents,
 )
 from optistate_env.overrides import check_range
-from trainers.config import GRURecipe, load_recipe_file, make_recipe, optional_examples
+from trainers.config import GRURecipe, load_recipe_file, make_recipe
 
 __all__ = [
     "DEFAULTS",
     "MU_LOSSES",
     "MU_ONLY_KEY",
-    "OPTIONAL",
     "SETTINGS_HELP",
     "check_config",
     "check_mu_loss",
@@ -89,9 +88,6 @@ MU_ONLY_KEY = "mu_only"  # tick column: windows ending here train μ only (loss.
 
 # The paper's recipe: every value is in configs/train_gru.yaml (types: trainers.config.GRURecipe).
 DEFAULTS: dict[str, Any] = load_recipe_file(GRURecipe, "train_gru.yaml")
-
-# Settings that may be null, with an example of the type they take otherwise.
-OPTIONAL: dict[str, Any] = optional_examples(GRURecipe)
 
 # One line per setting: `optistate train-gru --help` prints these beside the defaults.
 SETTINGS_HELP: dict[str, str] = {

@@ -45,12 +45,11 @@ from optistate_env.perception.encoder import (
 )
 from optistate_env.perception.vit import AugmentConfig, ViTAutoencoder, ViTConfig, augment
 from optistate_env.plotting import pyplot
-from trainers.config import ViTRecipe, load_recipe_file, make_recipe, optional_examples
+from trainers.config import ViTRecipe, load_recipe_file, make_recipe
 
 __all__ = [
     "TRAIN_VIT_DEFAULTS",
     "TRAIN_VIT_HELP",
-    "TRAIN_VIT_OPTIONAL",
     "FrameSplit",
     "check_config",
     "make_augment",
@@ -67,9 +66,6 @@ log = logging.getLogger(__name__)
 
 # Every value is in configs/train_vit.yaml (types: trainers.config.ViTRecipe).
 TRAIN_VIT_DEFAULTS: dict[str, Any] = load_recipe_file(ViTRecipe, "train_vit.yaml")
-
-# Settings that may be null, with an example of the type they take otherwise.
-TRAIN_VIT_OPTIONAL: dict[str, Any] = optional_examples(ViTRecipe)
 
 # One line per setting: `optistate train-vit --help` prints these beside the defaults.
 TRAIN_VIT_HELP: dict[str, str] = {
