@@ -314,3 +314,21 @@ def test_urdf_a_leg_with_two_joints(tmp_path):
 
     with pytest.raises(ValueError, match=r"found 3: .*set aside: \['RL_hip_joint', 'RL_thigh"):
         load_robot(_urdf(tmp_path, weld_knee))
+
+
+def test_urdf_with_a_massless_base_link_fixed_to_the_trunk(tmp_path):
+    """The common published layout: root ``base`` (no inertia) -> fixed joint -> ``trunk``."""
+
+    def base_link(root):
+        _sub(root, "link", name="base")
+        _joint(root, "floating_base", "fixed", "base", "trunk")
+
+    path = _urdf(tmp_path, base_link)
+    robot, model = _load(path), load_robot_model(path)
+    assert robot.base_body == model.base_body == "base"
+    assert robot.mass == pytest.approx(9.016) and model.mass == pytest.approx(9.016)
+    q = np.random.default_rng(1).uniform(-1.0, 1.0, 12)
+    ref = load_robot_model(SHORT_URDF).kinematics
+    for kin in (robot.kinematics, model.kinematics):
+        np.testing.assert_allclose(kin.foot_positions(q), ref.foot_positions(q), atol=1e-12)
+        np.testing.assert_allclose(kin.jacobians(q), ref.jacobians(q), atol=1e-12)
