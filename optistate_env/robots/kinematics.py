@@ -1,4 +1,5 @@
-"""Leg kinematics with pinocchio, built from the same MJCF text the simulator compiles.
+"""Leg kinematics with pinocchio, built from the same MJCF text the simulator compiles (or, for
+a model loaded from a URDF by the pinocchio-only loader, the prepared URDF text).
 
 Everything here is in the **body (base) frame** and depends on joint angles only: foot positions
 ``p_b`` (4, 3), foot velocities relative to the base ``ṗ_b = J(q) q̇`` (4, 3) and the leg
