@@ -1,5 +1,6 @@
 """KF timings for ``optistate bench only=kf``: one filter's predict+update, the whole per-tick step
-(leg odometry included), and batched filter-steps per second (the structure-of-arrays
+(leg odometry included), the invariant EKF's whole step (kinematics included), and batched
+filter-steps per second (the structure-of-arrays
 :class:`~optistate_env.estimation.kf_batch.BatchKF`, and for comparison
 :func:`kf_core.step_batch`, which loops the single-filter kernels over the filters)."""
 
@@ -12,6 +13,7 @@ import numba
 import numpy as np
 
 from optistate_env.estimation import kf_core
+from optistate_env.estimation.inekf import InEKF
 from optistate_env.estimation.kf_batch import BatchKF
 from optistate_env.estimation.optistate_kf import OptiStateKF
 from optistate_env.robots import Robot, load_robot
@@ -56,6 +58,22 @@ def _steps_per_s(step, n_filters: int, n_steps: int) -> float:
     return float(np.median(rates))
 
 
+def _inekf_step_us(robot: Robot, run: Any) -> float:
+    """Median µs of :class:`InEKF`'s ``step`` (kinematics included) over the recording ``run``,
+    after one untimed pass (compilation, caches)."""
+    kf = InEKF(robot)
+    times = []
+    for rep in range(2):
+        kf.reset(run["true_state"][0])
+        for k in range(len(run)):
+            inputs = run.inputs(k)
+            t0 = time.perf_counter()
+            kf.step(*inputs)
+            if rep:
+                times.append(time.perf_counter() - t0)
+    return float(np.median(times) * 1e6)
+
+
 def bench_kf(
     n_single: int = 20000,
     batch: int = 8192,
@@ -95,6 +113,7 @@ def bench_kf(
         kf.step(*inputs)
         times.append(time.perf_counter() - t0)
     step_us = float(np.median(times[10:]) * 1e6)
+    inekf_us = _inekf_step_us(robot, run)
 
     xb, Pb, Rb, Ib, lb, fb, zb, mb = _inputs(robot, rng, max(batch, *batch_sizes))
     soa_rates = {}
@@ -115,6 +134,8 @@ def bench_kf(
         "single_predict_update_us_median": single_us,
         "single_target_us": 15.0,
         "filter_step_with_odometry_us_median": step_us,
+        "inekf_step_us_median": inekf_us,
+        "inekf_step_target_us": 40.0,
         "batched_filters": best,
         "batched_filter_steps_per_s_median": soa_rates[best],
         "batched_filter_steps_per_s_by_filters": {str(n): r for n, r in soa_rates.items()},

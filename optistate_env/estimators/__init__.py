@@ -1,14 +1,15 @@
 """Estimators by name: one registry for the env, the evaluations, the trials and the CLI.
 
 >>> from optistate_env import estimators
->>> estimators.available()[:3]
-['gru', 'linear_kf', 'optistate_kf']
+>>> estimators.available()[:4]
+['gru', 'inekf', 'linear_kf', 'optistate_kf']
 >>> spec = estimators.parse_specs("optistate_kf,linear_kf:baseline")[1]
 >>> spec.name, spec.label
 ('linear_kf', 'baseline')
 
 - :func:`available`: the names, sorted: the built-ins ``truth``, ``optistate_kf``,
-  ``linear_kf``, ``gru`` and every plugin of the entry-point group ``optistate.estimators``;
+  ``linear_kf``, ``inekf``, ``gru`` and every plugin of the entry-point group
+  ``optistate.estimators``;
 - :func:`make`: ``make(name, robot, **options)`` → an estimator with ``reset(x0)``,
   ``step(reading, forces_w, contact) -> x̂ (12,)``, ``state``, ``cov`` (12, 12) and
   ``rejections`` (:class:`~optistate_env.estimation.base.Estimator`);
@@ -71,6 +72,7 @@ BUILTIN: dict[str, Callable[..., Any]] = {
     "truth": builtin.truth,
     "optistate_kf": builtin.optistate_kf,
     "linear_kf": builtin.linear_kf,
+    "inekf": builtin.inekf,
     "gru": _gru,
 }
 # Names of earlier versions -> the one name each estimator has now.

@@ -1,4 +1,5 @@
-"""The built-in estimators of the registry: ``truth``, ``optistate_kf`` and ``linear_kf``.
+"""The built-in estimators of the registry: ``truth``, ``optistate_kf``, ``linear_kf`` and
+``inekf``.
 
 Each factory is ``f(robot, **options) -> Estimator``; the options are the estimator's own
 keyword arguments (``config=``, ``noise=`` for the filters).
@@ -12,11 +13,12 @@ from typing import Any
 import numpy as np
 
 from optistate_env.estimation.base import Estimator, check_state
+from optistate_env.estimation.inekf import InEKF
 from optistate_env.estimation.linear_kf import LinearKF
 from optistate_env.estimation.optistate_kf import OptiStateKF
 from optistate_env.robots.robot import Robot
 
-__all__ = ["TruthEstimator", "linear_kf", "optistate_kf", "truth"]
+__all__ = ["TruthEstimator", "inekf", "linear_kf", "optistate_kf", "truth"]
 
 
 class TruthEstimator(Estimator):
@@ -65,3 +67,9 @@ def linear_kf(robot: Robot, **options: Any) -> Estimator:
     """``linear_kf``: the Cheetah-style linear KF; options ``config=`` (a ``LinearKFConfig``),
     ``noise=``."""
     return LinearKF(robot, **options)
+
+
+def inekf(robot: Robot, **options: Any) -> Estimator:
+    """``inekf``: the contact-aided right-invariant EKF; option ``config=`` (an
+    ``InEKFConfig``)."""
+    return InEKF(robot, **options)

@@ -1,0 +1,908 @@
+"""Contact-aided right-invariant EKF (after Hartley et al., IJRR 2020), for one robot.
+
+State on SE_{2+K}(3) with K ≤ 4 feet in contact, and the IMU biases beside it::
+
+    X = [ R  v  p  d_1 … d_K ]        R = w_R_b, v, p: trunk velocity and position (world),
+        [ 0  I_{2+K}         ]        d_j: foot j's centre (world) while it is in contact
+    b = (b_g, b_a)                    gyro and accelerometer biases (body frame)
+
+Error (right-invariant): ``X̂ = exp(ξ) X`` with ``ξ = (ξ_R, ξ_v, ξ_p, ξ_d1, …)``, and
+``ζ = b̂ − b``. The covariance ``P`` is kept at its largest size, 27 × 27, in the order of
+:data:`ERROR_STATE_NAMES` (φ, v, p, the four feet FL, FR, RL, RR, b_g, b_a); a foot out of the
+state has zero rows and columns, and no kernel touches them.
+
+Propagation (one tick ``ΔT``, inputs held constant over it: the mean of the bias-corrected
+readings at both ends of the tick, ``ω = ω̃ − b̂_g``, ``a = ã − b̂_a``; with
+``imu_trapezoid=False`` the tick's first reading alone)::
+
+    R⁺ = R Γ₀(ω ΔT),  v⁺ = v + R Γ₁(ω ΔT) a ΔT + g ΔT,  p⁺ = p + v ΔT + R Γ₂(ω ΔT) a ΔT² + ½ g ΔT²
+
+exact for constant body rates and specific force (``Γ₀ = Exp``, ``Γ₁`` the left Jacobian of
+SO(3), ``Γ₂ = Σ φⁿ/(n+2)!``); feet do not move. The error's transition ``Φ`` is, on the
+invariant part, independent of the state (the log-linear property: ``ξ_v⁺ = ξ_v + ΔT [g]ₓ ξ_R``,
+``ξ_p⁺ = ξ_p + ΔT ξ_v + ½ ΔT² [g]ₓ ξ_R``, exactly, for any size of error); its bias columns
+``∫₀^ΔT Φ(ΔT − s) B(X̂(s)) ds`` (``B = −Ad_X̂`` on the IMU's input channels) are integrated
+along the tick by 3-point Gauss–Legendre quadrature (error ~ (|ω| ΔT)⁶). Noise
+``Q = G Q_c Gᵀ ΔT`` with ``G = Ad_X̂`` on the gyro, accelerometer and foot channels (Hartley's
+``Q_d ≈ Φ G Q_c Gᵀ Φᵀ ΔT`` without the O(ΔT²) ``Φ``), and the bias random walks.
+
+Correction (forward kinematics, a right-invariant observation ``Y = X⁻¹ b + V``): for each
+foot in the state, ``y_j = R̂ h_j(q) − (d̂_j − p̂) = ξ_p − ξ_dj + noise``, so ``H`` is constant
+(``+I`` on p, ``−I`` on d_j); noise ``R̂ (J_j σ_q² J_jᵀ + σ_fk² I) R̂ᵀ`` (encoder noise through
+the leg Jacobian, and a model error). ``X̂ ← exp(−K y) X̂``, ``b̂ ← b̂ − K_b y``, and
+``P ← P − K Uᵀ + E Kᵀ`` with ``U = P Hᵀ``, ``E = K S − U`` (the Joseph form for any gain).
+
+Contacts (the gait's reference contact, (4,) 0/1): a foot joins the state once its leg has been
+in reference contact for ``touchdown_delay`` s (the simulated foot lands after the plan says and
+rebounds off the soft contact; see :mod:`~optistate_env.estimation.linear_kf`), at
+``d = p̂ + R̂ h(q)``, its error rows copied from p's plus the kinematic noise (so ``ξ_d = ξ_p``);
+it leaves the state (its rows and columns dropped: marginalised) when its reference contact
+ends. Legs in contact at the first tick join at once.
+
+Output in the 12-state layout (DESIGN §3): θ = the ZYX Euler angles of R̂ (yaw unwrapped
+continuously), r = p̂, ω = R̂ (ω̃ − b̂_g) with the latest gyro reading, v = v̂. :attr:`cov`
+``= T P Tᵀ + diag(0, 0, σ_ω² I, 0)`` with the first-order map ``T`` of the errors::
+
+    δθ = E(θ) ξ_R                   (E: Euler rates from world angular velocity)
+    δr = ξ_p − [p̂]ₓ ξ_R,   δv = ξ_v − [v̂]ₓ ξ_R,   δω = −[ω̂]ₓ ξ_R − R̂ ζ_g (+ the reading's noise)
+
+The filter does not read the AHRS (orientation comes from the gyro; roll and pitch are
+observed through gravity and the stance feet, yaw and horizontal position are not), except to
+start without ``x0``. The MPC forces are not used.
+
+Screening (counted in :attr:`rejections`): a non-finite or out-of-range gyro or accelerometer
+reading (:class:`~optistate_env.estimation.base.ScreeningConfig`) is replaced by the last valid
+one; rejected encoder readings skip the correction and the touchdowns of that tick; a leg whose
+kinematics are non-finite or absurd (``|R̂ h| >`` ``height_limit``) is left out (``odometry``);
+a tick whose result is not finite is rolled back (``numerical``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from typing import TYPE_CHECKING
+
+import numba as nb
+import numpy as np
+
+from optistate_env.conventions import LEG_NAMES, SensorReading
+from optistate_env.estimation.base import (
+    Estimator,
+    ScreeningConfig,
+    check_inputs,
+    check_state,
+)
+from optistate_env.rotations import (
+    matrix_euler_kernel,
+    matrix_from_euler,
+    wrap_angle_kernel,
+)
+
+if TYPE_CHECKING:  # either loader's robot: the estimators read the same fields of both
+    from optistate_env.robots import Robot, RobotModel
+
+__all__ = [
+    "ERROR_STATE_NAMES",
+    "InEKF",
+    "InEKFConfig",
+    "propagate",
+    "sek3_adjoint",
+    "sek3_exp",
+    "sek3_log",
+    "so3_gammas",
+]
+
+_XYZ = ("x", "y", "z")
+ERROR_STATE_NAMES: tuple[str, ...] = (
+    *(f"xi_R_{a}" for a in _XYZ),
+    *(f"xi_v_{a}" for a in _XYZ),
+    *(f"xi_p_{a}" for a in _XYZ),
+    *(f"xi_d_{leg}_{a}" for leg in LEG_NAMES for a in _XYZ),
+    *(f"b_g_{a}" for a in _XYZ),
+    *(f"b_a_{a}" for a in _XYZ),
+)
+N_ERR = 27  # φ (0:3), v (3:6), p (6:9), d_j (9+3j : 12+3j), b_g (21:24), b_a (24:27)
+_BG, _BA = 21, 24
+_GRAVITY = 9.81
+# Gauss–Legendre, 3 nodes on [−1, 1]
+_GL_X = (-math.sqrt(0.6), 0.0, math.sqrt(0.6))
+_GL_W = (5.0 / 9.0, 8.0 / 9.0, 5.0 / 9.0)
+
+
+# -- SO(3) / SE_K(3) ----------------------------------------------------------------------------
+@nb.njit(cache=True)
+def _gammas(w0, w1, w2, G0, G1, G2):  # pragma: no cover - compiled
+    """``Γ₀ = Exp(φ)``, ``Γ₁ = Σ φⁿ/(n+1)!`` (the left Jacobian), ``Γ₂ = Σ φⁿ/(n+2)!`` of
+    ``φ = (w0, w1, w2)`` into (3, 3) ``G0``, ``G1``, ``G2`` (series below 1e-2 rad)."""
+    th2 = w0 * w0 + w1 * w1 + w2 * w2
+    if th2 < 1e-4:
+        s = 1.0 - th2 / 6.0 + th2 * th2 / 120.0
+        a1 = 0.5 - th2 / 24.0 + th2 * th2 / 720.0
+        a2 = 1.0 / 6.0 - th2 / 120.0 + th2 * th2 / 5040.0
+        a3 = 1.0 / 24.0 - th2 / 720.0 + th2 * th2 / 40320.0
+    else:
+        th = math.sqrt(th2)
+        sn, cs = math.sin(th), math.cos(th)
+        s = sn / th
+        a1 = (1.0 - cs) / th2
+        a2 = (th - sn) / (th2 * th)
+        a3 = (th2 + 2.0 * cs - 2.0) / (2.0 * th2 * th2)
+    # W = [φ]ₓ, W² = φφᵀ − θ² I
+    W = ((0.0, -w2, w1), (w2, 0.0, -w0), (-w1, w0, 0.0))
+    ww = (w0, w1, w2)
+    for r in range(3):
+        for c in range(3):
+            W2 = ww[r] * ww[c] - (th2 if r == c else 0.0)
+            e = 1.0 if r == c else 0.0
+            G0[r, c] = e + s * W[r][c] + a1 * W2
+            G1[r, c] = e + a1 * W[r][c] + a2 * W2
+            G2[r, c] = 0.5 * e + a2 * W[r][c] + a3 * W2
+
+
+def so3_gammas(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(Γ₀, Γ₁, Γ₂) (3, 3) each of the rotation vector ``phi`` (3,): ``Exp(φ)``,
+    ``Σ [φ]ₓⁿ/(n+1)!`` and ``Σ [φ]ₓⁿ/(n+2)!``."""
+    G0, G1, G2 = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
+    w = np.asarray(phi, dtype=float)
+    _gammas(w[0], w[1], w[2], G0, G1, G2)
+    return G0, G1, G2
+
+
+def sek3_exp(xi: np.ndarray) -> np.ndarray:
+    """``ξ = (φ, ρ_1, …, ρ_K)`` (3 + 3K,) -> the (3 + K, 3 + K) element
+    ``[[Exp(φ), Γ₁(φ) ρ_1 … Γ₁(φ) ρ_K], [0, I_K]]`` of SE_K(3)."""
+    xi = np.asarray(xi, dtype=float)
+    k = (xi.size - 3) // 3
+    if xi.shape != (3 + 3 * k,) or k < 1:
+        raise ValueError(f"xi: expected shape (3 + 3K,) with K >= 1, got {xi.shape}")
+    G0, G1, _ = so3_gammas(xi[:3])
+    X = np.eye(3 + k)
+    X[:3, :3] = G0
+    X[:3, 3:] = G1 @ xi[3:].reshape(k, 3).T
+    return X
+
+
+def sek3_log(X: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`sek3_exp` (rotation angle below π)."""
+    X = np.asarray(X, dtype=float)
+    R = X[:3, :3]
+    c = float(np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0))
+    th = math.acos(c)
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    phi = 0.5 * v * (1.0 if th < 1e-8 else th / math.sin(th))
+    _, G1, _ = so3_gammas(phi)
+    rho = np.linalg.solve(G1, X[:3, 3:])
+    return np.concatenate([phi, rho.T.ravel()])
+
+
+def sek3_adjoint(X: np.ndarray) -> np.ndarray:
+    """(3 + 3K, 3 + 3K) ``Ad_X`` with ``X exp(ξ) X⁻¹ = exp(Ad_X ξ)``: rows
+    ``[R, 0, …]`` and ``[[x_i]ₓ R, …, R (column i), …]``."""
+    X = np.asarray(X, dtype=float)
+    k = X.shape[0] - 3
+    R = X[:3, :3]
+    Ad = np.zeros((3 + 3 * k, 3 + 3 * k))
+    Ad[:3, :3] = R
+    for i in range(k):
+        x = X[:3, 3 + i]
+        sk = np.array([[0.0, -x[2], x[1]], [x[2], 0.0, -x[0]], [-x[1], x[0], 0.0]])
+        Ad[3 + 3 * i : 6 + 3 * i, :3] = sk @ R
+        Ad[3 + 3 * i : 6 + 3 * i, 3 + 3 * i : 6 + 3 * i] = R
+    return Ad
+
+
+# -- compiled filter core -------------------------------------------------------------------
+@nb.njit(cache=True)
+def _mat3(A, B, out):  # pragma: no cover - compiled
+    for r in range(3):
+        for c in range(3):
+            out[r, c] = A[r, 0] * B[0, c] + A[r, 1] * B[1, c] + A[r, 2] * B[2, c]
+
+
+@nb.njit(cache=True)
+def _skew_mat(x, M, out):  # pragma: no cover - compiled
+    """``out = [x]ₓ M`` (3, 3)."""
+    for c in range(3):
+        m0, m1, m2 = M[0, c], M[1, c], M[2, c]
+        out[0, c] = x[1] * m2 - x[2] * m1
+        out[1, c] = x[2] * m0 - x[0] * m2
+        out[2, c] = x[0] * m1 - x[1] * m0
+
+
+@nb.njit(cache=True)
+def _propagate(R, cols, in_state, w, a, dt, D):  # pragma: no cover - compiled
+    """Move the mean (R (3, 3), cols (6, 3): v, p, four feet) over ``dt`` with body rate ``w``
+    and specific force ``a`` (bias-corrected, (3,)), and write ``Φ − I`` into ``D`` (27, 27)."""
+    g = np.array([0.0, 0.0, -_GRAVITY])
+    for i in range(N_ERR):
+        for j in range(N_ERR):
+            D[i, j] = 0.0
+    # invariant part: ξ_v += ΔT [g]ₓ ξ_R, ξ_p += ΔT ξ_v + ½ ΔT² [g]ₓ ξ_R
+    gx = np.zeros((3, 3))  # [g]ₓ, g = −9.81 e_z
+    gx[0, 1], gx[1, 0] = _GRAVITY, -_GRAVITY
+    for r in range(3):
+        for c in range(3):
+            D[3 + r, c] = dt * gx[r, c]
+            D[6 + r, c] = 0.5 * dt * dt * gx[r, c]
+        D[6 + r, 3 + r] = dt
+    # bias columns: ∫ Φ(ΔT − s) B(s) ds along the estimated trajectory
+    G0, G1, G2 = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
+    Rs, T1, T2 = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
+    vs, ps = np.empty(3), np.empty(3)
+    v, p = cols[0], cols[1]
+    for q in range(3):
+        s = 0.5 * dt * (1.0 + _GL_X[q])
+        wq = 0.5 * dt * _GL_W[q]
+        tau = dt - s
+        _gammas(w[0] * s, w[1] * s, w[2] * s, G0, G1, G2)
+        _mat3(R, G0, Rs)
+        for r in range(3):
+            g1a = G1[r, 0] * a[0] + G1[r, 1] * a[1] + G1[r, 2] * a[2]
+            g2a = G2[r, 0] * a[0] + G2[r, 1] * a[1] + G2[r, 2] * a[2]
+            T1[r, 0] = g1a
+            T2[r, 0] = g2a
+        for r in range(3):
+            ra1 = R[r, 0] * T1[0, 0] + R[r, 1] * T1[1, 0] + R[r, 2] * T1[2, 0]
+            ra2 = R[r, 0] * T2[0, 0] + R[r, 1] * T2[1, 0] + R[r, 2] * T2[2, 0]
+            vs[r] = v[r] + ra1 * s + g[r] * s
+            ps[r] = p[r] + v[r] * s + ra2 * s * s + 0.5 * g[r] * s * s
+        _skew_mat(vs, Rs, T1)  # [v(s)]ₓ R(s)
+        _skew_mat(ps, Rs, T2)  # [p(s)]ₓ R(s)
+        for r in range(3):
+            for c in range(3):
+                gR = gx[r, 0] * Rs[0, c] + gx[r, 1] * Rs[1, c] + gx[r, 2] * Rs[2, c]
+                D[r, _BG + c] -= wq * Rs[r, c]
+                D[3 + r, _BG + c] -= wq * (tau * gR + T1[r, c])
+                D[6 + r, _BG + c] -= wq * (0.5 * tau * tau * gR + tau * T1[r, c] + T2[r, c])
+                D[3 + r, _BA + c] -= wq * Rs[r, c]
+                D[6 + r, _BA + c] -= wq * tau * Rs[r, c]
+        for j in range(4):
+            if in_state[j]:
+                _skew_mat(cols[2 + j], Rs, T1)
+                for r in range(3):
+                    for c in range(3):
+                        D[9 + 3 * j + r, _BG + c] -= wq * T1[r, c]
+    # the mean
+    _gammas(w[0] * dt, w[1] * dt, w[2] * dt, G0, G1, G2)
+    g1a, g2a = np.empty(3), np.empty(3)
+    for r in range(3):
+        g1a[r] = G1[r, 0] * a[0] + G1[r, 1] * a[1] + G1[r, 2] * a[2]
+        g2a[r] = G2[r, 0] * a[0] + G2[r, 1] * a[1] + G2[r, 2] * a[2]
+    for r in range(3):
+        ra1 = R[r, 0] * g1a[0] + R[r, 1] * g1a[1] + R[r, 2] * g1a[2]
+        ra2 = R[r, 0] * g2a[0] + R[r, 1] * g2a[1] + R[r, 2] * g2a[2]
+        p[r] += v[r] * dt + ra2 * dt * dt + 0.5 * g[r] * dt * dt
+        v[r] += ra1 * dt + g[r] * dt
+    _mat3(R, G0, Rs)
+    for r in range(3):
+        for c in range(3):
+            R[r, c] = Rs[r, c]
+
+
+@nb.njit(cache=True)
+def _active(in_state):  # pragma: no cover - compiled
+    """The error dimensions in use: φ, v, p, the feet in the state, the biases."""
+    n = 15
+    for j in range(4):
+        if in_state[j]:
+            n += 3
+    idx = np.empty(n, dtype=np.int64)
+    m = 0
+    for i in range(9):
+        idx[m] = i
+        m += 1
+    for j in range(4):
+        if in_state[j]:
+            for r in range(3):
+                idx[m] = 9 + 3 * j + r
+                m += 1
+    for i in range(6):
+        idx[m] = _BG + i
+        m += 1
+    return idx
+
+
+@nb.njit(cache=True)
+def _lever_matrix(x, identity, out):  # pragma: no cover - compiled
+    """Row block of ``Ad_X̂`` on the gyro channel up to ``R̂``: ``I`` (φ) or ``[x]ₓ``."""
+    if identity:
+        for r in range(3):
+            for c in range(3):
+                out[r, c] = 1.0 if r == c else 0.0
+    else:
+        out[0, 0], out[0, 1], out[0, 2] = 0.0, -x[2], x[1]
+        out[1, 0], out[1, 1], out[1, 2] = x[2], 0.0, -x[0]
+        out[2, 0], out[2, 1], out[2, 2] = -x[1], x[0], 0.0
+
+
+@nb.njit(cache=True)
+def _cov_propagate(P, D, cols, in_state, prm):  # pragma: no cover - compiled
+    """``P ← (I + D) P (I + D)ᵀ + Q`` over the dimensions in use."""
+    idx = _active(in_state)
+    n = idx.size
+    dt = prm[0]
+    # D's non-zeros, row by row (at most 12 a row: φ, v and the biases)
+    nzn = np.zeros(N_ERR, dtype=np.int64)
+    nzc = np.empty((N_ERR, N_ERR), dtype=np.int64)
+    for a in range(n):
+        i = idx[a]
+        for c in range(n):
+            k = idx[c]
+            if D[i, k] != 0.0:
+                nzc[i, nzn[i]] = k
+                nzn[i] += 1
+    T = np.empty((N_ERR, N_ERR))
+    for a in range(n):
+        i = idx[a]
+        for b in range(n):
+            j = idx[b]
+            s = P[i, j]
+            for c in range(nzn[i]):
+                k = nzc[i, c]
+                s += D[i, k] * P[k, j]
+            T[i, j] = s
+    for a in range(n):
+        i = idx[a]
+        for b in range(n):
+            j = idx[b]
+            s = T[i, j]
+            for c in range(nzn[j]):
+                k = nzc[j, c]
+                s += T[i, k] * D[j, k]
+            P[i, j] = s
+    # Q = G Q_c Gᵀ ΔT: the gyro noise through Ad_X̂ (lever vectors v, p, d_j), accelerometer on
+    # v, foot velocity on d_j (isotropic, so R̂ σ² R̂ᵀ = σ² I), bias random walks.
+    qg = (prm[1] * dt) ** 2
+    qa = (prm[2] * dt) ** 2
+    qc = (prm[3] * dt) ** 2
+    # blocks: 0 φ (lever: none), 1 v, 2 p, 3+j foot j
+    nb_ = 3
+    blocks = np.empty(7, dtype=np.int64)
+    blocks[0], blocks[1], blocks[2] = 0, 3, 6
+    lever = np.zeros((7, 3))
+    lever[1] = cols[0]
+    lever[2] = cols[1]
+    for j in range(4):
+        if in_state[j]:
+            blocks[nb_] = 9 + 3 * j
+            lever[nb_] = cols[2 + j]
+            nb_ += 1
+    Xa = np.empty((3, 3))
+    Xb = np.empty((3, 3))
+    for A in range(nb_):
+        _lever_matrix(lever[A], A == 0, Xa)
+        for B in range(A, nb_):
+            _lever_matrix(lever[B], B == 0, Xb)
+            ia, ib = blocks[A], blocks[B]
+            for r in range(3):
+                for c in range(3):
+                    y = qg * (Xa[r, 0] * Xb[c, 0] + Xa[r, 1] * Xb[c, 1] + Xa[r, 2] * Xb[c, 2])
+                    P[ia + r, ib + c] += y
+                    if B != A:
+                        P[ib + c, ia + r] += y
+    for r in range(3):
+        P[3 + r, 3 + r] += qa
+        P[_BG + r, _BG + r] += prm[4] ** 2 * dt
+        P[_BA + r, _BA + r] += prm[5] ** 2 * dt
+    for j in range(4):
+        if in_state[j]:
+            for r in range(3):
+                P[9 + 3 * j + r, 9 + 3 * j + r] += qc
+    for a in range(n):
+        i = idx[a]
+        for b in range(a + 1, n):
+            j = idx[b]
+            s = 0.5 * (P[i, j] + P[j, i])
+            P[i, j] = s
+            P[j, i] = s
+
+
+@nb.njit(cache=True)
+def _kin_noise(R, J, sq2, sf2, out):  # pragma: no cover - compiled
+    """``out = R (J σ_q² Jᵀ + σ_fk² I) Rᵀ`` (3, 3), world frame."""
+    RJ = np.empty((3, 3))
+    _mat3(R, J, RJ)
+    for r in range(3):
+        for c in range(3):
+            out[r, c] = sq2 * (RJ[r, 0] * RJ[c, 0] + RJ[r, 1] * RJ[c, 1] + RJ[r, 2] * RJ[c, 2])
+        out[r, r] += sf2
+
+
+@nb.njit(cache=True)
+def _correct(R, cols, bias, P, in_state, meas, h, J, prm):  # pragma: no cover - compiled
+    """The forward-kinematics correction with the feet ``meas`` (4,) (those in the state)."""
+    m = 0
+    feet = np.empty(4, dtype=np.int64)
+    for j in range(4):
+        if meas[j]:
+            feet[m] = j
+            m += 1
+    if m == 0:
+        return True
+    nz = 3 * m
+    idx = _active(in_state)
+    n = idx.size
+    # innovation y_j = R̂ h_j − (d̂_j − p̂), its noise, U = P Hᵀ (H: +I on p, −I on d_j)
+    y = np.empty(nz)
+    Nj = np.empty((3, 3))
+    S = np.zeros((nz, nz))
+    U = np.zeros((N_ERR, nz))
+    for f in range(m):
+        j = feet[f]
+        for r in range(3):
+            rh = R[r, 0] * h[j, 0] + R[r, 1] * h[j, 1] + R[r, 2] * h[j, 2]
+            y[3 * f + r] = rh - (cols[2 + j, r] - cols[1, r])
+        _kin_noise(R, J[j], prm[6] ** 2, prm[7] ** 2, Nj)
+        for r in range(3):
+            for c in range(3):
+                S[3 * f + r, 3 * f + c] = Nj[r, c]
+        for a in range(n):
+            i = idx[a]
+            for r in range(3):
+                U[i, 3 * f + r] = P[i, 6 + r] - P[i, 9 + 3 * j + r]
+    for f in range(m):
+        j = feet[f]
+        for r in range(3):
+            for c in range(nz):
+                S[3 * f + r, c] += U[6 + r, c] - U[9 + 3 * j + r, c]
+    # Cholesky S = L Lᵀ, K = U S⁻¹
+    L = np.zeros((nz, nz))
+    for a in range(nz):
+        for b in range(a + 1):
+            s = 0.5 * (S[a, b] + S[b, a])
+            for k in range(b):
+                s -= L[a, k] * L[b, k]
+            if a == b:
+                if not s > 0.0:
+                    return False
+                L[a, a] = math.sqrt(s)
+            else:
+                L[a, b] = s / L[b, b]
+    K = np.zeros((N_ERR, nz))
+    col = np.empty(nz)
+    for t in range(n):
+        i = idx[t]
+        for a in range(nz):
+            s = U[i, a]
+            for k in range(a):
+                s -= L[a, k] * col[k]
+            col[a] = s / L[a, a]
+        for a in range(nz - 1, -1, -1):
+            s = col[a]
+            for k in range(a + 1, nz):
+                s -= L[k, a] * col[k]
+            col[a] = s / L[a, a]
+        for a in range(nz):
+            K[i, a] = col[a]
+    # ξ̂ = K y; X̂ ← exp(−ξ̂) X̂, b̂ ← b̂ − ξ̂_b
+    dx = np.zeros(N_ERR)
+    for t in range(n):
+        i = idx[t]
+        s = 0.0
+        for a in range(nz):
+            s += K[i, a] * y[a]
+        dx[i] = -s
+    G0, G1, G2 = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
+    _gammas(dx[0], dx[1], dx[2], G0, G1, G2)
+    Rn = np.empty((3, 3))
+    _mat3(G0, R, Rn)
+    for r in range(3):
+        for c in range(3):
+            R[r, c] = Rn[r, c]
+    for k in range(6):
+        if k >= 2 and not in_state[k - 2]:
+            continue
+        x0, x1, x2 = cols[k, 0], cols[k, 1], cols[k, 2]
+        o = 3 * k + 3
+        for r in range(3):
+            cols[k, r] = (
+                G0[r, 0] * x0 + G0[r, 1] * x1 + G0[r, 2] * x2
+                + G1[r, 0] * dx[o] + G1[r, 1] * dx[o + 1] + G1[r, 2] * dx[o + 2]
+            )  # fmt: skip
+    for k in range(6):
+        bias[k] += dx[_BG + k]
+    # P ← P − K Uᵀ + E Kᵀ, E = K S − U
+    E = np.zeros((N_ERR, nz))
+    for t in range(n):
+        i = idx[t]
+        for b in range(nz):
+            s = -U[i, b]
+            for a in range(nz):
+                s += K[i, a] * S[a, b]
+            E[i, b] = s
+    for t in range(n):
+        i = idx[t]
+        for u in range(t, n):
+            j = idx[u]
+            s = P[i, j]
+            for a in range(nz):
+                s += E[i, a] * K[j, a] - K[i, a] * U[j, a]
+            P[i, j] = s
+            P[j, i] = s
+    return True
+
+
+@nb.njit(cache=True)
+def _add_foot(R, cols, P, in_state, j, h, J, prm):  # pragma: no cover - compiled
+    """Foot ``j`` joins at ``d = p̂ + R̂ h``; its error rows copy p's, plus the kinematic noise."""
+    for r in range(3):
+        cols[2 + j, r] = cols[1, r] + R[r, 0] * h[0] + R[r, 1] * h[1] + R[r, 2] * h[2]
+    in_state[j] = True
+    idx = _active(in_state)
+    o = 9 + 3 * j
+    for t in range(idx.size):
+        i = idx[t]
+        for r in range(3):
+            P[o + r, i] = P[6 + r, i]
+            P[i, o + r] = P[i, 6 + r]
+    for r in range(3):
+        for c in range(3):
+            P[o + r, o + c] = P[6 + r, 6 + c]
+    Nj = np.empty((3, 3))
+    _kin_noise(R, J, prm[6] ** 2, prm[7] ** 2, Nj)
+    for r in range(3):
+        for c in range(3):
+            P[o + r, o + c] += Nj[r, c]
+
+
+@nb.njit(cache=True)
+def _drop_foot(P, in_state, j):  # pragma: no cover - compiled
+    in_state[j] = False
+    o = 9 + 3 * j
+    for r in range(3):
+        for i in range(N_ERR):
+            P[o + r, i] = 0.0
+            P[i, o + r] = 0.0
+
+
+@nb.njit(cache=True)
+def _output(R, cols, bias, P, gyro, prev_yaw, omega_var, x, cov):  # pragma: no cover
+    """The 12-state estimate ``x`` and its covariance ``cov`` (module docstring's map ``T``)."""
+    th = np.empty(3)
+    matrix_euler_kernel(R, th)
+    th[2] = prev_yaw + wrap_angle_kernel(th[2] - prev_yaw)
+    wb = np.empty(3)
+    for r in range(3):
+        wb[r] = gyro[r] - bias[r]
+    ww = np.empty(3)
+    for r in range(3):
+        ww[r] = R[r, 0] * wb[0] + R[r, 1] * wb[1] + R[r, 2] * wb[2]
+    for r in range(3):
+        x[r] = th[r]
+        x[3 + r] = cols[1, r]
+        x[6 + r] = ww[r]
+        x[9 + r] = cols[0, r]
+    # T (12, 27): at most 6 non-zeros a row
+    cp, sp = math.cos(th[1]), math.sin(th[1])
+    cy, sy = math.cos(th[2]), math.sin(th[2])
+    Tc = np.zeros((12, 6), dtype=np.int64)  # columns of the non-zeros, and their values
+    Tv = np.zeros((12, 6))
+    # δθ = E ξ_R
+    Tv[0, 0], Tv[0, 1] = cy / cp, sy / cp
+    Tv[1, 0], Tv[1, 1] = -sy, cy
+    Tv[2, 0], Tv[2, 1], Tv[2, 2] = cy * sp / cp, sy * sp / cp, 1.0
+    for r in range(3):
+        for c in range(3):
+            Tc[r, c] = c
+    # δr = ξ_p − [p̂]ₓ ξ_R, δω = −[ω̂]ₓ ξ_R − R̂ ζ_g, δv = ξ_v − [v̂]ₓ ξ_R
+    sk = np.empty((3, 3))
+    for blk in range(3):
+        if blk == 0:
+            u, other = cols[1], 6
+        elif blk == 1:
+            u, other = ww, _BG
+        else:
+            u, other = cols[0], 3
+        _lever_matrix(u, False, sk)
+        row0 = 3 + 3 * blk
+        for r in range(3):
+            for c in range(3):
+                Tc[row0 + r, c] = c
+                Tv[row0 + r, c] = -sk[r, c]
+                Tc[row0 + r, 3 + c] = other + c
+                if blk == 1:
+                    Tv[row0 + r, 3 + c] = -R[r, c]
+                else:
+                    Tv[row0 + r, 3 + c] = 1.0 if r == c else 0.0
+    TP = np.zeros((12, N_ERR))
+    for r in range(12):
+        for a in range(6):
+            t = Tv[r, a]
+            if t != 0.0:
+                k = Tc[r, a]
+                for j in range(N_ERR):
+                    TP[r, j] += t * P[k, j]
+    for r in range(12):
+        for s in range(r, 12):
+            acc = 0.0
+            for a in range(6):
+                t = Tv[s, a]
+                if t != 0.0:
+                    acc += TP[r, Tc[s, a]] * t
+            cov[r, s] = acc
+            cov[s, r] = acc
+    for r in range(3):
+        cov[6 + r, 6 + r] += omega_var
+    return th[2]
+
+
+@nb.njit(cache=True)
+def _tick(R, cols, bias, P, in_state, since_td, imu_prev, imu_now, do_prop, contact,
+          fk_ok, h, J, prm, x, cov, prev_yaw):  # fmt: skip  # pragma: no cover - compiled
+    """One filter tick (propagate, contact changes, correction, output), in place; returns
+    (the new yaw, legs left out as absurd, whether the tick was numerically sound). A tick that
+    is not is rolled back."""
+    R0, c0, b0, P0 = R.copy(), cols.copy(), bias.copy(), P.copy()
+    s0 = in_state.copy()
+    dt, delay, trap, hlim = prm[0], prm[8], prm[9], prm[10]
+    ok = True
+    if do_prop:
+        w = np.empty(3)
+        a = np.empty(3)
+        for r in range(3):
+            if trap > 0.5:
+                w[r] = 0.5 * (imu_prev[r] + imu_now[r]) - bias[r]
+                a[r] = 0.5 * (imu_prev[3 + r] + imu_now[3 + r]) - bias[3 + r]
+            else:
+                w[r] = imu_prev[r] - bias[r]
+                a[r] = imu_prev[3 + r] - bias[3 + r]
+        D = np.empty((N_ERR, N_ERR))
+        _propagate(R, cols, in_state, w, a, dt, D)
+        _cov_propagate(P, D, cols, in_state, prm)
+    # contacts: which legs are usable this tick
+    usable = np.zeros(4, dtype=np.bool_)
+    n_bad = 0
+    for j in range(4):
+        if fk_ok:
+            good = True
+            for r in range(3):
+                rh = R[r, 0] * h[j, 0] + R[r, 1] * h[j, 1] + R[r, 2] * h[j, 2]
+                if not abs(rh) <= hlim:
+                    good = False
+                for c in range(3):
+                    if not math.isfinite(J[j, r, c]):
+                        good = False
+            usable[j] = good
+            in_c = contact[j] > 0.5
+            if in_c and not good:
+                n_bad += 1
+    meas = np.zeros(4, dtype=np.bool_)
+    for j in range(4):
+        in_c = contact[j] > 0.5
+        if in_state[j] and not in_c:
+            _drop_foot(P, in_state, j)
+        elif in_state[j]:
+            meas[j] = usable[j]
+        elif in_c and usable[j] and since_td[j] >= delay - 1e-9:
+            _add_foot(R, cols, P, in_state, j, h[j], J[j], prm)
+    ok = _correct(R, cols, bias, P, in_state, meas, h, J, prm)
+    if ok:
+        for k in range(6):
+            for r in range(3):
+                if not math.isfinite(cols[k, r]):
+                    ok = False
+        for i in range(N_ERR):
+            for j in range(N_ERR):
+                if not math.isfinite(P[i, j]):
+                    ok = False
+    if not ok:
+        R[:] = R0
+        cols[:] = c0
+        bias[:] = b0
+        P[:] = P0
+        in_state[:] = s0
+    yaw = _output(R, cols, bias, P, imu_now, prev_yaw, prm[11], x, cov)
+    return yaw, n_bad, ok
+
+
+def propagate(
+    R: np.ndarray,
+    cols: np.ndarray,
+    gyro_b: np.ndarray,
+    accel_b: np.ndarray,
+    dt: float,
+    in_state: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One noise-free propagation of the mean, outside the filter (tests, docs).
+
+    Args:
+        R: (3, 3) ``w_R_b``; cols: (6, 3) v, p and the four feet (world); gyro_b, accel_b:
+            (3,) bias-corrected body rate (rad/s) and specific force (m/s²); dt: s;
+            in_state: (4,) bool, the feet in the state (default none).
+
+    Returns:
+        R⁺ (3, 3), cols⁺ (6, 3) and the error transition ``Φ`` (27, 27).
+    """
+    R = np.array(R, dtype=float)
+    cols = np.array(cols, dtype=float)
+    s = np.zeros(4, dtype=bool) if in_state is None else np.asarray(in_state, dtype=bool)
+    D = np.empty((N_ERR, N_ERR))
+    w = np.array(gyro_b, dtype=float)
+    a = np.array(accel_b, dtype=float)
+    _propagate(R, cols, s, w, a, float(dt), D)
+    return R, cols, np.eye(N_ERR) + D
+
+
+# -- the estimator --------------------------------------------------------------------------
+@dataclass(frozen=True)
+class InEKFConfig:
+    """Settings of :class:`InEKF`. Noise figures are standard deviations; "per tick" figures
+    ``σ`` give the tick's increment a variance ``(σ ΔT)²`` (the reading stands for the tick's mean
+    rate), the walks ``σ² ΔT``.
+
+    The defaults, from :class:`~optistate_env.sim.sensors.IMUConfig` and
+    :class:`~optistate_env.sim.sensors.EncoderConfig`, raised where the model is the larger error
+    (see ``docs/estimation.md`` for the NEES that chose them).
+    """
+
+    dt: float = 0.005  # s, one estimator tick
+    gyro_noise: float = 0.03  # rad/s per tick (sensor: 0.004 a reading, 1 kHz)
+    accel_noise: float = 0.3  # m/s² per tick (sensor: 0.04; one reading stands for 5 ms of impacts)
+    contact_noise: float = 0.03  # m/s, foot velocity in contact (the foot sphere rolls, slips)
+    gyro_bias_walk: float = 2e-4  # rad/s/√s (sensor)
+    accel_bias_walk: float = 2e-3  # m/s²/√s (sensor)
+    encoder_noise: float = 5e-4  # rad (sensor), through the leg Jacobian
+    kinematics_noise: float = 2e-3  # m, foot position model error
+    omega_noise: float = 0.004  # rad/s, one gyro reading's white noise (the ω output's own)
+    touchdown_delay: float = 0.12  # s of reference contact before a foot joins the state
+    imu_trapezoid: bool = True  # propagate with the mean of both ends' readings
+    p0_rotation: float = 1e-6  # rad², initial variance of roll, pitch, yaw (x0 given)
+    p0_velocity: float = 1e-4  # (m/s)², of v (x0 given)
+    p0_position: float = 1e-6  # m², of p (x0 given)
+    p0_gyro_bias: float = 0.002**2  # (rad/s)², the sensor's initial bias spread
+    p0_accel_bias: float = 0.02**2  # (m/s²)²
+    p0_unaligned: tuple[float, float, float] = (1e-4, 1e-2, 1e-4)  # R, v, p variances, no x0
+    screening: ScreeningConfig = field(default_factory=ScreeningConfig)
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.dt, (int, float)) and 1e-4 <= self.dt <= 0.1):
+            raise ValueError(f"InEKFConfig.dt: expected a number in [1e-4, 0.1] s, got {self.dt!r}")
+        for f in fields(self):
+            if f.name in ("dt", "imu_trapezoid", "p0_unaligned", "screening"):
+                continue
+            v = getattr(self, f.name)
+            zero_ok = f.name == "touchdown_delay"
+            if not (
+                isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (zero_ok and v == 0))
+            ):
+                kind = "non-negative" if zero_ok else "positive"
+                raise ValueError(f"InEKFConfig.{f.name}: expected a {kind} number, got {v!r}")
+        pu = np.asarray(self.p0_unaligned, dtype=float)
+        if pu.shape != (3,) or not np.all(np.isfinite(pu)) or np.any(pu <= 0):
+            raise ValueError("InEKFConfig.p0_unaligned: expected 3 positive numbers")
+        if not isinstance(self.screening, ScreeningConfig):
+            raise ValueError("InEKFConfig.screening: expected a ScreeningConfig")
+
+
+class InEKF(Estimator):
+    """The contact-aided right-invariant EKF (module docstring) for one robot.
+
+    Args:
+        robot: the robot model (foot kinematics and foot radii come from its MJCF).
+        config: filter settings.
+
+    After :meth:`step`: ``state`` (12,), ``cov`` (12, 12), ``R`` (3, 3), ``cols`` (6, 3)
+    (v, p and the feet, world frame), ``bias`` (6,) (b_g, b_a), ``P`` (27, 27) (the error
+    covariance, :data:`ERROR_STATE_NAMES`), ``in_state`` (4,) (the feet in the state),
+    ``rejections`` (per reason).
+    """
+
+    name = "inekf"
+    rejection_reasons = ("orientation", "gyro", "accel", "joints", "odometry", "numerical")
+
+    def __init__(self, robot: Robot | RobotModel, config: InEKFConfig | None = None) -> None:
+        super().__init__()
+        if config is not None and not isinstance(config, InEKFConfig):
+            raise ValueError(f"config: expected an InEKFConfig, got {type(config).__name__}")
+        self.robot = robot
+        self.kin = robot.kinematics
+        self.config = c = config or InEKFConfig()
+        self._foot_radius = np.array([leg.foot_radius for leg in robot.legs], dtype=float)
+        self._p_stand = np.array(self.kin.foot_positions(robot.stand_pose))
+        self._J_stand = np.array(self.kin.jacobians(robot.stand_pose))
+        self._prm = np.array(
+            [c.dt, c.gyro_noise, c.accel_noise, c.contact_noise, c.gyro_bias_walk,
+             c.accel_bias_walk, c.encoder_noise, c.kinematics_noise, c.touchdown_delay,
+             1.0 if c.imu_trapezoid else 0.0, c.screening.height_limit, c.omega_noise**2]
+        )  # fmt: skip
+        self.reset()
+
+    def reset(self, x0: np.ndarray | None = None) -> None:
+        """Forget the past. With ``x0`` (12,) the filter starts at its orientation, position and
+        velocity; without it, at the AHRS orientation, at rest above the origin at the height
+        the stance feet give. Biases start at zero; the feet join from the first reading."""
+        c = self.config
+        self.rejections = dict.fromkeys(self.rejection_reasons, 0)
+        self._x0 = None if x0 is None else check_state(x0)
+        self._initialised = False
+        self.R = np.eye(3)
+        self.cols = np.zeros((6, 3))
+        self.bias = np.zeros(6)
+        self.P = np.zeros((N_ERR, N_ERR))
+        if self._x0 is not None:
+            self.R = matrix_from_euler(self._x0[0:3])
+            self.cols[0] = self._x0[9:12]
+            self.cols[1] = self._x0[3:6]
+            pr, pv, pp = c.p0_rotation, c.p0_velocity, c.p0_position
+        else:
+            pr, pv, pp = c.p0_unaligned
+        self.P[0:9, 0:9] = np.diag(np.r_[np.full(3, pr), np.full(3, pv), np.full(3, pp)])
+        self.P[_BG:_BA, _BG:_BA] = c.p0_gyro_bias * np.eye(3)
+        self.P[_BA:, _BA:] = c.p0_accel_bias * np.eye(3)
+        self.in_state = np.zeros(4, dtype=bool)
+        self._since_td = np.full(4, np.inf)  # s; a leg in contact at the start is settled
+        self._prev_c = np.zeros(4, dtype=bool)
+        self._imu_prev = np.zeros(6)
+        self._imu_now = np.zeros(6)
+        if self._x0 is not None:
+            self._imu_now[0:3] = self.R.T @ self._x0[6:9]
+            self._imu_now[3:6] = self.R.T @ np.array([0.0, 0.0, _GRAVITY])
+        self.state = np.zeros(12) if self._x0 is None else self._x0.copy()
+        self._yaw = float(self.state[2])
+        self.cov = np.zeros((12, 12))
+
+    def step(self, reading: SensorReading, forces_w: np.ndarray, contact: np.ndarray) -> np.ndarray:
+        """Propagate with the IMU over the last tick, update the feet in contact (``contact``
+        (4,), the gait's reference contact now), correct with the leg kinematics of ``reading``.
+        ``forces_w`` (12,) is checked for its shape only. Returns x̂ (12,)."""
+        _, c = check_inputs(reading, forces_w, contact)
+        scr, imu = self.config.screening, reading.imu
+        prev = self._imu_now
+        now = prev.copy()
+        gyro = np.asarray(imu.gyro_b, dtype=float)
+        # One reduction checks range and finiteness: NaN and ±inf fail the comparison.
+        if np.abs(gyro).max() <= scr.gyro_limit:
+            now[0:3] = gyro
+        else:
+            self._reject("gyro")  # hold the last valid rate
+        accel = np.asarray(imu.accel_b, dtype=float)
+        if np.abs(accel).max() <= scr.accel_limit:
+            now[3:6] = accel
+        else:
+            self._reject("accel")  # hold the last valid specific force
+        q, dq = reading.q, reading.dq
+        fk_ok = bool(
+            np.abs(q).max() <= scr.joint_limit and np.abs(dq).max() <= scr.joint_rate_limit
+        )
+        if fk_ok:
+            p_b, _, J = self.kin.foot_state(q, dq)
+        else:
+            self._reject("joints")
+            p_b, J = self._p_stand, self._J_stand
+        if not self._initialised:
+            self._initialise(reading, p_b, c)
+            prev = now
+        stance = c > 0.5  # NaN reads as swing
+        if self._initialised:  # legs in contact at the first tick are settled
+            self._since_td[stance & ~self._prev_c] = 0.0
+        self._prev_c = stance
+        self._yaw, n_bad, ok = _tick(
+            self.R, self.cols, self.bias, self.P, self.in_state, self._since_td, prev, now,
+            self._initialised, c, fk_ok, p_b, J, self._prm, self.state, self.cov, self._yaw,
+        )  # fmt: skip
+        self._initialised = True
+        self._since_td += self.config.dt
+        self._imu_now = now
+        if n_bad:
+            self.rejections["odometry"] += int(n_bad)
+        if not ok:
+            self._reject("numerical")
+        return self.state.copy()
+
+    def _initialise(self, reading: SensorReading, p_b: np.ndarray, c: np.ndarray) -> None:
+        """Start without ``x0``: the AHRS orientation (if valid), height over the stance feet."""
+        if self._x0 is not None:
+            return
+        euler = np.asarray(reading.imu.euler, dtype=float)
+        scr = self.config.screening
+        if np.abs(euler[:2]).max() <= scr.tilt_limit and np.isfinite(euler[2]):
+            self.R = matrix_from_euler(euler)
+            self._yaw = float(euler[2])
+        else:
+            self._reject("orientation")
+        stance = c > 0.5
+        if not stance.any():
+            stance = np.ones(4, dtype=bool)
+        rel = np.asarray(p_b) @ self.R.T
+        self.cols[1, 2] = float(np.mean(self._foot_radius[stance] - rel[stance, 2]))
