@@ -24,22 +24,19 @@ fallback plan and counts it. A non-finite state or command raises ``ValueError``
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
 
-from optistate_env.control.gait import GaitScheduler
-from optistate_env.control.mpc import ConvexMPC, MPCConfig
+from optistate_env.control.config import ControllerConfig, controller_config
+from optistate_env.control.gait import Gait, GaitScheduler
+from optistate_env.control.mpc import ConvexMPC
 from optistate_env.numerics import all_finite
 from optistate_env.robots.robot import Robot
 from optistate_env.rotations import euler_matrix_kernel
 
 __all__ = ["ControllerConfig", "LocomotionController", "MotorCommand", "swing_lift"]
-
-# Mini-Cheetah-style weights for [θ, r, ω, v].
-_WEIGHTS = (20.0, 20.0, 10.0, 0.0, 0.0, 50.0, 0.5, 0.5, 0.5, 2.0, 2.0, 0.5)
 
 
 @nb.njit(cache=True)
@@ -221,72 +218,25 @@ def swing_target_kernel(
     dp[0], dp[1], dp[2] = (tx - sx) * db, (ty - sy_) * db, (tz - sz) * db + dlift
 
 
-@dataclass(frozen=True)
-class ControllerConfig:
-    """Gains and timing of the locomotion controller (SI units)."""
-
-    gait: str = "trot"
-    control_dt: float = 0.005  # s, one tick (200 Hz)
-    mpc_every: int = 4  # ticks between re-plans (50 Hz)
-    # OSQP polishing off in the loop: it took 45 % of each solve (~250 µs) and changed no
-    # walk: velocity RMSE within 0.001 on every terrain, seeds 0-1, 30 s (docs/control.md);
-    # the applied force moves by 0.14 N median, 2.1 N at most in a walk (m·g = 125 N)
-    mpc: MPCConfig = field(
-        default_factory=lambda: MPCConfig(
-            horizon=10,
-            dt=0.03,
-            mu=0.15,
-            fz_max=250.0,
-            state_weights=_WEIGHTS,
-            force_weight=2e-5,
-            polish=False,
-        )
-    )
-    swing_height: float = 0.07  # m
-    raibert_gain: float = 0.03  # s
-    kp_swing: float = 40.0  # N m/rad
-    kd_swing: float = 1.0  # N m s/rad
-    kd_stance: float = 0.3  # N m s/rad
-    accel_limit: float = 1.5  # m/s², ramp of the commanded velocity
-    yaw_accel_limit: float = 2.0  # rad/s²
-    foothold_max: float = 0.15  # m, clamp of the Raibert offset from the hip
-
-    def __post_init__(self) -> None:
-        checks = {
-            "control_dt": (1e-4, 0.05),
-            "swing_height": (0.0, 0.3),
-            "raibert_gain": (0.0, 1.0),
-            "kp_swing": (0.0, 1000.0),
-            "kd_swing": (0.0, 100.0),
-            "kd_stance": (0.0, 100.0),
-            "accel_limit": (0.01, 50.0),
-            "yaw_accel_limit": (0.01, 50.0),
-            "foothold_max": (0.0, 1.0),
-        }
-        for name, (lo, hi) in checks.items():
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
-                raise ValueError(f"controller {name}: expected a number in [{lo}, {hi}], got {v!r}")
-        if not isinstance(self.mpc_every, int) or not 1 <= self.mpc_every <= 100:
-            raise ValueError(
-                f"controller mpc_every: expected an int in [1, 100], got {self.mpc_every!r}"
-            )
-
-
 class LocomotionController:
     """Trot (or another gait) under convex MPC for one robot.
 
     Args:
         robot: the loaded robot (its kinematics and mass properties are used).
-        config: gains and timing.
+        config: gains and timing; default: derived from the robot model
+            (:func:`~optistate_env.control.config.controller_config`: the built-in robot's
+            hand-tuned gains, scaled to this robot).
     """
 
     def __init__(self, robot: Robot, config: ControllerConfig | None = None) -> None:
         self.robot = robot
-        self.config = config or ControllerConfig()
+        self.config = config or controller_config(robot)
         c = self.config
         self.kin = robot.kinematics
-        self.gait = GaitScheduler(c.gait)
+        gait = GaitScheduler(c.gait).gait
+        if c.gait_period is not None:
+            gait = Gait(gait.name, c.gait_period, gait.duty, gait.offsets)
+        self.gait = GaitScheduler(gait)
         mass, com_b, inertia_b = self.kin.centroidal(robot.stand_pose)
         self.mass, self.com_b, self.inertia_b = mass, com_b, inertia_b
         self.mpc = ConvexMPC(mass, inertia_b, c.mpc)

@@ -101,6 +101,8 @@ def _make_filter(value: Any, robot: Robot, truth: Callable[[], np.ndarray]):
 
 
 def _command_config(command: Any) -> CommandConfig:
+    if isinstance(command, CommandConfig):
+        return command
     if isinstance(command, str):
         if command not in ("random", "straight"):
             raise ValueError(

@@ -266,6 +266,12 @@ class Kinematics:
         self._cache_key, self._cache = key, (p, pdot, J)
         return self._cache
 
+    def joint_inertia(self, q: np.ndarray) -> np.ndarray:
+        """(12,) the diagonal of the joint-space inertia matrix (pinocchio's CRBA) at the leg
+        joints, kg m², trunk fixed, at joint angles ``q``: what a joint's PD gain moves."""
+        M = pin.crba(self.model, self.data, self._config(q))
+        return np.array(np.diag(M)[self._idx_v])
+
     def centroidal(self, q: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         """Whole-robot mass (kg), CoM (3,) in the base frame and (3, 3) rotational inertia about
         the CoM in base axes, at joint angles ``q``: the single rigid body of the MPC and KF."""

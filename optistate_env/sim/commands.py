@@ -7,7 +7,7 @@ hold each value for a random duration; all draws come from the generator passed 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -49,6 +49,24 @@ class CommandConfig:
             raise ValueError("command config: speeds above 3 m/s (rad/s) are out of range")
         if self.hold_range[0] <= 0:
             raise ValueError("command config: hold_range must be positive")
+
+    def froude_scaled(self, time_scale: float) -> CommandConfig:
+        """The same commands for a robot whose time scale (``√λ``, λ its leg length over the
+        built-in robot's) is ``time_scale``, at equal Froude number: linear speeds × ``√λ``,
+        yaw rates ÷ ``√λ``, hold times × ``√λ`` (see
+        :func:`optistate_env.control.config.froude_command`)."""
+        t = float(time_scale)
+        if not (math.isfinite(t) and t > 0):
+            raise ValueError(f"time_scale: expected a positive number, got {time_scale!r}")
+        return replace(
+            self,
+            vx_range=(self.vx_range[0] * t, self.vx_range[1] * t),
+            vy_max=self.vy_max * t,
+            yaw_rate_max=self.yaw_rate_max / t,
+            hold_range=(self.hold_range[0] * t, self.hold_range[1] * t),
+            straight_speed=self.straight_speed * t,
+            fixed=(self.fixed[0] * t, self.fixed[1] * t, self.fixed[2] / t),
+        )
 
 
 class CommandGenerator:
