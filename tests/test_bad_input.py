@@ -285,13 +285,17 @@ URDF = """<?xml version="1.0"?>
 """
 
 
-def test_a_urdf_robot_is_refused_with_what_is_needed(tmp_path, caplog):
+def test_a_urdf_that_is_not_a_quadruped_is_refused_with_what_is_needed(tmp_path, caplog):
+    """URDF robots load (tests/robots/test_any_quadruped.py); one without four three-joint legs
+    ending in a sphere foot is refused, naming what a leg needs, by suffix and by its root."""
     for name in ("r.urdf", "r.xml"):  # by suffix, and by its <robot> root
         (tmp_path / name).write_text(URDF)
-        with pytest.raises(ValueError, match=r"is a URDF: simulation needs an MJCF .* free joint"):
+        with pytest.raises(
+            ValueError, match=r"expected 4 legs \(chains of three revolute joints.*found 0"
+        ):
             load_robot(tmp_path / name)
     assert main(["simulate", f"robot={tmp_path / 'r.urdf'}", "seconds=0.1"]) == 2
-    assert "URDF is not supported yet" in caplog.text and "<freejoint/>" in caplog.text
+    assert "expected 4 legs" in caplog.text
 
 
 def test_an_mjcf_without_a_free_joint_says_what_to_add(tmp_path):
