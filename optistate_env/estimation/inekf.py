@@ -317,7 +317,7 @@ def _lever_matrix(x, identity, out):  # pragma: no cover - compiled
 
 
 @nb.njit(cache=True)
-def _cov_propagate(P, D, cols, in_state, prm):  # pragma: no cover - compiled
+def _cov_propagate(P, D, R, cols, in_state, prm):  # pragma: no cover - compiled
     """``P ← (I + D) P (I + D)ᵀ + Q`` over the dimensions in use."""
     idx = _active(in_state)
     n = idx.size
@@ -381,8 +381,12 @@ def _cov_propagate(P, D, cols, in_state, prm):  # pragma: no cover - compiled
                     P[ia + r, ib + c] += y
                     if B != A:
                         P[ib + c, ia + r] += y
+    # accelerometer: R̂ diag(σ², σ², σ_z²) R̂ᵀ ΔT² = σ² ΔT² I + (σ_z² − σ²) ΔT² r₃ r₃ᵀ
+    qz = (prm[12] * dt) ** 2 - qa
     for r in range(3):
         P[3 + r, 3 + r] += qa
+        for c in range(3):
+            P[3 + r, 3 + c] += qz * R[r, 2] * R[c, 2]
         P[_BG + r, _BG + r] += prm[4] ** 2 * dt
         P[_BA + r, _BA + r] += prm[5] ** 2 * dt
     for j in range(4):
@@ -628,14 +632,51 @@ def _output(R, cols, bias, P, gyro, prev_yaw, omega_var, x, cov):  # pragma: no 
 
 
 @nb.njit(cache=True)
-def _tick(R, cols, bias, P, in_state, since_td, imu_prev, imu_now, do_prop, contact,
+def _screen(gyro, accel, q, dq, lim, prev, now):  # pragma: no cover - compiled
+    """``now`` (6,) = ``prev`` with the gyro and accelerometer readings that are finite and in
+    range (``lim``: gyro, accel, joint angle, joint rate limits); returns the rejections as bits
+    (1 gyro, 2 accelerometer, 4 encoders). NaN fails every comparison."""
+    bad = 0
+    for r in range(6):
+        now[r] = prev[r]
+    ok_g = True
+    ok_a = True
+    for r in range(3):
+        if not abs(gyro[r]) <= lim[0]:
+            ok_g = False
+        if not abs(accel[r]) <= lim[1]:
+            ok_a = False
+    if ok_g:
+        for r in range(3):
+            now[r] = gyro[r]
+    else:
+        bad |= 1
+    if ok_a:
+        for r in range(3):
+            now[3 + r] = accel[r]
+    else:
+        bad |= 2
+    for i in range(q.size):
+        if not (abs(q[i]) <= lim[2] and abs(dq[i]) <= lim[3]):
+            bad |= 4
+            break
+    return bad
+
+
+@nb.njit(cache=True)
+def _tick(R, cols, bias, P, in_state, since_td, prev_c, imu_prev, imu_now, do_prop, contact,
           fk_ok, h, J, prm, x, cov, prev_yaw):  # fmt: skip  # pragma: no cover - compiled
-    """One filter tick (propagate, contact changes, correction, output), in place; returns
-    (the new yaw, legs left out as absurd, whether the tick was numerically sound). A tick that
-    is not is rolled back."""
+    """One filter tick (touchdown timers, propagation, contact changes, correction, output), in
+    place; returns (the new yaw, legs left out as absurd, whether the tick was numerically
+    sound). A tick that is not is rolled back."""
     R0, c0, b0, P0 = R.copy(), cols.copy(), bias.copy(), P.copy()
     s0 = in_state.copy()
     dt, delay, trap, hlim = prm[0], prm[8], prm[9], prm[10]
+    for j in range(4):  # a reference touchdown restarts the leg's timer (not at the first tick)
+        st = contact[j] > 0.5  # NaN reads as swing
+        if do_prop and st and not prev_c[j]:
+            since_td[j] = 0.0
+        prev_c[j] = st
     ok = True
     if do_prop:
         w = np.empty(3)
@@ -649,7 +690,7 @@ def _tick(R, cols, bias, P, in_state, since_td, imu_prev, imu_now, do_prop, cont
                 a[r] = imu_prev[3 + r] - bias[3 + r]
         D = np.empty((N_ERR, N_ERR))
         _propagate(R, cols, in_state, w, a, dt, D)
-        _cov_propagate(P, D, cols, in_state, prm)
+        _cov_propagate(P, D, R, cols, in_state, prm)
     # contacts: which legs are usable this tick
     usable = np.zeros(4, dtype=np.bool_)
     n_bad = 0
@@ -693,6 +734,8 @@ def _tick(R, cols, bias, P, in_state, since_td, imu_prev, imu_now, do_prop, cont
         P[:] = P0
         in_state[:] = s0
     yaw = _output(R, cols, bias, P, imu_now, prev_yaw, prm[11], x, cov)
+    for j in range(4):
+        since_td[j] += dt
     return yaw, n_bad, ok
 
 
@@ -737,8 +780,9 @@ class InEKFConfig:
     """
 
     dt: float = 0.005  # s, one estimator tick
-    gyro_noise: float = 0.03  # rad/s per tick (sensor: 0.004 a reading, 1 kHz)
-    accel_noise: float = 0.3  # m/s² per tick (sensor: 0.04; one reading stands for 5 ms of impacts)
+    gyro_noise: float = 0.006  # rad/s per tick (sensor: 0.004 a reading, 1 kHz)
+    accel_noise: float = 0.15  # m/s² per tick, body x and y (sensor: 0.04)
+    accel_noise_z: float = 1.1  # m/s² per tick, body z (one reading stands for 5 ms of impacts)
     contact_noise: float = 0.03  # m/s, foot velocity in contact (the foot sphere rolls, slips)
     gyro_bias_walk: float = 2e-4  # rad/s/√s (sensor)
     accel_bias_walk: float = 2e-3  # m/s²/√s (sensor)
@@ -751,7 +795,7 @@ class InEKFConfig:
     p0_velocity: float = 1e-4  # (m/s)², of v (x0 given)
     p0_position: float = 1e-6  # m², of p (x0 given)
     p0_gyro_bias: float = 0.002**2  # (rad/s)², the sensor's initial bias spread
-    p0_accel_bias: float = 0.02**2  # (m/s²)²
+    p0_accel_bias: float = 0.05**2  # (m/s²)² (sensor: 0.02², see docs/estimation.md)
     p0_unaligned: tuple[float, float, float] = (1e-4, 1e-2, 1e-4)  # R, v, p variances, no x0
     screening: ScreeningConfig = field(default_factory=ScreeningConfig)
 
@@ -804,8 +848,13 @@ class InEKF(Estimator):
         self._prm = np.array(
             [c.dt, c.gyro_noise, c.accel_noise, c.contact_noise, c.gyro_bias_walk,
              c.accel_bias_walk, c.encoder_noise, c.kinematics_noise, c.touchdown_delay,
-             1.0 if c.imu_trapezoid else 0.0, c.screening.height_limit, c.omega_noise**2]
+             1.0 if c.imu_trapezoid else 0.0, c.screening.height_limit, c.omega_noise**2,
+             c.accel_noise_z]
         )  # fmt: skip
+        scr = c.screening
+        self._limits = np.array(
+            [scr.gyro_limit, scr.accel_limit, scr.joint_limit, scr.joint_rate_limit]
+        )
         self.reset()
 
     def reset(self, x0: np.ndarray | None = None) -> None:
@@ -847,42 +896,30 @@ class InEKF(Estimator):
         (4,), the gait's reference contact now), correct with the leg kinematics of ``reading``.
         ``forces_w`` (12,) is checked for its shape only. Returns x̂ (12,)."""
         _, c = check_inputs(reading, forces_w, contact)
-        scr, imu = self.config.screening, reading.imu
-        prev = self._imu_now
-        now = prev.copy()
-        gyro = np.asarray(imu.gyro_b, dtype=float)
-        # One reduction checks range and finiteness: NaN and ±inf fail the comparison.
-        if np.abs(gyro).max() <= scr.gyro_limit:
-            now[0:3] = gyro
-        else:
-            self._reject("gyro")  # hold the last valid rate
-        accel = np.asarray(imu.accel_b, dtype=float)
-        if np.abs(accel).max() <= scr.accel_limit:
-            now[3:6] = accel
-        else:
-            self._reject("accel")  # hold the last valid specific force
-        q, dq = reading.q, reading.dq
-        fk_ok = bool(
-            np.abs(q).max() <= scr.joint_limit and np.abs(dq).max() <= scr.joint_rate_limit
-        )
+        imu = reading.imu
+        q = np.asarray(reading.q, dtype=float)
+        dq = np.asarray(reading.dq, dtype=float)
+        prev, now = self._imu_now, np.empty(6)
+        bad = _screen(np.asarray(imu.gyro_b, dtype=float), np.asarray(imu.accel_b, dtype=float),
+                      q, dq, self._limits, prev, now)  # fmt: skip
+        if bad:
+            for bit, reason in ((1, "gyro"), (2, "accel"), (4, "joints")):
+                if bad & bit:
+                    self._reject(reason)  # the last valid IMU reading is held
+        fk_ok = not bad & 4
         if fk_ok:
             p_b, _, J = self.kin.foot_state(q, dq)
         else:
-            self._reject("joints")
             p_b, J = self._p_stand, self._J_stand
         if not self._initialised:
             self._initialise(reading, p_b, c)
             prev = now
-        stance = c > 0.5  # NaN reads as swing
-        if self._initialised:  # legs in contact at the first tick are settled
-            self._since_td[stance & ~self._prev_c] = 0.0
-        self._prev_c = stance
         self._yaw, n_bad, ok = _tick(
-            self.R, self.cols, self.bias, self.P, self.in_state, self._since_td, prev, now,
-            self._initialised, c, fk_ok, p_b, J, self._prm, self.state, self.cov, self._yaw,
+            self.R, self.cols, self.bias, self.P, self.in_state, self._since_td, self._prev_c,
+            prev, now, self._initialised, c, fk_ok, p_b, J, self._prm, self.state, self.cov,
+            self._yaw,
         )  # fmt: skip
         self._initialised = True
-        self._since_td += self.config.dt
         self._imu_now = now
         if n_bad:
             self.rejections["odometry"] += int(n_bad)
