@@ -24,7 +24,8 @@ invariant part, independent of the state (the log-linear property: ``ξ_v⁺ = �
 ``∫₀^ΔT Φ(ΔT − s) B(X̂(s)) ds`` (``B = −Ad_X̂`` on the IMU's input channels) are integrated
 along the tick by 3-point Gauss–Legendre quadrature (error ~ (|ω| ΔT)⁶). Noise
 ``Q = G Q_c Gᵀ ΔT`` with ``G = Ad_X̂`` on the gyro, accelerometer and foot channels (Hartley's
-``Q_d ≈ Φ G Q_c Gᵀ Φᵀ ΔT`` without the O(ΔT²) ``Φ``), and the bias random walks.
+``Q_d ≈ Φ G Q_c Gᵀ Φᵀ ΔT`` without the O(ΔT²) ``Φ``; the accelerometer's noise is larger on the
+body z axis, the feet's impacts), and the bias random walks.
 
 Correction (forward kinematics, a right-invariant observation ``Y = X⁻¹ b + V``): for each
 foot in the state, ``y_j = R̂ h_j(q) − (d̂_j − p̂) = ξ_p − ξ_dj + noise``, so ``H`` is constant
@@ -774,9 +775,10 @@ class InEKFConfig:
     ``σ`` give the tick's increment a variance ``(σ ΔT)²`` (the reading stands for the tick's mean
     rate), the walks ``σ² ΔT``.
 
-    The defaults, from :class:`~optistate_env.sim.sensors.IMUConfig` and
-    :class:`~optistate_env.sim.sensors.EncoderConfig`, raised where the model is the larger error
-    (see ``docs/estimation.md`` for the NEES that chose them).
+    The defaults start from :class:`~optistate_env.sim.sensors.IMUConfig` and
+    :class:`~optistate_env.sim.sensors.EncoderConfig`; the per-tick figures and the initial
+    accelerometer-bias spread were measured on recorded trots, where one reading stands for a
+    whole tick (``docs/estimation.md``: how, and the NEES they give).
     """
 
     dt: float = 0.005  # s, one estimator tick

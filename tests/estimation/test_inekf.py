@@ -245,6 +245,25 @@ def test_registered_and_tracks_a_trot(builtin_robot, flat_log):
     assert np.linalg.norm(rmse[9:12]) < np.linalg.norm(lin[9:12])  # the linear KF's: 0.024
 
 
+def test_feet_join_after_the_touchdown_delay_and_leave_at_lift_off(builtin_robot, flat_log):
+    kf = InEKF(builtin_robot)
+    kf.reset(flat_log["true_state"][0])
+    delay = kf.config.touchdown_delay
+    contact = flat_log["contact"] > 0.5
+    since = np.where(contact[0], np.inf, 0.0)  # legs in contact at the start are settled
+    joined = 0
+    for k in range(len(flat_log)):
+        if k:
+            since = np.where(contact[k], np.where(contact[k - 1], since + DT, 0.0), 0.0)
+        before = kf.in_state.copy()
+        kf.step(*flat_log.inputs(k))
+        np.testing.assert_array_equal(kf.in_state, contact[k] & (since >= delay - 1e-9))
+        joined += int((kf.in_state & ~before).sum())
+        out = ~kf.in_state
+        assert np.all(kf.P[9:21][np.repeat(out, 3)] == 0.0)  # a foot out of the state: no rows
+    assert joined > 20
+
+
 def test_replay_is_deterministic(builtin_robot, flat_log):
     a = replay(flat_log, InEKF(builtin_robot))
     b = replay(flat_log, InEKF(builtin_robot))
