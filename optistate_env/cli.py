@@ -2,6 +2,7 @@
 
 ``optistate simulate``    a short simulated run on each terrain, and what it did
 ``optistate walk``        trot under the MPC on each terrain, velocity-tracking RMSE per terrain
+``optistate robot-check`` what the loader made of a robot (legs, stand pose, derived gains); a trot
 ``optistate bench``       benchmarks, JSON on stdout
 ``optistate fit-noise``   fit the OptiState KF's Q and R from truth-fed runs or a dataset
 ``optistate evaluate``    every estimator on every terrain: RMSE tables (report.md, metrics.json)
@@ -118,6 +119,29 @@ def _cmd_walk(overrides: dict[str, Any]) -> int:
     cfg = resolve_config("walk", overrides)
     lines, rows = walk(cfg)
     return _report(lines, cfg, rows, "walk.json")
+
+
+ROBOT_CHECK_DEFAULTS: dict[str, Any] = {
+    "robot": "builtin",
+    "seconds": 5.0,
+    "seed": 0,
+    "out": None,  # folder for robot_check.json (optional)
+}
+ROBOT_CHECK_HELP: dict[str, str] = {
+    "robot": "builtin, or a path to a quadruped (MJCF or URDF)",
+    "seconds": "simulated seconds of the trot on flat ground",
+    "seed": "seed of the sensors and the random commands",
+    "out": "folder for robot_check.json (null: none)",
+}
+ROBOT_CHECK_TYPES: dict[str, Any] = {"out": str | None}
+
+
+def _cmd_robot_check(overrides: dict[str, Any]) -> int:
+    from optistate_env.commands.robot_check import robot_check
+
+    cfg = resolve_config("robot-check", overrides)
+    lines, doc = robot_check(cfg)
+    return _report(lines, cfg, [doc], "robot_check.json")
 
 
 FIT_NOISE_DEFAULTS: dict[str, Any] = {
@@ -408,6 +432,9 @@ def _spec(name: str, defaults: dict[str, Any], meanings: dict[str, str], types: 
 
 _SIMULATE = _spec("SimulateSettings", SIMULATE_DEFAULTS, SIMULATE_HELP, SIMULATE_TYPES)
 _WALK = _spec("WalkSettings", WALK_DEFAULTS, WALK_HELP, WALK_TYPES)
+_ROBOT_CHECK = _spec(
+    "RobotCheckSettings", ROBOT_CHECK_DEFAULTS, ROBOT_CHECK_HELP, ROBOT_CHECK_TYPES
+)
 _FIT_NOISE = _spec("FitNoiseSettings", FIT_NOISE_DEFAULTS, FIT_NOISE_HELP, FIT_NOISE_TYPES)
 _EVALUATE = _spec("EvaluateSettings", EVALUATE_DEFAULTS, EVALUATE_HELP, EVALUATE_TYPES)
 _CLOSED_LOOP = _spec(
@@ -454,6 +481,7 @@ def _train_vit_settings() -> Spec:
 SETTINGS: dict[str, Callable[[], Spec]] = {
     "simulate": lambda: _SIMULATE,
     "walk": lambda: _WALK,
+    "robot-check": lambda: _ROBOT_CHECK,
     "fit-noise": lambda: _FIT_NOISE,
     "evaluate": lambda: _EVALUATE,
     "closed-loop": lambda: _CLOSED_LOOP,
@@ -573,6 +601,7 @@ class _SettingsHelp(argparse.Action):
 COMMANDS: dict[str, tuple[str, Callable[[dict[str, Any]], int]]] = {
     "simulate": ("a short simulated run on each terrain, and what it did", _cmd_simulate),
     "walk": ("trot under MPC on each terrain; velocity-tracking RMSE", _cmd_walk),
+    "robot-check": ("what the loader made of a robot, and whether it trots", _cmd_robot_check),
     "bench": ("benchmarks, JSON on stdout (only=physics,depth,...)", _cmd_bench),
     "collect": ("run an env with an estimator policy into a dataset on disk", _cmd_collect),
     "reproduce": ("the whole study in one command (profile=tiny|quick|paper)", _cmd_reproduce),

@@ -19,7 +19,16 @@ leg's reach ratio ``λ = L / L₀``, times with ``√λ`` (gravity sets the cloc
                                                      joint-space inertia (pinocchio's CRBA at the
                                                      stand pose, plus the motors' reflected
                                                      inertia, MJCF ``armature``), mean per joint
- swing, stance ``kd``    ``kd₀ μ λ^1.5``             a torque per joint speed: ``μ λ · λ/√λ``
+ swing ``kd``            ``kd₀ max(μ λ^1.5,          the larger of the mass rule (a torque per
+                         (I / I₀) / √λ)``            joint speed, ``μ λ · λ / √λ``) and the
+                                                     inertia rule (``I ω``): a light-legged robot
+                                                     is not left under-damped (the 5 kg test
+                                                     robot's swing feet overshot on slippery
+                                                     ground: vx RMSE 0.16 m/s at the mass rule,
+                                                     0.10 at twice it), a heavy one keeps the
+                                                     mass rule (the 50 kg robot fell on slippery
+                                                     ground at the inertia rule)
+ stance ``kd``           ``kd₀ μ λ^1.5``             the mass rule
  MPC ``fz_max``          ``fz₀ μ``                   a force
  MPC weights             θ 1, r ``1/λ²``, ω ``λ``,    each state error made dimensionless by its
                          v ``1/λ``, force ``1/μ²``    scale (angle, length, 1/time, length/time,
@@ -58,6 +67,8 @@ class ControllerConfig:
 
     gait: str = "trot"
     gait_period: float | None = None  # s; None: the gait's own (trot 0.36 s)
+    # m, the trunk (base) height above the stance feet the MPC holds; None: the stand pose's
+    height: float | None = None
     control_dt: float = 0.005  # s, one tick (200 Hz)
     mpc_every: int = 4  # ticks between re-plans (50 Hz)
     # OSQP polishing off in the loop: it took 45 % of each solve (~250 µs) and changed no
@@ -99,6 +110,13 @@ class ControllerConfig:
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
                 raise ValueError(f"controller {name}: expected a number in [{lo}, {hi}], got {v!r}")
+        h = self.height
+        if h is not None and not (
+            isinstance(h, (int, float)) and math.isfinite(h) and 0.02 <= h <= 2.0
+        ):
+            raise ValueError(
+                f"controller height: expected None or a number in [0.02, 2] m, got {h!r}"
+            )
         gp = self.gait_period
         if gp is not None and not (isinstance(gp, (int, float)) and math.isfinite(gp)
                                    and 0.05 <= gp <= 5.0):  # fmt: skip
@@ -141,9 +159,14 @@ def _figures(robot: Robot) -> tuple[float, float, float]:
 
 
 @functools.cache
+def _reference_robot() -> Robot:
+    return load_robot()
+
+
+@functools.cache
 def _reference() -> tuple[float, float, float]:
     """The built-in robot's figures, measured the same way as any robot's."""
-    return _figures(load_robot())
+    return _figures(_reference_robot())
 
 
 def robot_scale(robot: Robot) -> RobotScale:
@@ -172,6 +195,7 @@ def controller_config(robot: Robot, base: ControllerConfig | None = None) -> Con
         force_weight=base.mpc.force_weight / mu**2,
     )
     period = base.gait_period if base.gait_period is not None else GAITS[base.gait].period
+
     return replace(
         base,
         mpc=mpc,
@@ -180,7 +204,7 @@ def controller_config(robot: Robot, base: ControllerConfig | None = None) -> Con
         foothold_max=float(min(base.foothold_max * lam, 1.0)),
         raibert_gain=float(base.raibert_gain * tau),
         kp_swing=float(base.kp_swing * s.leg_inertia / lam),
-        kd_swing=float(base.kd_swing * mu * lam**1.5),
+        kd_swing=float(base.kd_swing * max(mu * lam**1.5, s.leg_inertia / tau)),
         kd_stance=float(base.kd_stance * mu * lam**1.5),
     )
 

@@ -242,7 +242,8 @@ class LocomotionController:
         self.mpc = ConvexMPC(mass, inertia_b, c.mpc)
         p_stand = self.kin.foot_positions(robot.stand_pose)
         self.p_stand_b = p_stand  # (4, 3) nominal feet, body frame
-        self.height = float(-np.mean(p_stand[:, 2]))  # base above the foot centres
+        # base above the foot centres while walking: the stand pose's, or the config's
+        self.height = float(-np.mean(p_stand[:, 2])) if c.height is None else float(c.height)
         self.torque_limit = np.ascontiguousarray(robot.torque_limit, dtype=float)
         self._q_lo = np.ascontiguousarray(robot.joint_range[:, 0], dtype=float)
         self._q_hi = np.ascontiguousarray(robot.joint_range[:, 1], dtype=float)

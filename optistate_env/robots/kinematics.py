@@ -266,6 +266,19 @@ class Kinematics:
         self._cache_key, self._cache = key, (p, pdot, J)
         return self._cache
 
+    def joint_axes(self, q: np.ndarray) -> np.ndarray:
+        """(12, 3) each leg joint's rotation axis in the base frame at joint angles ``q`` (unit
+        vectors; their signs show the model's joint conventions)."""
+        m, d = self.model, self.data
+        pin.computeJointJacobians(m, d, self._config(q))
+        out = np.empty((12, 3))
+        for i, leg in enumerate(self._legs):
+            for k, name in enumerate(leg.joints):
+                j = m.getJointId(name)
+                a = self._base_R_T @ pin.getJointJacobian(m, d, j, pin.WORLD)[3:, m.joints[j].idx_v]
+                out[3 * i + k] = a / np.linalg.norm(a)
+        return out
+
     def joint_inertia(self, q: np.ndarray) -> np.ndarray:
         """(12,) the diagonal of the joint-space inertia matrix (pinocchio's CRBA) at the leg
         joints, kg m², trunk fixed, at joint angles ``q``: what a joint's PD gain moves."""

@@ -1,0 +1,120 @@
+"""The controller derived from the robot model, Froude-scaled commands and ``robot-check``."""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from optistate_env.cli import main
+from optistate_env.control.config import (
+    ControllerConfig,
+    controller_config,
+    froude_command,
+    robot_scale,
+)
+from optistate_env.control.locomotion import LocomotionController
+from optistate_env.robots import load_robot
+from optistate_env.sim import TERRAINS
+from optistate_env.sim.commands import CommandConfig, paper_command_mode
+from optistate_env.study.trial import run_trial
+from tests.conftest import ASSETS
+
+ROBOTS = ("small_5kg.xml", "short_9kg.xml", "heavy_50kg.xml")
+
+
+def _load(name: str):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # short_9kg's keyframe is rejected on purpose
+        return load_robot(ASSETS / name)
+
+
+def test_the_builtin_robot_keeps_its_hand_tuned_controller(builtin_robot):
+    s = robot_scale(builtin_robot)
+    assert (s.length, s.mass, s.leg_inertia) == (1.0, 1.0, 1.0)
+    assert controller_config(builtin_robot) == ControllerConfig()
+    assert LocomotionController(builtin_robot).config == ControllerConfig()
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_every_setting_follows_its_scaling_rule(name, builtin_robot):
+    robot = _load(name)
+    s, base = robot_scale(robot), ControllerConfig()
+    lam, mu, tau, inertia = s.length, s.mass, s.time, s.leg_inertia
+    # the figures: reach from the leg geometry, mass from the model, against the built-in's
+    _, reach0, _ = builtin_robot.kinematics.leg_geometry()
+    assert lam == pytest.approx(s.reach / np.mean(reach0), rel=1e-12)
+    assert mu == pytest.approx(robot.mass / builtin_robot.mass, rel=1e-12)
+    c = controller_config(robot)
+    assert c.gait_period == pytest.approx(0.36 * tau)
+    assert c.mpc.dt == pytest.approx(base.mpc.dt * tau)
+    assert c.swing_height == pytest.approx(base.swing_height * lam)
+    assert c.foothold_max == pytest.approx(base.foothold_max * lam)
+    assert c.raibert_gain == pytest.approx(base.raibert_gain * tau)
+    assert c.kp_swing == pytest.approx(base.kp_swing * inertia / lam)
+    assert c.kd_swing == pytest.approx(base.kd_swing * max(mu * lam**1.5, inertia / tau))
+    assert c.kd_stance == pytest.approx(base.kd_stance * mu * lam**1.5)
+    assert c.mpc.fz_max == pytest.approx(base.mpc.fz_max * mu)
+    assert c.mpc.force_weight == pytest.approx(base.mpc.force_weight / mu**2)
+    w, w0 = np.array(c.mpc.state_weights), np.array(base.mpc.state_weights)
+    np.testing.assert_allclose(w, w0 * np.repeat([1, 1 / lam**2, lam, 1 / lam], 3))
+    # the controller a robot gets without a config is this one, with its gait period
+    ctl = LocomotionController(robot)
+    assert ctl.config == c and ctl.gait.gait.period == pytest.approx(c.gait_period)
+
+
+def test_froude_scaled_commands(builtin_robot):
+    robot = _load("heavy_50kg.xml")
+    tau = robot_scale(robot).time
+    assert froude_command((0.5, 0.1, 0.4), robot) == pytest.approx(
+        (0.5 * tau, 0.1 * tau, 0.4 / tau)
+    )
+    assert froude_command((0.5, 0.1, 0.4), builtin_robot) == (0.5, 0.1, 0.4)
+    c = CommandConfig().froude_scaled(tau)
+    assert c.vx_range == pytest.approx((-0.3 * tau, 0.8 * tau))
+    assert c.yaw_rate_max == pytest.approx(0.5 / tau) and c.hold_range[1] == pytest.approx(5 * tau)
+    with pytest.raises(ValueError, match="time_scale: expected a positive number"):
+        CommandConfig().froude_scaled(math.nan)
+
+
+def test_bad_controller_settings_are_refused():
+    with pytest.raises(ValueError, match=r"gait_period: expected None or a number in \[0.05, 5\]"):
+        ControllerConfig(gait_period=0.0)
+    with pytest.raises(ValueError, match=r"height: expected None or a number in \[0.02, 2\] m"):
+        ControllerConfig(height=float("nan"))
+
+
+def test_robot_check_reports_the_loader_and_trots(tmp_path, capsys):
+    out = tmp_path / "rc"
+    args = ["robot-check", f"robot={ASSETS / 'short_9kg.xml'}", "seconds=1", f"out={out}"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(args) == 0
+    text = capsys.readouterr().out
+    assert "FL: FL_hip_joint, FL_thigh_joint, FL_calf_joint; FL_foot" in text
+    assert "stand pose (ik: keyframe 'home' rejected: stand height" in text
+    assert "held 1.0 s" in text and "swing kp" in text
+    doc = json.loads((out / "robot_check.json").read_text())["runs"][0]
+    assert doc["stand_pose_source"] == "ik" and not doc["fell"]
+    # the thigh and knee axes of this robot point along -y: its sign convention, visible
+    assert doc["joint_axes_trunk"][1] == pytest.approx([0.0, -1.0, 0.0], abs=1e-6)
+    assert main(["robot-check", "robot=/no/such.xml", "seconds=1"]) == 2
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ROBOTS)
+@pytest.mark.parametrize("feedback", ["truth", "kf"])
+def test_test_robots_walk_30_s_on_every_terrain(name, feedback):
+    """No fall in 30 s on any terrain, seeds 0-2, Froude-scaled paper commands (the measured
+    table and the tracking against the built-in robot: docs/robots.md)."""
+    robot = _load(name)
+    tau = robot_scale(robot).time
+    for terrain in TERRAINS:
+        cmd = CommandConfig(mode=paper_command_mode(terrain)).froude_scaled(tau)
+        for seed in (0, 1, 2):
+            r = run_trial("optistate_kf", terrain, seed, 30.0, command=cmd, feedback=feedback,
+                          robot=robot)  # fmt: skip
+            assert not r["fell"], (name, terrain, seed, r)
