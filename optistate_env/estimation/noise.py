@@ -77,6 +77,31 @@ class NoiseModel:
         path.write_text(json.dumps(doc, indent=1))
         return path
 
+    def scaled(self, length_ratio: float, state_scale: np.ndarray, meas_scale: np.ndarray):
+        """This model for a robot ``length_ratio`` (λ) times the size of the one it was fitted
+        on, at equal Froude number: each state and measurement component's standard deviation
+        times its scale (``state_scale``, ``meas_scale``: the powers of λ of their units, e.g.
+        λ for a position, √λ for a velocity, 1/√λ for an angular rate, 1 for an angle or a
+        sensor's own noise), so ``Q' = S Q S`` and ``R' = S_z R S_z``. Recorded in ``meta``.
+
+        Raises:
+            ValueError: λ not positive and finite, or scales of the wrong length.
+        """
+        lam = float(length_ratio)
+        if not (np.isfinite(lam) and lam > 0):
+            raise ValueError(f"length_ratio: expected a positive number, got {length_ratio!r}")
+        s, sz = np.asarray(state_scale, dtype=float), np.asarray(meas_scale, dtype=float)
+        if s.shape != (len(self.state_names),) or sz.shape != (len(self.meas_names),):
+            raise ValueError(
+                f"noise scales: expected ({len(self.state_names)},) and "
+                f"({len(self.meas_names)},), got {s.shape} and {sz.shape}"
+            )
+        meta = {**self.meta, "scaled": {"length_ratio": lam, "from": self.meta.get("source")}}
+        return NoiseModel(
+            self.filter, self.state_names, self.meas_names, s[:, None] * self.Q * s[None, :],
+            sz[:, None] * self.R * sz[None, :], meta,
+        )  # fmt: skip
+
     def check_layout(
         self, filter: str, state_names: tuple[str, ...], meas_names: tuple[str, ...]
     ) -> None:

@@ -43,6 +43,7 @@ from optistate_env.estimation.odometry import (
     odometry_kernel,
 )
 from optistate_env.numerics import all_finite
+from optistate_env.robots.scale import length_ratio
 from optistate_env.rotations import euler_matrix_kernel, wrap_angle_kernel
 
 if TYPE_CHECKING:  # either loader's robot: the estimators read the same fields of both
@@ -63,6 +64,19 @@ MEAS_NAMES = (
     "v_z_odom",
 )
 _ROWS = {"orientation": slice(0, 3), "height": slice(3, 4), "gyro": slice(4, 7)}
+
+
+def _noise_scales(lam: float) -> tuple[np.ndarray, np.ndarray]:
+    """The standard-deviation scales of the state (θ, r, ω, v) and of the measurements
+    (AHRS orientation, odometry height, gyro, odometry velocity) for a robot λ times the
+    built-in one's size, at equal Froude number: an angle 1, a length λ, a rate 1/√λ, a
+    velocity √λ; the AHRS and the gyro are sensors, their noise does not scale."""
+    r = np.sqrt(lam)
+    state = np.repeat([1.0, lam, 1.0 / r, r], 3)
+    meas = np.array([1.0, 1.0, 1.0, lam, 1.0, 1.0, 1.0, r, r, r])
+    return state, meas
+
+
 _ROWS["velocity"] = slice(7, 10)
 
 
@@ -134,7 +148,9 @@ def _measure_kernel(
 
 @dataclass(frozen=True)
 class KFConfig:
-    """Filter settings. ``noise``: a noise file path, or None for the shipped defaults."""
+    """Filter settings. ``noise``: a noise file path (``optistate fit-noise robot=...`` writes
+    one for a robot), or None for the shipped defaults, fitted on the built-in robot and scaled
+    to another robot's size at equal Froude number (:meth:`NoiseModel.scaled`)."""
 
     dt: float = 0.005  # s, one estimator tick
     height_frame: str = "body"  # leg-odometry height: "body" (paper) or "world"
@@ -183,6 +199,9 @@ class OptiStateKF(Estimator):
         if noise is None:
             path = Path(c.noise) if c.noise else default_noise_path(self.name)
             noise = load_noise(path, self.name, STATE_NAMES, MEAS_NAMES)
+            lam = length_ratio(robot)
+            if not c.noise and lam != 1.0:  # the shipped defaults were fitted on the built-in
+                noise = noise.scaled(lam, *_noise_scales(lam))
         else:
             noise.check_layout(self.name, STATE_NAMES, MEAS_NAMES)
         self.noise = noise

@@ -118,3 +118,28 @@ def test_test_robots_walk_30_s_on_every_terrain(name, feedback):
             r = run_trial("optistate_kf", terrain, seed, 30.0, command=cmd, feedback=feedback,
                           robot=robot)  # fmt: skip
             assert not r["fell"], (name, terrain, seed, r)
+
+
+def test_the_kf_noise_defaults_scale_with_the_robot(builtin_robot):
+    """The shipped Q, R were fitted on the built-in robot: another robot's default is scaled to
+    its size (std × 1 for angles, λ for lengths, 1/√λ for rates, √λ for velocities; the AHRS
+    and the gyro are sensors); a noise file given explicitly is used as it is."""
+    from optistate_env.estimation.noise import default_noise_path
+    from optistate_env.estimation.optistate_kf import KFConfig, OptiStateKF
+    from optistate_env.robots.model import load_robot_model
+    from optistate_env.robots.scale import length_ratio
+
+    base = OptiStateKF(builtin_robot)
+    assert length_ratio(builtin_robot) == 1.0 == length_ratio(load_robot_model())
+    assert "scaled" not in base.noise.meta
+    heavy = _load("heavy_50kg.xml")
+    lam = length_ratio(heavy)
+    assert lam == pytest.approx(robot_scale(heavy).length, rel=1e-12)
+    kf = OptiStateKF(heavy)
+    s = np.repeat([1.0, lam, lam**-0.5, lam**0.5], 3)
+    np.testing.assert_allclose(kf.Q, s[:, None] * base.Q * s[None, :], rtol=1e-12)
+    sz = np.array([1, 1, 1, lam, 1, 1, 1, lam**0.5, lam**0.5, lam**0.5])
+    np.testing.assert_allclose(kf.R, sz[:, None] * base.R * sz[None, :], rtol=1e-12)
+    assert kf.noise.meta["scaled"]["length_ratio"] == pytest.approx(lam)
+    given = OptiStateKF(heavy, KFConfig(noise=str(default_noise_path("optistate_kf"))))
+    np.testing.assert_array_equal(given.Q, base.Q)
