@@ -28,7 +28,7 @@ def data():
 
 def test_state_error_equals_the_old_copies(data):
     est, truth = data
-    # evaluate.py / learning/metrics.py / heldout.py (arrays)
+    # evaluate.py / data/metrics.py / heldout.py (arrays)
     e_old = np.asarray(est, dtype=np.float64) - np.asarray(truth, dtype=np.float64)
     e_old[:, :3] = wrap_angle(e_old[:, :3])
     assert np.array_equal(state_error(est, truth), e_old)
@@ -55,7 +55,7 @@ def test_per_component_equals_the_old_copies(data):
     old = {name: float(v) for name, v in zip(STATE_NAMES, r, strict=True)}
     old["mean"] = float(r.mean())  # evaluate.py, closed_loop.py
     assert per_component(r) == old
-    assert per_component(r)["mean"] == float(np.nanmean(r))  # heldout.py, learning/metrics.py
+    assert per_component(r)["mean"] == float(np.nanmean(r))  # heldout.py, data/metrics.py
     r[4] = np.nan
     assert per_component(r)["mean"] == float(np.nanmean(r))
     assert np.isnan(per_component(np.full(12, np.nan))["mean"])

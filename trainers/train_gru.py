@@ -40,14 +40,7 @@ from tqdm import tqdm
 
 from optistate_env.data.dataset import Dataset, open_dataset
 from optistate_env.data.loaders import split_trajectories, window_batches
-from optistate_env.learning.checkpoint import (
-    check_compatible,
-    load_checkpoint,
-    load_model,
-    save_checkpoint,
-)
-from optistate_env.learning.gru import GRUConfig, GRUEstimator, Normaliser, fit_normaliser, targets
-from optistate_env.learning.metrics import (
+from optistate_env.data.metrics import (
     LATENT_KEY,
     heldout_metrics,
     predict_windows,
@@ -55,6 +48,13 @@ from optistate_env.learning.metrics import (
     split_windows,
     with_latents,
 )
+from optistate_env.learning.checkpoint import (
+    check_compatible,
+    load_checkpoint,
+    load_model,
+    save_checkpoint,
+)
+from optistate_env.learning.gru import GRUConfig, GRUEstimator, Normaliser, fit_normaliser, targets
 from optistate_env.overrides import check_range
 from trainers.config import GRURecipe, load_recipe_file, make_recipe
 

@@ -15,6 +15,8 @@ block, whose mean equals the block's dimension for a consistent filter.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from optistate_env.conventions import STATE_NAMES
@@ -23,8 +25,11 @@ from optistate_env.estimation.noise import NoiseModel
 from optistate_env.estimation.optistate_kf import _ROWS, MEAS_NAMES, KFConfig, OptiStateKF
 from optistate_env.estimation.recording import Recording
 from optistate_env.metrics import state_error, state_rmse
-from optistate_env.robots.robot import Robot
 from optistate_env.rotations import matrix_from_euler, wrap_angle
+
+if TYPE_CHECKING:  # either loader's robot: the filter reads the same fields of both
+    from optistate_env.robots.model import RobotModel
+    from optistate_env.robots.robot import Robot
 
 __all__ = ["fit_noise", "innovation_stats"]
 
@@ -44,7 +49,7 @@ def _with_floor(M: np.ndarray) -> np.ndarray:
     return 0.5 * (out + out.T) + _FLOOR * np.eye(n)
 
 
-def _residuals(robot: Robot, log: Recording, config: KFConfig):
+def _residuals(robot: Robot | RobotModel, log: Recording, config: KFConfig):
     kf = OptiStateKF(robot, config)
     truth = log["true_state"]
     n = len(log)
@@ -74,7 +79,10 @@ def _residuals(robot: Robot, log: Recording, config: KFConfig):
 
 
 def fit_noise(
-    robot: Robot, logs: list[Recording], config: KFConfig | None = None, skip_seconds: float = 0.5
+    robot: Robot | RobotModel,
+    logs: list[Recording],
+    config: KFConfig | None = None,
+    skip_seconds: float = 0.5,
 ) -> NoiseModel:
     """Fit the OptiState KF's Q (12, 12) and R (10, 10) from logs with ground truth.
 
@@ -112,7 +120,7 @@ def fit_noise(
 
 
 def innovation_stats(
-    robot: Robot, log: Recording, noise: NoiseModel, config: KFConfig | None = None
+    robot: Robot | RobotModel, log: Recording, noise: NoiseModel, config: KFConfig | None = None
 ) -> tuple[dict[str, float], np.ndarray]:
     """Replay ``log`` with ``noise``: the mean NIS per measurement block (equal to the block's
     dimension for a consistent filter) and the estimate's RMSE (12,) against the truth."""

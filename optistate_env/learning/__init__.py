@@ -1,12 +1,11 @@
 """Learned estimators: the OptiState GRU (x̄, μ from a window of ticks), its checkpoints, the
-TensorDict policy and held-out metrics.
+TensorDict policy (its held-out metrics on datasets: :mod:`optistate_env.data.metrics`).
 
 - :mod:`~optistate_env.learning.gru`: :class:`GRUConfig`, :class:`GRUEstimator`,
   :class:`GRUStreamer`, :func:`fit_normaliser`, :func:`input_layout`;
 - :mod:`~optistate_env.learning.checkpoint`: :func:`save_checkpoint`, :func:`load_checkpoint`
   (``weights_only=True``, validated), :func:`load_model`, :func:`check_compatible`;
 - :mod:`~optistate_env.learning.policy`: :func:`load_policy`, :class:`LearnedEstimator`;
-- :mod:`~optistate_env.learning.metrics`: per-component RMSE, improvement over the KF, Spearman.
 
 The trainer is ``trainers/train_gru.py`` (``optistate train-gru``).
 """

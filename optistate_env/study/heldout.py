@@ -83,7 +83,7 @@ def evaluate_heldout(
     ``split``: ``"heldout"`` (the held-out trajectories, one per terrain, of the split of
     ``seed``) or ``"all"`` (every trajectory of the dataset, e.g. one collected for scoring).
     """
-    from optistate_env.learning.metrics import mu_spearman
+    from optistate_env.data.metrics import mu_spearman
     from optistate_env.learning.policy import LearnedEstimator
 
     specs = [

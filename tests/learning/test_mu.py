@@ -11,9 +11,9 @@ import pytest
 import torch
 
 from optistate_env.conventions import FEATURE_NAMES
+from optistate_env.data.metrics import heldout_metrics
 from optistate_env.learning import GRUConfig, GRUEstimator, fit_normaliser, load_model
 from optistate_env.learning.gru import targets
-from optistate_env.learning.metrics import heldout_metrics
 from tests.learning.configs import tiny_config
 from trainers.train_gru import (
     MU_ONLY_KEY,
