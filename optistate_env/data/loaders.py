@@ -37,6 +37,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict
 
+from optistate_env.conventions import INPUT_COLUMNS
 from optistate_env.data.dataset import Dataset, open_dataset
 from optistate_env.data.split import split_trajectories
 from optistate_env.normalisation import SCALE_FLOOR, SHIFT_SCALE_KINDS, shift_scale
@@ -123,7 +124,11 @@ def _window_table(
             every trajectory of the split.
     """
     ticks = _select(ds, split, test_per_terrain, seed)
-    if keys is not None:
+    if keys is None:
+        # a learner's default: every column but the raw estimator inputs (those are read as a
+        # trajectory's Recording for replay; name them in keys to window them too)
+        ticks = ticks.exclude(*INPUT_COLUMNS)
+    else:
         if isinstance(keys, str):
             raise ValueError(f"keys: expected a list of tick column names, got the str {keys!r}")
         wanted = [k for k in keys if not (pad_start and k == MASK_KEY)]
@@ -163,7 +168,8 @@ def window_batches(
     pad_start: bool = False,
 ) -> Iterator[TensorDict]:
     """Random windows as TensorDicts ``(batch_size, window)`` of the tick columns (``keys``: a
-    subset; ``traj_id`` is always kept), sampled by TorchRL's ``SliceSampler``
+    subset, ``traj_id`` always kept; default: every column but the raw estimator inputs of
+    :data:`~optistate_env.conventions.INPUT_COLUMNS`), sampled by TorchRL's ``SliceSampler``
     (``traj_key="traj_id"``, ``strict_length=True``: windows never cross a trajectory boundary).
 
     Args:
