@@ -86,6 +86,9 @@ def _report(lines: list[str], cfg: dict[str, Any], rows: list[dict], name: str) 
     return 1 if any(r["fell"] for r in rows) else 0
 
 
+# Each sub-command imports its module when it runs (the function-level imports below):
+# `optistate --help`, `COMMAND --help` and a refused setting answer without loading MuJoCo,
+# torch or torchrl, which take seconds.
 def _cmd_simulate(overrides: dict[str, Any]) -> int:
     from optistate_env.commands.simulate import simulate
 

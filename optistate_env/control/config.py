@@ -54,6 +54,7 @@ import numpy as np
 from optistate_env.control.gait import GAITS
 from optistate_env.control.mpc import MPCConfig
 from optistate_env.robots.robot import Robot, load_robot
+from optistate_env.robots.scale import leg_reach, length_ratio
 
 __all__ = ["ControllerConfig", "RobotScale", "controller_config", "froude_command", "robot_scale"]
 
@@ -147,15 +148,14 @@ class RobotScale:
         return math.sqrt(self.length)
 
 
-def _figures(robot: Robot) -> tuple[float, float, float]:
-    """(mean leg reach m, mass kg, mean leg-joint inertia kg m²) of ``robot``."""
+def _figures(robot: Robot) -> tuple[float, float]:
+    """(mass kg, mean leg-joint inertia kg m²) of ``robot``."""
     kin = robot.kinematics
-    _, reach, _ = kin.leg_geometry()
     model = robot.compile()
     dofs = [model.jnt_dofadr[model.joint(name).id] for leg in robot.legs for name in leg.joints]
     armature = model.dof_armature[dofs]  # the motors' reflected inertia
     inertia = kin.joint_inertia(robot.stand_pose) + armature
-    return float(np.mean(reach)), float(robot.mass), float(np.mean(inertia))
+    return float(robot.mass), float(np.mean(inertia))
 
 
 @functools.cache
@@ -164,16 +164,17 @@ def _reference_robot() -> Robot:
 
 
 @functools.cache
-def _reference() -> tuple[float, float, float]:
+def _reference() -> tuple[float, float]:
     """The built-in robot's figures, measured the same way as any robot's."""
     return _figures(_reference_robot())
 
 
 def robot_scale(robot: Robot) -> RobotScale:
     """``robot``'s :class:`RobotScale` against the built-in robot."""
-    reach, mass, inertia = _figures(robot)
-    reach0, mass0, inertia0 = _reference()
-    return RobotScale(reach / reach0, mass / mass0, inertia / inertia0, reach, mass, inertia)
+    mass, inertia = _figures(robot)
+    mass0, inertia0 = _reference()
+    lam = length_ratio(robot)  # the leg-reach ratio, shared with the filters' noise scaling
+    return RobotScale(lam, mass / mass0, inertia / inertia0, leg_reach(robot), mass, inertia)
 
 
 def controller_config(robot: Robot, base: ControllerConfig | None = None) -> ControllerConfig:

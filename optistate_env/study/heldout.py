@@ -32,8 +32,10 @@ from optistate_env import estimators as registry
 from optistate_env.conventions import STATE_NAMES
 from optistate_env.data.dataset import Dataset, open_dataset
 from optistate_env.data.loaders import split_trajectories, window_starts
+from optistate_env.data.metrics import mu_spearman
 from optistate_env.estimation.recording import replay
 from optistate_env.estimators import EstimatorSpec, parse_specs
+from optistate_env.learning.policy import LearnedEstimator
 from optistate_env.metrics import per_component, state_error, state_rmse
 from optistate_env.robots.robot import load_robot
 
@@ -83,9 +85,6 @@ def evaluate_heldout(
     ``split``: ``"heldout"`` (the held-out trajectories, one per terrain, of the split of
     ``seed``) or ``"all"`` (every trajectory of the dataset, e.g. one collected for scoring).
     """
-    from optistate_env.data.metrics import mu_spearman
-    from optistate_env.learning.policy import LearnedEstimator
-
     specs = [
         EstimatorSpec("gru", label, {"checkpoint": path})
         for label, path in (checkpoints or {}).items()
