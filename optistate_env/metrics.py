@@ -227,7 +227,7 @@ def trajectory_metrics(
     if distance_h >= min_distance_m:
         e_end = est[-1, 3:6] - ref[-1, 3:6]
         drift_h = 100.0 * math.hypot(e_end[0], e_end[1]) / distance_h
-        drift_v = 100.0 * abs(e_end[2]) / distance_h
+        drift_v = 100.0 * abs(float(e_end[2])) / distance_h
     else:
         drift_h = drift_v = nan
         notes.append(

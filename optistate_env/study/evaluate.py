@@ -9,7 +9,10 @@ the same trial) and reports falls and tracking error beside the estimation error
 
 Metrics (``metrics.json``, stable keys)::
 
-    {"offline": {estimator: {terrain: {component: rmse, ..., "mean": ...}}},
+    {"offline": {estimator: {terrain: {component: rmse, ..., "mean": ..., "rejected": int,
+                                       "ate_m", "ate_aligned_m", "rpe_1m", "rpe_5m",
+                                       "drift_h_pct", "drift_v_pct", "distance_h_m": float,
+                                       "trajectory_notes": [str]}}},
      "closed_loop": {estimator: {terrain: {"fell": bool, "seconds": s, "vel_rmse": [3],
                                            "est_rmse": {component: rmse},
                                            "substituted_ticks": int, "failures": int,
@@ -20,7 +23,11 @@ In the loop, a tick whose action is non-finite or outside the action ``Box`` nev
 MPC (the env's own filter estimate stands in); ``substituted_ticks`` counts them and
 ``failures`` = fell + substituted ticks, so a broken estimator is never rescued silently.
 
-Angles are compared wrapped to (−π, π]; components are named as in :data:`STATE_NAMES`.
+Angles are compared wrapped to (−π, π]; components are named as in :data:`STATE_NAMES`. The
+RMSE leaves out the first ``skip_seconds``; the trajectory measures
+(:func:`~optistate_env.metrics.trajectory_metrics`, ``docs/metrics.md``) take the whole replay,
+which starts at the true state. A measure a run is too short for is nan, and
+``trajectory_notes`` says why.
 """
 
 from __future__ import annotations
@@ -35,7 +42,12 @@ from tqdm import tqdm
 from optistate_env.conventions import STATE_NAMES
 from optistate_env.estimation.recording import Recording, replay
 from optistate_env.estimators import EstimatorSpec, attach_truth, parse_specs
-from optistate_env.metrics import per_component, state_rmse
+from optistate_env.metrics import (
+    TRAJECTORY_COLUMNS,
+    per_component,
+    state_rmse,
+    trajectory_metrics,
+)
 from optistate_env.robots.robot import Robot
 from optistate_env.study.trial import run_trial
 
@@ -103,6 +115,10 @@ def offline_metrics(
             k0 = int(skip_seconds / run.meta.get("dt", 0.005))
             m = rmse_per_component(x[k0:], run["true_state"][k0:])
             m["rejected"] = _rejected(est)
+            tm = trajectory_metrics(x, run["true_state"], run["time"])
+            m |= {c: getattr(tm, c) for c in TRAJECTORY_COLUMNS}
+            m["distance_h_m"] = tm.distance_h_m
+            m["trajectory_notes"] = list(tm.notes)
             metrics[label][terrain] = m
             estimates[label][terrain] = x
     return metrics, estimates
@@ -117,8 +133,10 @@ def _rejected(est: object) -> int:
     return int(total)
 
 
-def _table(metrics: dict, title: str) -> list[str]:
-    cols = [*list(STATE_NAMES), "mean"]
+def _table(metrics: dict, title: str, extra: tuple[str, ...] = ()) -> list[str]:
+    """A markdown table, a row per estimator and terrain: the RMSE per component, their mean,
+    then the ``extra`` columns (the trajectory measures)."""
+    cols = [*list(STATE_NAMES), "mean", *extra]
     lines = [f"### {title}", "", "| estimator | terrain | " + " | ".join(cols) + " |"]
     lines.append("|" + "---|" * (len(cols) + 2))
     for est, by_terrain in metrics.items():
@@ -139,7 +157,18 @@ def write_report(out: Path, metrics: dict, config: dict, plots: list[str] | None
         "",
     ]
     if metrics.get("offline"):
-        lines += [*_table(metrics["offline"], "Offline, same logged inputs"), ""]
+        lines += [
+            "Offline, also the trajectory measures of the whole replay (docs/metrics.md): ATE",
+            "unaligned (the ranking one; every replay starts at the true state) and SE(3)-aligned",
+            "(m), RPE over 1 m and 5 m of true path (m), final drift horizontal and vertical",
+            "(% of the horizontal distance). nan: the run is too short for that measure",
+            "(`trajectory_notes` in metrics.json says why).",
+            "",
+        ]
+        lines += [
+            *_table(metrics["offline"], "Offline, same logged inputs", TRAJECTORY_COLUMNS),
+            "",
+        ]
     if metrics.get("closed_loop"):
         cl = metrics["closed_loop"]
         lines += ["### In the loop (the estimate feeds the MPC)", ""]
