@@ -413,6 +413,7 @@ class OptiStateBaseEnv(gym.Env):
             "depth_frame": np.int64(self._frame_index),
             "depth_new": np.bool_(self._new_frame),
             "fell": np.bool_(False),
+            "left_terrain": np.bool_(False),
         }
         for name in REWARD_TERMS:
             info[name] = np.float64(0.0 if reward_terms is None else reward_terms[name])
@@ -488,10 +489,13 @@ class OptiStateBaseEnv(gym.Env):
         self._steps += 1
         self._truth = self.world.true_state()
         self._sense(self.controller.last_forces)
-        fell = self.world.fallen(self._truth)
+        # off the simulated ground is the world's failure, never the robot's: no fall, truncated
+        left = self.world.left_terrain(self._truth)
+        fell = not left and self.world.fallen(self._truth)
         info = self._info(terms)
         info["fell"] = np.bool_(fell)
-        truncated = (self._steps >= self.max_steps) and not fell
+        info["left_terrain"] = np.bool_(left)
+        truncated = (self._steps >= self.max_steps or left) and not fell
         self._needs_reset = fell or truncated
         if self.render_mode == "human":
             self.render()

@@ -74,11 +74,13 @@ _MANUAL = """
     ``rejected_measurements`` (KF), ``mpc_fallbacks``, ``action_fallbacks`` (ticks of this
     episode whose action was replaced by the filter's estimate, see **Action**),
     ``depth_frame`` (index of the latest frame, −1 before any), ``depth_new`` (a frame arrived
-    this step), ``fell``, and the reward terms.
+    this step), ``fell``, ``left_terrain``, and the reward terms.
 
     **Episode end.** ``terminated`` when the robot falls (trunk below 45 % of its standing height
     or roll/pitch beyond 1 rad), with ``info["fell"] = True``; ``truncated`` after
-    ``episode_seconds``. ``step`` after either (or before the first ``reset``) raises
+    ``episode_seconds``, or with ``info["left_terrain"] = True`` if the trunk is ever beyond the
+    simulated ground (never a fall; the ground follows the robot, so this marks a world's
+    failure, not an estimator's). ``step`` after either (or before the first ``reset``) raises
     ``gymnasium.error.ResetNeeded``: call ``reset``.
 
     **Rendering** (``render_mode``): ``"rgb_array"``, (``render_height``, ``render_width``, 3)

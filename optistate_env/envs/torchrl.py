@@ -43,6 +43,7 @@ INFO_SPECS: dict[str, tuple[tuple[int, ...], torch.dtype]] = {
     "depth_frame": ((), torch.int64),
     "depth_new": ((), torch.bool),
     "fell": ((), torch.bool),
+    "left_terrain": ((), torch.bool),
 }
 
 

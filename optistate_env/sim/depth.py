@@ -186,6 +186,18 @@ class DepthCamera:
         depth[(depth > c.max_range) | (depth < c.min_range)] = 0.0
         return depth
 
+    def upload_terrain(self) -> None:
+        """Send the model's height fields to the GL renderer again (after the terrain's window
+        moved: the ray caster reads the model directly)."""
+        r = self._renderer
+        if r is None:
+            return
+        gl = getattr(r, "_gl_context", None)
+        if gl is not None:
+            gl.make_current()
+        for h in range(self.model.nhfield):
+            mujoco.mjr_uploadHField(self.model, r._mjr_context, h)
+
     def render(self, rng: np.random.Generator, backend: str | None = None) -> np.ndarray:
         """Noisy planar depth (H, W) float32, m; 0 marks missing pixels.
 

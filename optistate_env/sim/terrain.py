@@ -3,8 +3,8 @@
 =========  ========================================================================
 flat       a plane, friction μ ≈ 0.8
 slippery   a plane, μ ≈ 0.2
-incline    flat start, a ramp up (≈ 10°), a plateau, a ramp down, flat again (along +x)
-rough      a height field of smooth random bumps (a few cm) with soft, compliant contact
+incline    courses repeating along x: flat, a ramp up (≈ 10°), a plateau, a ramp down, flat
+rough      smooth random bumps (a few cm) with soft, compliant contact, everywhere
 =========  ========================================================================
 
 Terrain geoms get a higher contact ``priority`` than the robot's, so the terrain's friction and
@@ -22,12 +22,15 @@ from dataclasses import dataclass, fields, replace
 
 import mujoco
 import numpy as np
+from scipy.ndimage import correlate1d
 
 __all__ = ["TERRAINS", "Terrain", "TerrainConfig", "terrain_config", "terrain_list"]
 
 TERRAINS: tuple[str, ...] = ("flat", "slippery", "incline", "rough")
 
 TERRAIN_PRIORITY = 10  # above any robot geom's priority
+TILE = 64  # rough terrain: cells per side of a tile of white noise drawn from one seed
+MAX_CELLS = 4_000_000  # height-field window cells (memory, compile and render cost)
 
 
 @dataclass(frozen=True)
@@ -48,7 +51,8 @@ class TerrainConfig:
         softness: contact time constant (MuJoCo solref), s, in [0.002, 0.2]; 0.02 is
             MuJoCo's stiff default, larger is softer (rough terrain default 0.03).
         damping_ratio: contact damping ratio (solref), in (0, 5].
-        size: half-extent of the terrain patch, m (rough and incline), in [2, 100].
+        size: half-extent of the height-field window that follows the robot, m (rough and
+            incline), in [2, 100]; the window moves when the robot is size / 2 from its centre.
         resolution: height-field grid spacing, m (rough), in [0.01, 0.5].
     """
 
@@ -141,68 +145,212 @@ def terrain_config(kind: str, **overrides: float) -> TerrainConfig:
 class Terrain:
     """One built terrain: adds its geoms to an MjSpec and answers ground-height queries.
 
+    The ground surrounds the robot however far it walks. Flat and slippery ground is a plane.
+    Rough and incline ground is defined over the whole plane as a function of world position
+    (:meth:`height`), and MuJoCo holds a window of it: a height field of half-extent ``size``
+    that :meth:`recentre` moves under the robot by whole grid cells whenever the robot is more
+    than ``size / 2`` from the window's centre. The window's samples are those of the world
+    function at the same world cells wherever the window is, so the surface under the feet does
+    not change when it moves (a test compares a run with and without re-centring).
+
+    - rough: white noise on the world grid, drawn per tile of :data:`TILE` cells from
+      ``(terrain seed, tile index)``, smoothed by a Gaussian of width ``bump_scale``, scaled to
+      ``bump_height`` peak to peak (a soft ``tanh`` limit keeps it inside), and levelled within
+      0.4 m of the spawn point. The terrain seed is drawn from the episode's generator, so the
+      same seed gives the same ground everywhere.
+    - incline: courses repeating along x every ``2·ramp_start + 2·ramp_length +
+      plateau_length``: flat, a ramp up, a plateau, a ramp down, flat; constant along y. The
+      robot spawns on the flat between two courses.
+
     Args:
         config: the episode's parameters (already sampled: spreads are ignored here).
-        rng: generator for the random parts (rough terrain bumps).
+        rng: generator for the random parts (rough terrain: one seed).
     """
 
     def __init__(self, config: TerrainConfig, rng: np.random.Generator) -> None:
         self.config = config
-        self._heights: np.ndarray | None = None
-        if config.kind == "rough":
-            self._heights = self._make_bumps(rng)
+        self.follows = config.kind in ("rough", "incline")
+        self._seed = int(rng.integers(2**63)) if config.kind == "rough" else 0
+        c = config
+        # grid spacing along x and y: the incline is constant along y, so a coarse y grid is exact
+        self._res = (c.resolution, c.resolution if c.kind == "rough" else 1.0)
+        self._half = tuple(max(1, round(c.size / r)) for r in self._res)  # cells from centre
+        cells = [2 * h + 1 for h in self._half]
+        if cells[0] * cells[1] > MAX_CELLS:
+            raise ValueError(
+                f"terrain size {c.size} m at resolution {c.resolution} m: the height field "
+                f"would have {cells[0]} x {cells[1]} cells; expected at most {MAX_CELLS} "
+                "(a smaller size or a coarser resolution)"
+            )
+        if c.kind == "rough":
+            sigma = c.bump_scale / c.resolution
+            r = math.ceil(4.0 * sigma)
+            w = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+            self._kernel = w / w.sum()
+            self._noise_std = float(np.sum(self._kernel**2))  # std of the 2-D smoothed noise
+        self._lo, self._span = self._range()
+        self._centre_cell = (0, 0)
+        self._heights = self._window_heights() if self.follows else None
+        self._geom = -1
+        self._hfield = -1
 
-    # -- geometry -----------------------------------------------------------------------------
-    def _make_bumps(self, rng: np.random.Generator) -> np.ndarray:
+    # -- the world function ---------------------------------------------------------------------
+    def _range(self) -> tuple[float, float]:
+        """Lowest height and height span the window can hold (fixed, so moving it is exact)."""
         c = self.config
-        n = round(2 * c.size / c.resolution) + 1
-        xs = np.linspace(-c.size, c.size, n)
-        # Smooth random field: white noise low-passed with a Gaussian of width bump_scale (FFT).
-        noise = rng.standard_normal((n, n))
-        k = np.fft.fftfreq(n, d=c.resolution)
-        kx, ky = np.meshgrid(k, k, indexing="ij")
-        filt = np.exp(-2.0 * (np.pi * c.bump_scale) ** 2 * (kx**2 + ky**2))
-        field = np.real(np.fft.ifft2(np.fft.fft2(noise) * filt))
-        field -= field.min()
-        peak = field.max()
-        field = field / peak if peak > 0 else field
-        # Flatten the ground under the spawn point (0, 0) smoothly, so every episode starts level.
-        r = np.hypot(*np.meshgrid(xs, xs, indexing="ij"))
-        w = np.clip((r - 0.4) / 0.4, 0.0, 1.0)
-        heights = c.bump_height * (field - 0.5) * w  # zero-mean-ish, level at the spawn
-        return heights  # (n, n) indexed [ix, iy]
+        if c.kind == "rough":
+            return -0.5 * c.bump_height, max(c.bump_height, 1e-6)
+        if c.kind == "incline":
+            return 0.0, math.tan(math.radians(c.slope_deg)) * c.ramp_length + 1e-6
+        return 0.0, 1e-6
+
+    def _incline(self, x: np.ndarray) -> np.ndarray:
+        c = self.config
+        slope = math.tan(math.radians(c.slope_deg))
+        x0, L, P = c.ramp_start, c.ramp_length, c.plateau_length
+        period = 2 * x0 + 2 * L + P
+        u = np.mod(x - x0, period)  # distance past the foot of the latest up ramp
+        top = slope * L
+        return np.where(
+            u <= L,
+            slope * u,
+            np.where(u <= L + P, top, np.where(u <= 2 * L + P, top - slope * (u - L - P), 0.0)),
+        )
+
+    def _noise(self, i0: int, j0: int, ni: int, nj: int) -> np.ndarray:
+        """Unit white noise of world cells [i0, i0 + ni) × [j0, j0 + nj), drawn per tile."""
+        out = np.empty((ni, nj))
+        for ti in range(i0 // TILE, (i0 + ni - 1) // TILE + 1):
+            for tj in range(j0 // TILE, (j0 + nj - 1) // TILE + 1):
+                seq = np.random.SeedSequence([self._seed, ti + 2**31, tj + 2**31])
+                tile = np.random.default_rng(seq).standard_normal((TILE, TILE))
+                a0, b0 = max(i0, ti * TILE), max(j0, tj * TILE)
+                a1, b1 = min(i0 + ni, (ti + 1) * TILE), min(j0 + nj, (tj + 1) * TILE)
+                out[a0 - i0 : a1 - i0, b0 - j0 : b1 - j0] = tile[
+                    a0 - ti * TILE : a1 - ti * TILE, b0 - tj * TILE : b1 - tj * TILE
+                ]
+        return out
+
+    def _cells(self, i0: int, j0: int, ni: int, nj: int) -> np.ndarray:
+        """Heights (ni, nj) of world grid cells ``x = i·res_x``, ``y = j·res_y``, from i0, j0."""
+        c = self.config
+        rx, ry = self._res
+        xs = (i0 + np.arange(ni)) * rx
+        if c.kind == "incline":
+            return np.repeat(self._incline(xs)[:, None], nj, axis=1)
+        if c.kind != "rough":
+            return np.zeros((ni, nj))
+        r = len(self._kernel) // 2
+        noise = self._noise(i0 - r, j0 - r, ni + 2 * r, nj + 2 * r)
+        f = correlate1d(correlate1d(noise, self._kernel, axis=0), self._kernel, axis=1)
+        f = f[r : r + ni, r : r + nj] / self._noise_std
+        # ±3.5 std of the smoothed noise spans bump_height (the peak to peak of a 20 m patch);
+        # tanh keeps every height inside the window's fixed range
+        h = 0.5 * c.bump_height * np.tanh(f / 3.5)
+        ys = (j0 + np.arange(nj)) * ry
+        rad = np.hypot(xs[:, None], ys[None, :])
+        return h * np.clip((rad - 0.4) / 0.4, 0.0, 1.0)  # level at the spawn point
+
+    def _window_heights(self) -> np.ndarray:
+        (ci, cj), (hi, hj) = self._centre_cell, self._half
+        return self._cells(ci - hi, cj - hj, 2 * hi + 1, 2 * hj + 1)
+
+    @property
+    def centre(self) -> tuple[float, float]:
+        """World (x, y) of the height-field window's centre, m (0, 0 for planes)."""
+        return self._centre_cell[0] * self._res[0], self._centre_cell[1] * self._res[1]
+
+    def contains(self, x: float, y: float) -> bool:
+        """Whether the ground MuJoCo simulates reaches (x, y): always for a plane; for a height
+        field, inside its window (which :meth:`recentre` keeps under the robot)."""
+        if not self.follows:
+            return True
+        cx, cy = self.centre
+        return (
+            abs(x - cx) <= self._half[0] * self._res[0]
+            and abs(y - cy) <= self._half[1] * self._res[1]
+        )
 
     def height(self, x: float, y: float) -> float:
         """Ground height at world (x, y), m (bilinear on the height-field grid for rough)."""
         c = self.config
         if c.kind == "incline":
-            slope = math.tan(math.radians(c.slope_deg))
-            x0, L, P = c.ramp_start, c.ramp_length, c.plateau_length
-            top = slope * L
-            if x <= x0:
-                return 0.0
-            if x <= x0 + L:
-                return slope * (x - x0)
-            if x <= x0 + L + P:
-                return top
-            if x <= x0 + 2 * L + P:
-                return top - slope * (x - x0 - L - P)
+            return float(self._incline(np.array(x)))
+        if c.kind != "rough":
             return 0.0
-        if c.kind == "rough":
-            assert self._heights is not None
-            n = self._heights.shape[0]
-            fx = (x + c.size) / c.resolution
-            fy = (y + c.size) / c.resolution
-            ix, iy = int(np.clip(np.floor(fx), 0, n - 2)), int(np.clip(np.floor(fy), 0, n - 2))
-            tx, ty = float(np.clip(fx - ix, 0, 1)), float(np.clip(fy - iy, 0, 1))
-            h = self._heights
-            return float(
-                (1 - tx) * (1 - ty) * h[ix, iy]
-                + tx * (1 - ty) * h[ix + 1, iy]
-                + (1 - tx) * ty * h[ix, iy + 1]
-                + tx * ty * h[ix + 1, iy + 1]
-            )
-        return 0.0
+        assert self._heights is not None
+        rx, ry = self._res
+        fx, fy = x / rx, y / ry
+        i, j = math.floor(fx), math.floor(fy)
+        tx, ty = fx - i, fy - j
+        (ci, cj), (hi, hj) = self._centre_cell, self._half
+        a, b = i - (ci - hi), j - (cj - hj)
+        if 0 <= a < 2 * hi and 0 <= b < 2 * hj:
+            h = self._heights[a : a + 2, b : b + 2]
+        else:  # off the window: the same world function, computed for this cell
+            h = self._cells(i, j, 2, 2)
+        return float(
+            (1 - tx) * (1 - ty) * h[0, 0]
+            + tx * (1 - ty) * h[1, 0]
+            + (1 - tx) * ty * h[0, 1]
+            + tx * ty * h[1, 1]
+        )
+
+    # -- following the robot --------------------------------------------------------------------
+    def needs_recentre(self, x: float, y: float) -> bool:
+        """Whether (x, y) is more than ``size / 2`` from the window's centre (height fields)."""
+        if not self.follows:
+            return False
+        cx, cy = self.centre
+        lim = 0.5 * self.config.size
+        return abs(x - cx) > lim or abs(y - cy) > lim
+
+    def recentre(self, model: mujoco.MjModel, x: float, y: float) -> bool:
+        """Move the height-field window of ``model`` (built by :meth:`add_to`) to the grid cell
+        nearest (x, y), refilling it from the world function. Returns whether it moved (then a
+        renderer must re-upload the height field)."""
+        if not self.follows:
+            return False
+        cell = (round(x / self._res[0]), round(y / self._res[1]))
+        if cell == self._centre_cell:
+            return False
+        self._centre_cell = cell
+        self._heights = self._window_heights()
+        self._write(model)
+        return True
+
+    def bind(self, model: mujoco.MjModel) -> None:
+        """Write the window into the compiled ``model``: MuJoCo rescales a height field's data to
+        [0, 1] when it compiles, while the window keeps one fixed range wherever it is."""
+        if self.follows:
+            self._geom = self._hfield = -1
+            self._write(model)
+            # a geom compiled at its body's frame (pos 0, no rotation) has its pose copied from
+            # the body and its own pos ignored: this one moves
+            model.geom_sameframe[self._geom] = 0
+            # MuJoCo culls ray casts and contacts with the world body's bounding volumes, compiled
+            # around where its geoms were: make them cover the plane, so nothing is culled
+            b = int(model.geom_bodyid[self._geom])
+            a, n = int(model.body_bvhadr[b]), int(model.body_bvhnum[b])
+            if a >= 0:
+                model.bvh_aabb[a : a + n] = [0.0, 0.0, 0.0, 1e6, 1e6, 1e6]
+
+    def _write(self, model: mujoco.MjModel) -> None:
+        assert self._heights is not None
+        if self._geom < 0:
+            self._geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "optistate_terrain")
+            self._hfield = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_HFIELD, "optistate_heights")
+        adr = int(model.hfield_adr[self._hfield])
+        n = self._heights.size
+        model.hfield_data[adr : adr + n] = self._normalised()
+        cx, cy = self.centre
+        model.geom_pos[self._geom] = [cx, cy, self._lo]
+
+    def _normalised(self) -> np.ndarray:
+        """The window as MuJoCo stores it: rows along y (data[iy, ix]), in [0, 1] of the span."""
+        assert self._heights is not None
+        data = (self._heights - self._lo) / self._span
+        return np.clip(data, 0.0, 1.0).T.astype(np.float32).ravel()
 
     # -- MJCF -----------------------------------------------------------------------------------
     def add_to(self, spec: mujoco.MjSpec) -> None:
@@ -230,26 +378,21 @@ class Terrain:
             texrepeat=[8, 8],
             texuniform=True,
         )
-        if c.kind == "rough":
-            assert self._heights is not None
-            h = self._heights
-            lo, hi = float(h.min()), float(h.max())
-            span = max(hi - lo, 1e-6)
-            n = h.shape[0]
-            # MuJoCo height fields are row-major with rows along y: data[iy, ix].
-            data = ((h - lo) / span).T.astype(np.float32).ravel()
+        if self.follows:
+            (hi, hj), (rx, ry) = self._half, self._res
             spec.add_hfield(
-                name="optistate_rough",
-                size=[c.size, c.size, span, 0.1],
-                nrow=n,
-                ncol=n,
-                userdata=data.tolist(),
+                name="optistate_heights",
+                size=[hi * rx, hj * ry, self._span, 0.1],
+                nrow=2 * hj + 1,
+                ncol=2 * hi + 1,
+                userdata=self._normalised().tolist(),
             )
+            cx, cy = self.centre
             world.add_geom(
                 name="optistate_terrain",
                 type=mujoco.mjtGeom.mjGEOM_HFIELD,
-                hfieldname="optistate_rough",
-                pos=[0.0, 0.0, lo],
+                hfieldname="optistate_heights",
+                pos=[cx, cy, self._lo],
                 material="optistate_ground",
                 **common,
             )
@@ -261,41 +404,6 @@ class Terrain:
             material="optistate_ground",
             **common,
         )
-        if c.kind == "incline":
-            self._add_ramps(world, common)
-
-    def _add_ramps(self, world: mujoco.MjsBody, common: dict) -> None:
-        c = self.config
-        a = math.radians(c.slope_deg)
-        x0, L, P = c.ramp_start, c.ramp_length, c.plateau_length
-        top = math.tan(a) * L
-        half_w = c.size / 2
-        t = 0.05  # half-thickness of the ramp slabs
-        slab = L / math.cos(a) / 2
-        # Up ramp: top surface from (x0, 0) to (x0 + L, top).
-        for sign, xa in ((+1, x0), (-1, x0 + 2 * L + P)):
-            mid = np.array([xa + sign * L / 2, 0.0, top / 2])
-            normal = np.array([-sign * math.sin(a), 0.0, math.cos(a)])
-            pos = mid - t * normal
-            q = [math.cos(-sign * a / 2), 0.0, math.sin(-sign * a / 2), 0.0]
-            world.add_geom(
-                name=f"optistate_ramp_{'up' if sign > 0 else 'down'}",
-                type=mujoco.mjtGeom.mjGEOM_BOX,
-                size=[slab, half_w, t],
-                pos=pos,
-                quat=q,
-                material="optistate_ground",
-                **common,
-            )
-        if P > 0:
-            world.add_geom(
-                name="optistate_plateau",
-                type=mujoco.mjtGeom.mjGEOM_BOX,
-                size=[P / 2, half_w, top / 2],
-                pos=[x0 + L + P / 2, 0.0, top / 2],
-                material="optistate_ground",
-                **common,
-            )
 
 
 def terrain_list(value: str | list[str] | tuple[str, ...]) -> list[str]:

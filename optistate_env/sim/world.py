@@ -125,6 +125,7 @@ class World:
 
     # -- building -----------------------------------------------------------------------------
     def _build(self, terrain_cfg: TerrainConfig, rng: np.random.Generator) -> None:
+        self._check_surrounds(terrain_cfg)
         terrain = Terrain(terrain_cfg, rng)
         spec = self.robot.spec.copy()
         spec.option.timestep = self.config.physics_dt
@@ -134,6 +135,7 @@ class World:
             model = spec.compile()
         except Exception as exc:
             raise ValueError(f"could not compile the world ({terrain_cfg.kind}): {exc}") from exc
+        terrain.bind(model)
         if self._camera is not None:
             self._camera.close()
             self._camera = None
@@ -147,6 +149,21 @@ class World:
             for a in (self.index.joint_qpos, self.index.joint_dof, self.index.actuators)
         )
         self._torque_limit = np.ascontiguousarray(self.robot.torque_limit, dtype=float)
+
+    def _check_surrounds(self, cfg: TerrainConfig) -> None:
+        """A height-field window must reach 1 m past the robot's feet on every side even when it
+        is about to move (the robot ``size / 2`` from its centre)."""
+        if cfg.kind not in ("rough", "incline"):
+            return
+        hips, reach, _ = self.kinematics.leg_geometry()
+        need = 1.0 + float(np.max(np.linalg.norm(hips[:, :2], axis=1)) + np.max(reach))
+        if 0.5 * cfg.size < need:
+            raise ValueError(
+                f"terrain size {cfg.size} m cannot surround this robot: the height-field window "
+                f"moves when the robot is size / 2 from its centre, and must then still reach "
+                f"1 m past its farthest foot ({need:.2f} m from the base); expected size >= "
+                f"{2 * need:.2f} m"
+            )
 
     def reset(self, seed: int | None = None, rng: np.random.Generator | None = None) -> None:
         """Start an episode: terrain (re)drawn from the generator, robot standing at the origin,
@@ -176,6 +193,8 @@ class World:
         ]
         d.qpos[idx.free_qpos + 3 : idx.free_qpos + 7] = [1.0, 0.0, 0.0, 0.0]
         d.qpos[idx.joint_qpos] = self.robot.stand_pose
+        if self.terrain.recentre(m, 0.0, 0.0) and self._camera is not None:
+            self._camera.upload_terrain()
         mujoco.mj_forward(m, d)
         self.imu = IMU(self.config.imu, self.rng)
         self.encoders = Encoders(self.config.encoders, self.rng)
@@ -207,6 +226,7 @@ class World:
         self.data.ctrl[self.index.actuators] = np.clip(tau, -lim, lim)
         for _ in range(n):
             mujoco.mj_step(self.model, self.data)
+        self._follow()
 
     def step_motors(
         self,
@@ -243,6 +263,16 @@ class World:
                 mujoco.mj_step2(m, d)
             else:
                 mujoco.mj_step(m, d)
+        self._follow()
+
+    def _follow(self) -> None:
+        """Keep the terrain's height-field window under the robot (see :class:`Terrain`)."""
+        a = self.index.free_qpos
+        x, y = float(self.data.qpos[a]), float(self.data.qpos[a + 1])
+        if self.terrain.needs_recentre(x, y):
+            self.terrain.recentre(self.model, x, y)
+            if self._camera is not None:
+                self._camera.upload_terrain()
 
     def _sync(self) -> None:
         """Make derived quantities (sensors, kinematics) match the current qpos/qvel."""
@@ -288,6 +318,15 @@ class World:
             or abs(roll) > c.fall_tilt
             or abs(pitch) > c.fall_tilt
         )
+
+    def left_terrain(self, state: np.ndarray | None = None) -> bool:
+        """True when the trunk is beyond the ground MuJoCo simulates (a height-field window that
+        failed to follow: never in normal use, a world's failure and not a fall)."""
+        if state is None:
+            r, _ = self.base_pose()
+        else:
+            r = state[3:6]
+        return not self.terrain.contains(float(r[0]), float(r[1]))
 
     # -- sensors ------------------------------------------------------------------------------
     def read_sensors(self) -> SensorReading:
