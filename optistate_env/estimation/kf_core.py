@@ -12,7 +12,8 @@ Update with ``z = [θ_imu, r_z, ω_imu, v_odom]`` (10,), ``H`` selecting all of 
 
 The kernels are plain loops compiled by numba (12×12 matrices are far too small for BLAS calls
 to pay off); :func:`predict`/:func:`update` work in place on one filter, :func:`step_batch`
-(predict then update) on ``(B, …)`` stacks in parallel.
+(predict then update) on ``(B, …)`` stacks in parallel. :func:`cholesky` and
+:func:`cholesky_solve` are the update's SPD solve, shared with the other filters' kernels.
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ from optistate_env.rotations import euler_matrix_kernel
 
 __all__ = [
     "MEAS_TO_STATE",
+    "cholesky",
+    "cholesky_solve",
     "predict",
     "predict_body",
     "step_batch",
@@ -92,6 +95,51 @@ def _predict(x, P, Rt, Iinv_w, lever_w, f_w, inv_mass, dt, Q):  # pragma: no cov
 
 
 @nb.njit(cache=True, fastmath=False)
+def cholesky(S, L):  # pragma: no cover - compiled
+    """``S = L Lᵀ`` for a symmetric positive definite ``S`` (m, m): writes the lower triangle of
+    ``L`` (m, m) (reads ``S``'s lower triangle only, leaves ``L``'s upper one as it was).
+    Returns False, with ``L`` incomplete, at a pivot that is not positive."""
+    m = S.shape[0]
+    for a in range(m):
+        for b in range(a + 1):
+            s = S[a, b]
+            for k in range(b):
+                s -= L[a, k] * L[b, k]
+            if a == b:
+                if s <= 0.0:
+                    return False
+                L[a, a] = np.sqrt(s)
+            else:
+                L[a, b] = s / L[b, b]
+    return True
+
+
+@nb.njit(cache=True, fastmath=False)
+def cholesky_solve(L, B):  # pragma: no cover - compiled
+    """``B ← S⁻¹ B`` in place (``B``: (m, n), n right-hand sides), with ``L`` the factor
+    :func:`cholesky` wrote for ``S``: forward substitution with ``L``, then back substitution
+    with ``Lᵀ``, row by row (each element's arithmetic is the one-column solve's, in the same
+    order; the inner loops run along the rows)."""
+    m, n = B.shape
+    for a in range(m):
+        for k in range(a):
+            lak = L[a, k]
+            for i in range(n):
+                B[a, i] -= lak * B[k, i]
+        laa = L[a, a]
+        for i in range(n):
+            B[a, i] /= laa
+    for a in range(m - 1, -1, -1):
+        for k in range(a + 1, m):
+            lka = L[k, a]
+            for i in range(n):
+                B[a, i] -= lka * B[k, i]
+        laa = L[a, a]
+        for i in range(n):
+            B[a, i] /= laa
+
+
+@nb.njit(cache=True, fastmath=False)
 def _update(x, P, z, mask, Rm, meas_to_state):  # pragma: no cover - compiled
     """Joseph-form update on the rows of z where mask is True; returns the rows used."""
     idx = np.empty(10, dtype=np.int64)  # measurement rows used
@@ -115,33 +163,18 @@ def _update(x, P, z, mask, Rm, meas_to_state):  # pragma: no cover - compiled
         y[a] = z[idx[a]] - x[sx[a]]
     # Cholesky S = L Lᵀ (S is SPD: P is SPD, R is SPD).
     L = np.zeros((m, m))
+    if not cholesky(S, L):
+        return -1
+    # K = P Hᵀ S⁻¹: solve S Kᵀ = H P for its 12 columns.
+    Kt = np.empty((m, 12))
     for a in range(m):
-        for b in range(a + 1):
-            s = S[a, b]
-            for k in range(b):
-                s -= L[a, k] * L[b, k]
-            if a == b:
-                if s <= 0.0:
-                    return -1
-                L[a, a] = np.sqrt(s)
-            else:
-                L[a, b] = s / L[b, b]
-    # K = P Hᵀ S⁻¹: solve S Kᵀ = H P for each of the 12 columns.
+        for i in range(12):
+            Kt[a, i] = P[sx[a], i]
+    cholesky_solve(L, Kt)
     K = np.empty((12, m))
-    col = np.empty(m)
     for i in range(12):
         for a in range(m):
-            s = P[sx[a], i]
-            for k in range(a):
-                s -= L[a, k] * col[k]
-            col[a] = s / L[a, a]
-        for a in range(m - 1, -1, -1):
-            s = col[a]
-            for k in range(a + 1, m):
-                s -= L[k, a] * col[k]
-            col[a] = s / L[a, a]
-        for a in range(m):
-            K[i, a] = col[a]
+            K[i, a] = Kt[a, i]
     for i in range(12):
         s = 0.0
         for a in range(m):
