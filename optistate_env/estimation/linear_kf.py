@@ -51,14 +51,24 @@ non-finite or outside :class:`~optistate_env.estimation.base.ScreeningConfig`'s 
 used: the last valid orientation / gyro rate is held, and a rejected accelerometer reading makes
 the prediction assume zero world acceleration for that tick. Rejected encoder readings skip the
 kinematic update; a leg whose measurement is non-finite or absurd is left out of the update.
+A tick whose result is not finite is rolled back (counted as "numerical"), and so is an update
+whose innovation covariance is not positive definite.
+
+The tick after the kinematics is one compiled kernel (numba, plain loops over preallocated
+buffers: the matrices are far too small for BLAS calls to pay off); the innovation covariance
+is solved by Cholesky with :mod:`~optistate_env.estimation.kf_core`'s kernels. Its arithmetic
+is the equations above term by term; ``tests/estimation/test_linear_kf_reference.py`` keeps a
+plain-NumPy copy of the filter and checks the kernel against it.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numba as nb
 import numpy as np
 
 from optistate_env.conventions import LEG_NAMES, SensorReading
@@ -67,10 +77,10 @@ from optistate_env.estimation.base import (
     ScreeningConfig,
     check_inputs,
     check_state,
-    unwrap_to,
 )
+from optistate_env.estimation.kf_core import cholesky, cholesky_solve
 from optistate_env.estimation.noise import NoiseModel, default_noise_path, load_noise
-from optistate_env.rotations import matrix_from_euler
+from optistate_env.rotations import euler_matrix_kernel, matrix_from_euler, wrap_angle_kernel
 
 if TYPE_CHECKING:  # either loader's robot: the estimators read the same fields of both
     from optistate_env.robots import Robot, RobotModel
@@ -97,12 +107,15 @@ LINEAR_KF_MEAS_NAMES = (
 )
 
 _NX, _NZ = 18, 28
-_GRAVITY = np.array([0.0, 0.0, -9.81])
-# Measurement rows of each leg: p_rel (3), v_leg (3), foot_z (1).
-_LEG_ROWS = [np.r_[3 * i : 3 * i + 3, 12 + 3 * i : 15 + 3 * i, 24 + i] for i in range(4)]
-# The leg of each state (index 4: none) and of each measurement row.
-_STATE_LEG = np.r_[np.full(6, 4), np.repeat(np.arange(4), 3)]
-_MEAS_LEG = np.r_[np.repeat(np.arange(4), 3), np.repeat(np.arange(4), 3), np.arange(4)]
+_GRAVITY_Z = -9.81  # m/s², world z
+# Rejection bits of the compiled tick, and their reasons.
+_BITS = ((1, "orientation"), (2, "gyro"), (4, "accel"), (8, "numerical"))
+# The compiled tick's work matrices (each (_NZ, _NZ), the leading block used) and vectors.
+_N_MATS, _N_VECS = 9, 7
+_HP, _S, _L, _KRT, _AT, _T, _APA, _KRK, _P_SAVED = range(_N_MATS)
+_S_SAVED, _A_W, _TRUST, _Q_SCALE, _R_SCALE, _Y, _DS = range(_N_VECS)
+# The compiled tick's settings (``prm``): the config's and its screening's.
+_DT, _Q_SWING, _R_SWING, _RAMP, _TILT, _GYRO_LIM, _ACCEL_LIM, _V_LIM, _H_LIM = range(9)
 
 
 def _measurement_matrix() -> np.ndarray:
@@ -113,6 +126,308 @@ def _measurement_matrix() -> np.ndarray:
         H[12 + 3 * i : 15 + 3 * i, 3:6] = np.eye(3)  # v_leg = v
         H[24 + i, 8 + 3 * i] = 1.0  # foot_z = p_foot_z
     return H
+
+
+def _sparse_rows(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each row's two terms of ``H`` (none has more): columns and values (n, 2), a row with one
+    non-zero padded with a zero term (adding ``0 × P[0, j]`` changes no finite sum)."""
+    cols, vals = np.zeros((len(H), 2), dtype=np.int64), np.zeros((len(H), 2))
+    for a, row in enumerate(H):
+        (c,) = np.nonzero(row)
+        if not 1 <= len(c) <= 2:
+            raise ValueError(f"H row {a}: expected one or two non-zeros, got {len(c)}")
+        cols[a, : len(c)], vals[a, : len(c)] = c, row[c]
+    return cols, vals
+
+
+# H's terms, for the compiled update (numba freezes global arrays as constants).
+_H_COLS, _H_VALS = _sparse_rows(_measurement_matrix())
+
+
+@nb.njit(cache=True)
+def _within(q, dq, q_limit, dq_limit):  # pragma: no cover - compiled
+    """Every ``|q| <= q_limit`` and ``|dq| <= dq_limit`` (NaN fails)."""
+    for i in range(q.size):
+        if not (abs(q[i]) <= q_limit and abs(dq[i]) <= dq_limit):
+            return False
+    return True
+
+
+@nb.njit(cache=True)
+def _screen_imu(euler, gyro, accel, prm, theta, w_R_b, gyro_b, a_w):  # pragma: no cover
+    """Take the IMU reading where it is finite and in range (``theta`` with the yaw unwrapped,
+    ``w_R_b``, ``gyro_b``; otherwise the last valid ones are held) and set the world
+    acceleration ``a_w`` (zero without a valid accelerometer reading). Returns the rejection
+    bits."""
+    bits = 0
+    tilt, g_lim, a_lim = prm[_TILT], prm[_GYRO_LIM], prm[_ACCEL_LIM]
+    if abs(euler[0]) <= tilt and abs(euler[1]) <= tilt and abs(euler[2]) < np.inf:
+        theta[0] = euler[0]
+        theta[1] = euler[1]
+        theta[2] = theta[2] + wrap_angle_kernel(euler[2] - theta[2])
+        euler_matrix_kernel(euler[0], euler[1], euler[2], w_R_b)
+    else:
+        bits |= 1
+    if abs(gyro[0]) <= g_lim and abs(gyro[1]) <= g_lim and abs(gyro[2]) <= g_lim:
+        for r in range(3):
+            gyro_b[r] = gyro[r]
+    else:
+        bits |= 2
+    if abs(accel[0]) <= a_lim and abs(accel[1]) <= a_lim and abs(accel[2]) <= a_lim:
+        for r in range(3):
+            a_w[r] = w_R_b[r, 0] * accel[0] + w_R_b[r, 1] * accel[1] + w_R_b[r, 2] * accel[2]
+        a_w[2] += _GRAVITY_Z
+    else:
+        bits |= 4
+        for r in range(3):
+            a_w[r] = 0.0
+    return bits
+
+
+@nb.njit(cache=True)
+def _trust(contact, in_contact, since_td, initialised, prm, trust):  # pragma: no cover
+    """``trust`` (4,) in each leg's contact: the reference ``contact`` (4,) clipped to [0, 1]
+    (NaN reads as swing), ramped up linearly over ``touchdown_ramp`` after each reference
+    touchdown (the foot lands after the plan says, and sinks into and rebounds from the ground:
+    a still-foot measurement it is not); updates the legs' ``in_contact`` and ``since_td`` (s)."""
+    dt, ramp = prm[_DT], prm[_RAMP]
+    for j in range(4):
+        c = contact[j] if contact[j] > 0.0 else 0.0
+        c = c if c < 1.0 else 1.0
+        if initialised and c > 0.5 and in_contact[j] <= 0.5:
+            since_td[j] = 0.0
+        in_contact[j] = c
+        if ramp > 0:
+            c = c * min(since_td[j] * (1.0 / ramp), 1.0)
+        since_td[j] += dt
+        trust[j] = c
+
+
+@nb.njit(cache=True)
+def _legs_world(p_b, pdot_b, w_R_b, gyro_b, kin_w):  # pragma: no cover - compiled
+    """``kin_w[0]`` = relative foot positions ``w_R_b p_b,i`` and ``kin_w[1]`` = leg velocities
+    ``−w_R_b (ṗ_b,i + ω_b × p_b,i)``, (4, 3) each."""
+    wx, wy, wz = gyro_b[0], gyro_b[1], gyro_b[2]
+    for i in range(4):
+        px, py, pz = p_b[i, 0], p_b[i, 1], p_b[i, 2]
+        ux = pdot_b[i, 0] + (wy * pz - wz * py)
+        uy = pdot_b[i, 1] + (wz * px - wx * pz)
+        uz = pdot_b[i, 2] + (wx * py - wy * px)
+        for r in range(3):
+            kin_w[0, i, r] = w_R_b[r, 0] * px + w_R_b[r, 1] * py + w_R_b[r, 2] * pz
+            kin_w[1, i, r] = -(w_R_b[r, 0] * ux + w_R_b[r, 1] * uy + w_R_b[r, 2] * uz)
+
+
+@nb.njit(cache=True)
+def _predict(s, P, a_w, Q, q_scale, dt):  # pragma: no cover - compiled
+    """``r ← r + v ΔT``, ``v ← v + a_w ΔT``; ``P ← F P Fᵀ + Q ∘ q_scale q_scaleᵀ``."""
+    for r in range(3):
+        s[r] += dt * s[3 + r]
+    for r in range(3):
+        s[3 + r] += dt * a_w[r]
+    for r in range(3):  # F P: rows of r += ΔT rows of v
+        for j in range(_NX):
+            P[r, j] += dt * P[3 + r, j]
+    for i in range(_NX):  # (F P) Fᵀ: columns of r += ΔT columns of v
+        for r in range(3):
+            P[i, r] += dt * P[i, 3 + r]
+    for i in range(_NX):
+        for j in range(_NX):
+            P[i, j] += Q[i, j] * (q_scale[i] * q_scale[j])
+
+
+@nb.njit(cache=True)
+def _update(s, P, z, rows, m, R, r_scale, mats, vecs):  # pragma: no cover - compiled
+    """Joseph-form update with the rows ``rows[:m]`` of ``z`` (28,), ``H`` and ``R`` (28, 28)
+    (times ``r_scale r_scaleᵀ``). Returns False, with ``s`` and ``P`` unchanged, when the
+    innovation covariance is not positive definite. Products run over H's non-zeros; the
+    transposes (``Kᵀ``, ``(K R)ᵀ``, ``Aᵀ``) are kept so that every inner loop is contiguous."""
+    HP, S, L, KRt = mats[_HP], mats[_S], mats[_L], mats[_KRT]
+    At, T, APA, KRK = mats[_AT], mats[_T], mats[_APA], mats[_KRK]
+    y, ds = vecs[_Y], vecs[_DS]
+    # H P (m, 18)
+    for a in range(m):
+        ra = rows[a]
+        for j in range(_NX):
+            HP[a, j] = 0.0
+        for t in range(2):
+            k, h = _H_COLS[ra, t], _H_VALS[ra, t]
+            for j in range(_NX):
+                HP[a, j] += h * P[k, j]
+    # S = H P Hᵀ + R (scaled; its lower triangle), innovation y = z − H s
+    for a in range(m):
+        ra = rows[a]
+        for b in range(a + 1):
+            rb = rows[b]
+            acc = 0.0
+            for t in range(2):
+                acc += HP[a, _H_COLS[rb, t]] * _H_VALS[rb, t]
+            S[a, b] = acc + R[ra, rb] * (r_scale[ra] * r_scale[rb])
+        acc = 0.0
+        for t in range(2):
+            acc += _H_VALS[ra, t] * s[_H_COLS[ra, t]]
+        y[a] = z[ra] - acc
+    if not cholesky(S[:m, :m], L[:m, :m]):
+        return False
+    # K = P Hᵀ S⁻¹ (18, m), kept as Kᵀ = S⁻¹ H P: solved in place of H P
+    Kt = HP[:m]
+    cholesky_solve(L[:m, :m], Kt)
+    # s ← s + K y
+    for i in range(_NX):
+        ds[i] = 0.0
+    for a in range(m):
+        for i in range(_NX):
+            ds[i] += Kt[a, i] * y[a]
+    for i in range(_NX):
+        s[i] += ds[i]
+    # Aᵀ = (I − K H)ᵀ and (K R)ᵀ
+    for j in range(_NX):
+        for i in range(_NX):
+            At[j, i] = 0.0
+    for b in range(m):
+        for i in range(_NX):
+            KRt[b, i] = 0.0
+    for a in range(m):
+        ra = rows[a]
+        for t in range(2):
+            j, h = _H_COLS[ra, t], _H_VALS[ra, t]
+            for i in range(_NX):
+                At[j, i] += Kt[a, i] * h
+        for b in range(m):
+            rv = R[ra, rows[b]]
+            if rv != 0.0:
+                rv *= r_scale[ra] * r_scale[rows[b]]
+                for i in range(_NX):
+                    KRt[b, i] += Kt[a, i] * rv
+    for j in range(_NX):
+        for i in range(_NX):
+            At[j, i] = (1.0 if i == j else 0.0) - At[j, i]
+    # Joseph form: P ← A P Aᵀ + K R Kᵀ (its upper triangle, mirrored)
+    for i in range(_NX):
+        for j in range(_NX):
+            T[i, j] = 0.0
+        for k in range(_NX):
+            aik = At[k, i]
+            for j in range(_NX):
+                T[i, j] += aik * P[k, j]
+    for i in range(_NX):
+        for j in range(i, _NX):
+            APA[i, j] = 0.0
+            KRK[i, j] = 0.0
+        for k in range(_NX):
+            tik = T[i, k]
+            for j in range(i, _NX):
+                APA[i, j] += tik * At[k, j]
+        for b in range(m):
+            kri = KRt[b, i]
+            for j in range(i, _NX):
+                KRK[i, j] += kri * Kt[b, j]
+    for i in range(_NX):
+        for j in range(i, _NX):
+            v = APA[i, j] + KRK[i, j]
+            P[i, j] = v
+            P[j, i] = v
+    return True
+
+
+@nb.njit(cache=True)
+def _tick(s, P, initialised, aligned, fk_ok, euler, gyro, accel, contact, p_b, pdot_b, held,
+          w_R_b, legs, feet, base_mask, Q, R, prm, z, mask, rows, mats, vecs, kin_w, x,
+          cov):  # fmt: skip  # pragma: no cover - compiled
+    """One tick in place, after the kinematics (``p_b``, ``pdot_b`` (4, 3) of the reading, or
+    of the stand pose and zero when ``fk_ok`` is False): the IMU's screening, the legs' trust,
+    then the first tick's initialisation or predict and update, then the output ``x`` (12,) and
+    ``cov``'s (r, v) blocks. ``held`` (2, 3): θ and the gyro rate last taken; ``legs`` (2, 4):
+    each leg's clipped reference contact and time since touchdown; ``feet`` (2, 4): foot radii
+    and foot-height measurements. ``z``, ``mask`` (28,) are written when the update runs.
+    Returns (rejection bits, legs left out as absurd)."""
+    dt, q_swing, r_swing = prm[_DT], prm[_Q_SWING], prm[_R_SWING]
+    v_lim, h_lim = prm[_V_LIM], prm[_H_LIM]
+    theta, gyro_b, in_contact = held[0], held[1], legs[0]
+    foot_radius, foot_z, trust = feet[0], feet[1], vecs[_TRUST]
+    bits = _screen_imu(euler, gyro, accel, prm, theta, w_R_b, gyro_b, vecs[_A_W])
+    _trust(contact, in_contact, legs[1], initialised, prm, trust)
+    _legs_world(p_b, pdot_b, w_R_b, gyro_b, kin_w)
+    n_bad = 0
+    if not initialised:
+        if not aligned:  # height over the stance feet (all four if none is in stance)
+            n, acc = 0, 0.0
+            for j in range(4):
+                if in_contact[j] > 0.5:
+                    acc += foot_radius[j] - kin_w[0, j, 2]
+                    n += 1
+            if n == 0:
+                for j in range(4):
+                    acc += foot_radius[j] - kin_w[0, j, 2]
+                n = 4
+            s[2] = acc / n
+        for j in range(4):
+            for r in range(3):
+                s[6 + 3 * j + r] = s[r] + kin_w[0, j, r]
+    else:
+        s_saved, P_saved = vecs[_S_SAVED], mats[_P_SAVED]
+        for i in range(_NX):
+            s_saved[i] = s[i]
+            for j in range(_NX):
+                P_saved[i, j] = P[i, j]
+        q_scale, r_scale = vecs[_Q_SCALE], vecs[_R_SCALE]
+        for i in range(_NX):  # the feet's noise is inflated out of contact
+            q_scale[i] = 1.0
+            if i >= 6:
+                q_scale[i] = np.sqrt(1.0 + (1.0 - trust[(i - 6) // 3]) * (q_swing - 1.0))
+        _predict(s, P, vecs[_A_W], Q, q_scale, dt)
+        if fk_ok:
+            for a in range(_NZ):
+                mask[a] = base_mask[a]
+            for i in range(4):
+                r_scale_i = np.sqrt(1.0 + (1.0 - trust[i]) * (r_swing - 1.0))
+                good = True
+                for r in range(3):
+                    z[3 * i + r] = kin_w[0, i, r]
+                    z[12 + 3 * i + r] = kin_w[1, i, r]
+                    r_scale[3 * i + r] = r_scale_i
+                    r_scale[12 + 3 * i + r] = r_scale_i
+                    if not (abs(kin_w[1, i, r]) <= v_lim and abs(kin_w[0, i, r]) <= h_lim):
+                        good = False
+                z[24 + i] = foot_z[i]
+                r_scale[24 + i] = r_scale_i
+                if not good:  # the leg's rows are left out
+                    n_bad += 1
+                    for r in range(3):
+                        mask[3 * i + r] = False
+                        mask[12 + 3 * i + r] = False
+                    mask[24 + i] = False
+            m = 0
+            for a in range(_NZ):
+                if mask[a]:
+                    rows[m] = a
+                    m += 1
+            if m > 0 and not _update(s, P, z, rows, m, R, r_scale, mats, vecs):
+                bits |= 8
+        finite = True
+        for i in range(_NX):
+            if not math.isfinite(s[i]):
+                finite = False
+            for j in range(_NX):
+                if not math.isfinite(P[i, j]):
+                    finite = False
+        if not finite:
+            for i in range(_NX):
+                s[i] = s_saved[i]
+                for j in range(_NX):
+                    P[i, j] = P_saved[i, j]
+            bits |= 8
+    for r in range(3):
+        x[r] = theta[r]
+        x[3 + r] = s[r]
+        x[6 + r] = w_R_b[r, 0] * gyro_b[0] + w_R_b[r, 1] * gyro_b[1] + w_R_b[r, 2] * gyro_b[2]
+        x[9 + r] = s[3 + r]
+        for c in range(3):
+            cov[3 + r, 3 + c] = P[r, c]
+            cov[3 + r, 9 + c] = P[r, 3 + c]
+            cov[9 + r, 3 + c] = P[3 + r, c]
+            cov[9 + r, 9 + c] = P[3 + r, 3 + c]
+    return bits, n_bad
 
 
 def default_linear_kf_noise(dt: float = 0.005) -> NoiseModel:
@@ -228,17 +543,26 @@ class LinearKF(Estimator):
         self.Q = np.array(noise.Q)
         self.R = np.array(noise.R)
         self.H = _measurement_matrix()
-        self._foot_radius = np.array([leg.foot_radius for leg in robot.legs], dtype=float)
-        self._foot_z = c.ground_height + self._foot_radius
-        self._p_stand = self.kin.foot_positions(robot.stand_pose)
+        foot_radius = np.array([leg.foot_radius for leg in robot.legs], dtype=float)
+        self._feet = np.stack([foot_radius, c.ground_height + foot_radius])  # (2, 4)
+        # The stand pose's feet (and zero rates) stand in for rejected encoder readings; read-only,
+        # as the kinematics' own results are, so the kernel sees one array type.
+        self._p_stand = np.array(self.kin.foot_positions(robot.stand_pose), dtype=float)
+        self._zeros_43 = np.zeros((4, 3))
+        for a in (self._p_stand, self._zeros_43):
+            a.flags.writeable = False
         self._base_mask = np.ones(_NZ, dtype=bool)
         self._base_mask[24:] = c.foot_height_measurement
-        self._n_base = int(self._base_mask.sum())  # the unmasked rows form a prefix
-        self._H_base = np.ascontiguousarray(self.H[: self._n_base])
-        self._eye = np.eye(_NX)
-        self._cov_fixed = np.zeros((12, 12))
-        self._cov_fixed[0:3, 0:3] = np.diag(np.asarray(c.theta_var, dtype=float))
-        self._cov_fixed[6:9, 6:9] = c.omega_var * np.eye(3)
+        scr = c.screening
+        self._prm = np.array(
+            [c.dt, c.swing_q_scale, c.swing_r_scale, c.touchdown_ramp, scr.tilt_limit,
+             scr.gyro_limit, scr.accel_limit, scr.velocity_limit, scr.height_limit]
+        )  # fmt: skip
+        # The compiled tick's work space, allocated once.
+        self._mats = np.zeros((_N_MATS, _NZ, _NZ))
+        self._vecs = np.zeros((_N_VECS, _NZ))
+        self._kin_w = np.zeros((2, 4, 3))  # relative foot positions, leg velocities (world)
+        self._rows = np.zeros(_NZ, dtype=np.int64)
         self.reset()
 
     # -- lifecycle ------------------------------------------------------------------------
@@ -256,15 +580,23 @@ class LinearKF(Estimator):
             self.s[3:6] = self._x0[9:12]
         self.P = np.diag(np.r_[np.full(3, c.p0_position), np.full(3, c.p0_velocity),
                                np.full(12, c.p0_foot)])  # fmt: skip
-        self._theta = np.zeros(3) if self._x0 is None else self._x0[0:3].copy()
-        self._w_R_b = matrix_from_euler(self._theta)
-        self._gyro_b = np.zeros(3) if self._x0 is None else self._w_R_b.T @ self._x0[6:9]
+        # θ (yaw unwrapped) and the gyro rate last taken from the IMU, held over rejections.
+        self._held = np.zeros((2, 3))
+        self._w_R_b = np.eye(3)
+        if self._x0 is not None:
+            self._held[0] = self._x0[0:3]
+            self._w_R_b = matrix_from_euler(self._x0[0:3])
+            self._held[1] = self._w_R_b.T @ self._x0[6:9]
         self.state = np.zeros(12) if self._x0 is None else self._x0.copy()
+        self.cov = np.zeros((12, 12))  # θ and ω: the fixed variances; r, v: P's, each tick
+        self.cov[0:3, 0:3] = np.diag(np.asarray(c.theta_var, dtype=float))
+        self.cov[6:9, 6:9] = c.omega_var * np.eye(3)
         self._set_output_cov()
         self.last_z = np.zeros(_NZ)
         self.last_mask = np.zeros(_NZ, dtype=bool)
-        self._in_contact = np.zeros(4)
-        self._since_touchdown = np.full(4, np.inf)  # s; a leg in contact at the start is settled
+        # Per leg: the clipped reference contact, the time since its touchdown (s; a leg in
+        # contact at the start is settled).
+        self._legs = np.array([np.zeros(4), np.full(4, np.inf)])
 
     # -- one tick -------------------------------------------------------------------------
     def step(self, reading: SensorReading, forces_w: np.ndarray, contact: np.ndarray) -> np.ndarray:
@@ -272,150 +604,35 @@ class LinearKF(Estimator):
         ``contact`` (4,) is the gait's reference contact now (``forces_w`` (12,) is checked for
         its shape only). Returns x̂ (12,)."""
         _, c = check_inputs(reading, forces_w, contact)
-        trust = self._trust(c)
         scr, imu = self.config.screening, reading.imu
-
-        euler = np.asarray(imu.euler, dtype=float)
-        # One reduction checks range and finiteness: NaN and ±inf fail the comparison.
-        if np.abs(euler[:2]).max() <= scr.tilt_limit and np.abs(euler[2]) < np.inf:
-            self._theta = np.array([euler[0], euler[1], unwrap_to(self._theta[2], euler[2])])
-            self._w_R_b = matrix_from_euler(euler)
-        else:
-            self._reject("orientation")  # hold the last valid orientation
-        w_R_b = self._w_R_b
-        gyro = np.asarray(imu.gyro_b, dtype=float)
-        if np.abs(gyro).max() <= scr.gyro_limit:
-            self._gyro_b = gyro.copy()
-        else:
-            self._reject("gyro")  # hold the last valid rate
-        accel = np.asarray(imu.accel_b, dtype=float)
-        if np.abs(accel).max() <= scr.accel_limit:
-            a_w = w_R_b @ accel + _GRAVITY
-        else:
-            self._reject("accel")
-            a_w = np.zeros(3)  # no valid reading: assume zero world acceleration this tick
-
-        kin = self._kinematics(reading)
-        if not self._initialised:
-            self._initialise(kin)
-        else:
-            saved = (self.s.copy(), self.P.copy())
-            leg_q = 1.0 + (1.0 - trust) * (self.config.swing_q_scale - 1.0)
-            self._predict(a_w, np.sqrt(np.append(leg_q, 1.0))[_STATE_LEG])
-            if kin is not None:
-                leg_r = 1.0 + (1.0 - trust) * (self.config.swing_r_scale - 1.0)
-                self._update(*kin, np.sqrt(leg_r)[_MEAS_LEG])
-            if not (np.isfinite(self.s).all() and np.isfinite(self.P).all()):
-                self.s, self.P = saved
-                self._reject("numerical")
-        x = self.state
-        x[0:3] = self._theta
-        x[3:6] = self.s[0:3]
-        x[6:9] = w_R_b @ self._gyro_b
-        x[9:12] = self.s[3:6]
-        self._set_output_cov()
-        return x.copy()
-
-    def _trust(self, contact: np.ndarray) -> np.ndarray:
-        """(4,) trust in each leg's contact: the reference contact clipped to [0, 1] (non-finite
-        reads as swing), ramped up linearly over ``touchdown_ramp`` after each reference
-        touchdown (the foot lands after the plan says, and sinks into and rebounds from the
-        ground: a still-foot measurement it is not)."""
-        c = np.fmin(np.fmax(contact, 0.0), 1.0)  # fmax/fmin map NaN to the bound: NaN -> 0
-        if self._initialised:
-            self._since_touchdown[(c > 0.5) & (self._in_contact <= 0.5)] = 0.0
-        self._in_contact = c
-        ramp = self.config.touchdown_ramp
-        if ramp > 0:
-            c = c * np.minimum(self._since_touchdown * (1.0 / ramp), 1.0)
-        self._since_touchdown += self.config.dt
-        return c
-
-    def _kinematics(self, reading: SensorReading) -> tuple[np.ndarray, np.ndarray] | None:
-        """Relative foot positions and leg velocities (4, 3) each, world frame, or None when
-        the encoder readings are rejected."""
-        scr = self.config.screening
         q, dq = np.asarray(reading.q, dtype=float), np.asarray(reading.dq, dtype=float)
-        if not (np.abs(q).max() <= scr.joint_limit and np.abs(dq).max() <= scr.joint_rate_limit):
-            self._reject("joints")
-            return None
-        p_b, pdot_b, _ = self.kin.foot_state(q, dq)
-        w_R_b = self._w_R_b
-        wx, wy, wz = self._gyro_b
-        # ω × p for the four feet at once: p @ [ω]ₓᵀ.
-        skew_t = np.array([[0.0, wz, -wy], [-wz, 0.0, wx], [wy, -wx, 0.0]])
-        p_rel_w = p_b @ w_R_b.T
-        v_leg_w = -(pdot_b + p_b @ skew_t) @ w_R_b.T
-        return p_rel_w, v_leg_w
-
-    def _initialise(self, kin: tuple[np.ndarray, np.ndarray] | None) -> None:
-        p_rel_w = kin[0] if kin is not None else self._p_stand @ self._w_R_b.T
-        if self._x0 is None:
-            stance = self._in_contact > 0.5
-            if not stance.any():
-                stance = np.ones(4, dtype=bool)
-            self.s[2] = float(np.mean(self._foot_radius[stance] - p_rel_w[stance, 2]))
-        self.s[6:] = (self.s[0:3] + p_rel_w).ravel()
-        self._initialised = True
-
-    def _predict(self, a_w: np.ndarray, q_scale: np.ndarray) -> None:
-        """``q_scale`` (18,): square roots of the per-state process-noise factors."""
-        s, P, dt = self.s, self.P, self.config.dt
-        s[0:3] += dt * s[3:6]
-        s[3:6] += dt * a_w
-        # P ← F P Fᵀ with F = I + ΔT E (E: ṙ = v), then + Q (swing feet inflated).
-        P[0:3, :] += dt * P[3:6, :]
-        P[:, 0:3] += dt * P[:, 3:6]
-        P += self.Q * np.outer(q_scale, q_scale)
-
-    def _update(self, p_rel_w: np.ndarray, v_leg_w: np.ndarray, r_scale: np.ndarray) -> None:
-        """``r_scale`` (28,): square roots of the per-row measurement-noise factors."""
-        scr = self.config.screening
-        z = np.empty(_NZ)
-        z[0:12] = p_rel_w.ravel()
-        z[12:24] = v_leg_w.ravel()
-        z[24:28] = self._foot_z
-        mask = self._base_mask
-        # A leg's rows are left out when absurd; NaN fails the comparisons too.
-        ok = (np.abs(v_leg_w).max(axis=1) <= scr.velocity_limit) & (
-            np.abs(p_rel_w).max(axis=1) <= scr.height_limit
-        )
-        if not ok.all():
-            mask = mask.copy()
-            for i in np.flatnonzero(~ok):
-                mask[_LEG_ROWS[i]] = False
-                self._reject("odometry")
-        self.last_z, self.last_mask = z, mask
-        if mask is self._base_mask:
-            n = self._n_base
-            H, z, rs = self._H_base, z[:n], r_scale[:n]
-            R = self.R[:n, :n] * np.outer(rs, rs)
+        fk_ok = _within(q, dq, scr.joint_limit, scr.joint_rate_limit)
+        if fk_ok:
+            p_b, pdot_b, _ = self.kin.foot_state(q, dq)
         else:
-            idx = np.flatnonzero(mask)
-            if idx.size == 0:
-                return
-            H, z, rs = self.H[idx], z[idx], r_scale[idx]
-            R = self.R[np.ix_(idx, idx)] * np.outer(rs, rs)
-        P = self.P
-        HP = H @ P
-        S = HP @ H.T
-        S += R
-        try:
-            K = np.linalg.solve(S, HP).T  # P Hᵀ S⁻¹ (S and P symmetric)
-        except np.linalg.LinAlgError:
-            self._reject("numerical")
-            return
-        self.s += K @ (z - H @ self.s)
-        A = self._eye - K @ H
-        P = A @ P @ A.T  # Joseph form: (I − K H) P (I − K H)ᵀ + K R Kᵀ
-        P += K @ R @ K.T
-        self.P = 0.5 * (P + P.T)
+            self._reject("joints")  # no kinematic update (the stand pose places the feet)
+            p_b, pdot_b = self._p_stand, self._zeros_43
+        bits, n_bad = _tick(
+            self.s, self.P, self._initialised, self._x0 is not None, fk_ok,
+            np.asarray(imu.euler, dtype=float), np.asarray(imu.gyro_b, dtype=float),
+            np.asarray(imu.accel_b, dtype=float), c, p_b, pdot_b, self._held, self._w_R_b,
+            self._legs, self._feet, self._base_mask, self.Q, self.R, self._prm,
+            self.last_z, self.last_mask, self._rows, self._mats, self._vecs, self._kin_w,
+            self.state, self.cov,
+        )  # fmt: skip
+        self._initialised = True
+        if bits:
+            for bit, reason in _BITS:
+                if bits & bit:
+                    self._reject(reason)
+        if n_bad:
+            self.rejections["odometry"] += int(n_bad)
+        return self.state.copy()
 
     def _set_output_cov(self) -> None:
-        """``cov`` (12, 12): P's (r, v) block in the 12-state layout, fixed θ and ω variances."""
-        cov, P = self._cov_fixed.copy(), self.P
+        """``cov`` (12, 12)'s (r, v) blocks from P (θ and ω keep their fixed variances)."""
+        cov, P = self.cov, self.P
         cov[3:6, 3:6] = P[0:3, 0:3]
         cov[3:6, 9:12] = P[0:3, 3:6]
         cov[9:12, 3:6] = P[3:6, 0:3]
         cov[9:12, 9:12] = P[3:6, 3:6]
-        self.cov = cov
