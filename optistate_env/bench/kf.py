@@ -1,6 +1,6 @@
 """KF timings for ``optistate bench only=kf``: one filter's predict+update, the whole per-tick step
-(leg odometry included), the invariant EKF's whole step (kinematics included), and batched
-filter-steps per second (the structure-of-arrays
+(leg odometry included), the invariant EKF's and the linear KF's whole step (kinematics
+included), and batched filter-steps per second (the structure-of-arrays
 :class:`~optistate_env.estimation.kf_batch.BatchKF`, and for comparison
 :func:`kf_core.step_batch`, which loops the single-filter kernels over the filters)."""
 
@@ -15,6 +15,7 @@ import numpy as np
 from optistate_env.estimation import kf_core
 from optistate_env.estimation.inekf import InEKF
 from optistate_env.estimation.kf_batch import BatchKF
+from optistate_env.estimation.linear_kf import LinearKF
 from optistate_env.estimation.optistate_kf import OptiStateKF
 from optistate_env.robots import Robot, load_robot
 from optistate_env.rotations import matrix_from_euler
@@ -58,10 +59,9 @@ def _steps_per_s(step, n_filters: int, n_steps: int) -> float:
     return float(np.median(rates))
 
 
-def _inekf_step_us(robot: Robot, run: Any) -> float:
-    """Median µs of :class:`InEKF`'s ``step`` (kinematics included) over the recording ``run``,
-    after one untimed pass (compilation, caches)."""
-    kf = InEKF(robot)
+def _step_us(kf: Any, run: Any) -> float:
+    """Median µs of the estimator ``kf``'s ``step`` (kinematics included) over the recording
+    ``run``, after one untimed pass (compilation, caches)."""
     times = []
     for rep in range(2):
         kf.reset(run["true_state"][0])
@@ -80,10 +80,10 @@ def bench_kf(
     batch_steps: int = 20,
     batch_sizes: tuple[int, ...] = (4096, 8192, 16384, 32768, 65536),
 ) -> dict[str, Any]:
-    """Median wall time of one predict+update (µs), of a full OptiStateKF.step on a logged trot,
-    and filter-steps per second (median over ``batch_steps`` steps, numba threads) of a
-    :class:`BatchKF` for each of ``batch_sizes`` filters (the best is reported as the headline)
-    and of ``kf_core.step_batch`` on ``batch`` filters."""
+    """Median wall time of one predict+update (µs), of a full OptiStateKF.step, InEKF.step and
+    LinearKF.step on a logged trot, and filter-steps per second (median over ``batch_steps``
+    steps, numba threads) of a :class:`BatchKF` for each of ``batch_sizes`` filters (the best
+    is reported as the headline) and of ``kf_core.step_batch`` on ``batch`` filters."""
     robot = load_robot()
     mass = float(robot.kinematics.centroidal(robot.stand_pose)[0])
     dt = 0.005  # the filter's tick (200 Hz)
@@ -113,7 +113,8 @@ def bench_kf(
         kf.step(*inputs)
         times.append(time.perf_counter() - t0)
     step_us = float(np.median(times[10:]) * 1e6)
-    inekf_us = _inekf_step_us(robot, run)
+    inekf_us = _step_us(InEKF(robot), run)
+    linear_kf_us = _step_us(LinearKF(robot), run)
 
     xb, Pb, Rb, Ib, lb, fb, zb, mb = _inputs(robot, rng, max(batch, *batch_sizes))
     soa_rates = {}
@@ -136,6 +137,7 @@ def bench_kf(
         "filter_step_with_odometry_us_median": step_us,
         "inekf_step_us_median": inekf_us,
         "inekf_step_target_us": 40.0,
+        "linear_kf_step_us_median": linear_kf_us,
         "batched_filters": best,
         "batched_filter_steps_per_s_median": soa_rates[best],
         "batched_filter_steps_per_s_by_filters": {str(n): r for n, r in soa_rates.items()},
