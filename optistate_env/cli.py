@@ -368,12 +368,31 @@ def _cmd_reproduce(overrides: dict[str, Any]) -> int:
     return 0
 
 
-BENCH_DEFAULTS: dict[str, Any] = {"only": None}
 BENCH_HELP: dict[str, str] = {
     "only": "comma-separated sections (physics,depth,mpc,closed_loop,kf,env,pipeline,vit,gru,"
-    "online, and soak: one simulated hour, run only when named); null: all but soak",
+    "online; soak and endurance run only when named); null: all but soak and endurance",
+    "endurance.seconds": "simulated seconds per endurance cell (terrain x feedback x robot)",
+    "endurance.terrains": "endurance terrains: comma-separated, or all",
+    "endurance.feedbacks": "what feeds the MPC in each cell: truth and estimator instances",
+    "endurance.robots": "null (the built-in robot) or comma-separated MJCF/URDF paths",
+    "endurance.workers": "processes for the cells (null: one per CPU)",
+    "endurance.seed": "seed of each cell's first episode (episode k: seed + k)",
+    "endurance.episode_seconds": "longest episode; a fall ends one sooner",
 }
-BENCH_TYPES: dict[str, Any] = {"only": str | list[str] | None}
+BENCH_TYPES: dict[str, Any] = {
+    "only": str | list[str] | None,
+    "endurance.robots": str | None,
+    "endurance.workers": int | None,
+    "endurance.terrains": str | list[str],
+    "endurance.feedbacks": str | list[str],
+}
+
+
+def _bench_settings() -> Spec:
+    from optistate_env.bench.endurance import ENDURANCE_DEFAULTS
+
+    defaults = {"only": None, "endurance": dict(ENDURANCE_DEFAULTS)}
+    return _spec("BenchSettings", defaults, BENCH_HELP, BENCH_TYPES)
 
 
 def _cmd_bench(overrides: dict[str, Any]) -> int:
@@ -383,7 +402,8 @@ def _cmd_bench(overrides: dict[str, Any]) -> int:
     only = cfg["only"]
     if isinstance(only, str):
         only = [s for s in only.split(",") if s]
-    sys.stdout.write(json.dumps(run_bench(only), indent=2) + "\n")
+    settings = {"endurance": dict(cfg["endurance"])} if "endurance" in (only or []) else None
+    sys.stdout.write(json.dumps(run_bench(only, settings), indent=2) + "\n")
     return 0
 
 
@@ -443,7 +463,6 @@ _EVALUATE = _spec("EvaluateSettings", EVALUATE_DEFAULTS, EVALUATE_HELP, EVALUATE
 _CLOSED_LOOP = _spec(
     "ClosedLoopSettings", CLOSED_LOOP_DEFAULTS, CLOSED_LOOP_HELP, CLOSED_LOOP_TYPES
 )
-_BENCH = _spec("BenchSettings", BENCH_DEFAULTS, BENCH_HELP, BENCH_TYPES)
 
 
 def _collect_settings() -> Spec:
@@ -488,7 +507,7 @@ SETTINGS: dict[str, Callable[[], Spec]] = {
     "fit-noise": lambda: _FIT_NOISE,
     "evaluate": lambda: _EVALUATE,
     "closed-loop": lambda: _CLOSED_LOOP,
-    "bench": lambda: _BENCH,
+    "bench": _bench_settings,
     "collect": _collect_settings,
     "reproduce": _reproduce_settings,
     "encode": _encode_settings,

@@ -22,6 +22,9 @@ Sections (select with ``only=physics,depth``):
 - ``soak`` (opt-in, not in the default run: about 6-10 minutes): one simulated hour of
   ``ClosedLoop-v0`` on flat ground with the KF fed to the MPC; memory at minute 5 and 60 and its
   growth, falls, non-finite observations (:mod:`optistate_env.study.soak`).
+- ``endurance`` (opt-in: 16 simulated hours by default, ``endurance.seconds=`` shortens each
+  cell): falls per simulated hour, their causes and velocity tracking per terrain × feedback ×
+  robot (:mod:`optistate_env.study.endurance`).
 
 The bench wing holds all the project's timing code, one module per subject: :mod:`.sim`
 (physics, depth, closed loop), :mod:`.mpc`, :mod:`.kf`, :mod:`.env` (env and pipeline),
@@ -67,9 +70,9 @@ class _Section:
     def __init__(self, target: str) -> None:
         self.module, _, self.function = target.partition(":")
 
-    def __call__(self) -> dict[str, Any]:
+    def __call__(self, **settings: Any) -> dict[str, Any]:
         module = importlib.import_module(f"{__name__}.{self.module}")
-        return getattr(module, self.function)()
+        return getattr(module, self.function)(**settings)
 
     def __repr__(self) -> str:
         return f"{__name__}.{self.module}.{self.function}"
@@ -87,13 +90,16 @@ SECTIONS: dict[str, Callable[[], dict[str, Any]]] = {
     "gru": _Section("gru:bench_gru"),
     "vit": _Section("vit:bench_vit"),
     "soak": _Section("soak:bench_soak"),
+    "endurance": _Section("endurance:bench_endurance"),
 }
-OPT_IN = ("soak",)  # run only when named in ``only=``
+OPT_IN = ("soak", "endurance")  # run only when named in ``only=``
 
 
-def run_bench(only: list[str] | None = None) -> dict[str, Any]:
+def run_bench(
+    only: list[str] | None = None, settings: dict[str, dict[str, Any]] | None = None
+) -> dict[str, Any]:
     """Run the selected sections (default: all but :data:`OPT_IN`) and return one JSON-ready
-    dict."""
+    dict. ``settings``: keyword arguments by section (``{"endurance": {"seconds": 600}}``)."""
     names = [n for n in SECTIONS if n not in OPT_IN] if not only else only
     unknown = [n for n in names if n not in SECTIONS]
     if unknown:
@@ -102,6 +108,6 @@ def run_bench(only: list[str] | None = None) -> dict[str, Any]:
     for name in names:
         log.info("bench: %s", name)
         t0 = time.perf_counter()
-        result[name] = SECTIONS[name]()
+        result[name] = SECTIONS[name](**(settings or {}).get(name, {}))
         result[name]["bench_seconds"] = time.perf_counter() - t0
     return result

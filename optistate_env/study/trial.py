@@ -16,7 +16,9 @@ loop).
   truth attachment, ``gru`` as its per-tick estimator: variants without vision only);
 - ``"truth"``: the true state feeds the MPC; the estimator runs beside it (a truth-fed run).
 
-**Measured**: whether and when it fell, the velocity-tracking RMSE (true body-frame vx, vy and
+**Measured**: whether and when it fell (``fall``: time, position and cause, from
+:class:`~optistate_env.study.falls.FallWatch`), whether it left the simulated ground
+(``left_terrain``, never a fall), the velocity-tracking RMSE (true body-frame vx, vy and
 yaw rate against the controller's ramped command, after the first command starts), the
 estimation RMSE of the estimate the trial acts with (angles wrapped, every tick before the end),
 the ticks whose action the env replaced (``substituted_ticks``, failures of the estimator), MPC
@@ -50,6 +52,7 @@ from optistate_env.learning.checkpoint import load_checkpoint
 from optistate_env.learning.gru import GRUConfig
 from optistate_env.metrics import per_component, rmse, state_error, velocity_tracking_error
 from optistate_env.sim.commands import paper_command_mode
+from optistate_env.study.falls import FallWatch
 
 __all__ = ["check_learned", "gru_checkpoint", "run_trial", "trajectory_digest"]
 
@@ -197,6 +200,7 @@ def run_trial(
     start_delay = core.command_config.start_delay
     t0 = time.perf_counter()
     obs, info = env.reset(seed=int(seed))
+    watch = FallWatch(core)
     xy0 = info["true_state"][3:5].copy()
     truths, inputs = [info["true_state"]], [info["inputs"]]
     times, commands = [info["time"]], [info["command"]]
@@ -208,6 +212,7 @@ def run_trial(
         before = ctl.last_solve
         obs, _, term, trunc, info = env.step(a)
         solves += ctl.last_solve is not before
+        watch.record()
         x = info["true_state"]
         truths.append(x)
         if record:
@@ -229,8 +234,10 @@ def run_trial(
         "seed": int(seed),
         "feedback": feedback,
         "fell": bool(info["fell"]),
+        "left_terrain": bool(info["left_terrain"]),
         "seconds": float(info["time"]),
         "vel_rmse": vel.tolist(),
+        "vel_ticks": len(vel_err),
         "est_rmse": per_component(rmse(est_err)),
         # ticks whose action the env replaced by its filter's estimate: each one a failure
         "substituted_ticks": int(info["action_fallbacks"]),
@@ -242,6 +249,10 @@ def run_trial(
         "wall_seconds": wall,
         "trajectory": trajectory_digest(truth),
     }
+    if row["fell"]:
+        row["fall"] = {"time": float(info["time"]),
+                       "position": [float(v) for v in truth[-1, 3:6]],
+                       **watch.cause(truth[-1])}  # fmt: skip
     if record:
         row["recording"] = Recording.from_rows(
             np.asarray(times, dtype=np.float64),

@@ -14,13 +14,16 @@ from optistate_env.control.locomotion import ControllerConfig
 from optistate_env.robots import load_robot
 
 
-def test_the_soak_bench_runs_only_when_named(monkeypatch):
+def test_the_soak_and_endurance_benches_run_only_when_named(monkeypatch):
     ran = []
-    fake = {name: (lambda name=name: ran.append(name) or {}) for name in bench.SECTIONS}
+    fake = {name: (lambda name=name, **kw: ran.append((name, kw)) or {}) for name in bench.SECTIONS}
     monkeypatch.setattr(bench, "SECTIONS", fake)
     monkeypatch.setattr(bench, "machine_info", dict)
-    assert "soak" not in bench.run_bench() and "soak" not in ran
-    assert "soak" in bench.run_bench(["soak"]) and ran[-1] == "soak"
+    out = bench.run_bench()
+    assert not {"soak", "endurance"} & set(out) and not {"soak", "endurance"} & {r for r, _ in ran}
+    assert "soak" in bench.run_bench(["soak"]) and ran[-1] == ("soak", {})
+    bench.run_bench(["endurance"], {"endurance": {"seconds": 5.0}})
+    assert ran[-1] == ("endurance", {"seconds": 5.0})
 
 
 def test_an_unknown_section_is_refused_with_the_known_ones():

@@ -1,0 +1,157 @@
+"""Endurance: a fall is explained and the run goes on; the cell's bookkeeping adds up; the bench
+section and its settings."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from optistate_env.conventions import LEG_NAMES
+from optistate_env.study import endurance as endurance_mod
+from optistate_env.study.endurance import endurance, endurance_cell
+from optistate_env.study.falls import FALL_CAUSES, FallWatch
+from optistate_env.study.trial import run_trial
+
+
+class _FlatWorld:
+    """What FallWatch reads of a world: flat ground at z = 0, feet of radius 0.02."""
+
+    def __init__(self, robot):
+        self.robot = robot
+        self.index = SimpleNamespace(foot_geoms=np.arange(4))
+        self.data = SimpleNamespace(geom_xpos=np.zeros((4, 3)))
+        self.terrain = SimpleNamespace(height=lambda x, y: 0.0)
+        self.config = SimpleNamespace(fall_tilt=1.0)
+
+
+def _watch(builtin_robot, moves, contact):
+    """A FallWatch fed 100 ticks of 5 ms: foot ``i`` at height ``moves[i][1]`` sliding at
+    ``moves[i][0]`` m/s, the gait's reference contact ``contact``."""
+    world = _FlatWorld(builtin_robot)
+    ctl = SimpleNamespace(last_contact=np.asarray(contact, dtype=float))
+    w = FallWatch(SimpleNamespace(world=world, controller=ctl, dt=0.005))
+    r = world.robot.legs[0].foot_radius
+    for k in range(100):
+        for i, (speed, lift) in enumerate(moves):
+            world.data.geom_xpos[i] = [speed * 0.005 * k, 0.0, r + lift]
+        w.record()
+    return w
+
+
+def test_a_sliding_stance_foot_is_a_slip_of_that_leg(builtin_robot):
+    still = (0.0, 0.0)
+    w = _watch(builtin_robot, [still, still, (1.0, 0.0), still], [1, 1, 1, 1])
+    out = w.cause(np.zeros(12))
+    assert out["cause"] == "slip" and out["leg"] == "RL"
+    assert out["slip_seconds"][2] == pytest.approx(99 * 0.005)
+    assert out["condition"] == "low"
+
+
+def test_a_dragged_swing_foot_is_a_stumble(builtin_robot):
+    still, lifted = (0.0, 0.0), (1.0, 0.05)  # a swing foot moving in the air is no stumble
+    w = _watch(builtin_robot, [lifted, (0.8, 0.0), still, still], [0, 0, 1, 1])
+    out = w.cause(np.array([1.2, 0.0] + [0.0] * 10))
+    assert out["cause"] == "stumble" and out["leg"] == "FR"
+    assert out["stumble_seconds"][0] == 0.0 and out["condition"] == "tilt"
+
+
+def test_no_foot_at_fault_names_the_condition(builtin_robot):
+    still = (0.0, 0.0)
+    w = _watch(builtin_robot, [still] * 4, [1, 0, 0, 1])
+    tilted = w.cause(np.array([0.0, -1.3] + [0.0] * 10))
+    assert (tilted["cause"], tilted["leg"]) == ("tilt", None)
+
+
+def test_a_real_fall_is_recorded_with_its_cause(builtin_robot):
+    """A policy that keeps telling the MPC the robot is 0.3 m lower and pitched: it falls."""
+    from optistate_env.study import trial
+
+    def bad(spec, feedback, checkpoint):
+        def policy(obs, info):
+            x = np.asarray(info["true_state"], dtype=np.float32).copy()
+            x[1] += 0.6
+            return x
+
+        return "optistate_kf", policy
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(trial, "_setup", bad)
+    try:
+        row = run_trial("truth", "flat", 0, 6.0, robot=builtin_robot)
+    finally:
+        mp.undo()
+    assert row["fell"] and not row["left_terrain"]
+    fall = row["fall"]
+    assert fall["cause"] in FALL_CAUSES and fall["condition"] in ("tilt", "low")
+    assert fall["leg"] in (None, *LEG_NAMES)
+    assert fall["time"] == pytest.approx(row["seconds"]) and len(fall["position"]) == 3
+
+
+def test_a_cell_goes_on_after_falls_and_errors(monkeypatch):
+    """Scripted episodes: a fall, an exception, a ground left, then fine ones."""
+    script = iter(["fall", "raise", "left", "ok", "ok"])
+    calls = []
+
+    def fake_trial(estimator, terrain, seed, seconds, **kw):
+        calls.append((estimator, seed, seconds, kw["feedback"]))
+        what = next(script)
+        if what == "raise":
+            raise RuntimeError("solver exploded")
+        t = 3.0 if what in ("fall", "left") else seconds
+        row = {"fell": what == "fall", "left_terrain": what == "left", "seconds": t,
+               "vel_rmse": [0.1, 0.2, 0.3], "vel_ticks": 100, "substituted_ticks": 1,
+               "mpc_fallbacks": 0}  # fmt: skip
+        if what == "fall":
+            row["fall"] = {"time": t, "position": [1, 2, 0.1], "cause": "slip", "leg": "FL",
+                           "condition": "low", "slip_seconds": [0.1, 0, 0, 0],
+                           "stumble_seconds": [0, 0, 0, 0]}  # fmt: skip
+        return row
+
+    monkeypatch.setattr(endurance_mod, "run_trial", fake_trial)
+    cell = endurance_cell("rough", "linear_kf", seconds=26.0, seed=7, episode_seconds=10.0)
+    assert [c[1] for c in calls] == [7, 8, 9, 10, 11]  # a new seed after every end
+    assert all(c[0] == "linear_kf" and c[3] == "action" for c in calls)
+    assert cell["n_falls"] == 1 and cell["falls"][0]["seed"] == 7
+    assert cell["falls"][0]["cause"] == "slip" and cell["falls"][0]["time"] == 3.0
+    assert cell["errors"] == [{"seed": 8, "error": "RuntimeError: solver exploded"}]
+    assert [e["seed"] for e in cell["left_terrain"]] == [9]
+    assert cell["simulated_seconds"] == pytest.approx(26.0)
+    assert cell["falls_per_hour"] == pytest.approx(3600.0 / 26.0)
+    np.testing.assert_allclose(cell["vel_rmse"], [0.1, 0.2, 0.3])
+    assert cell["substituted_ticks"] == 4
+
+
+def test_a_cell_whose_episodes_all_raise_ends(monkeypatch):
+    def broken(*args, **kw):
+        raise FloatingPointError("nan everywhere")
+
+    monkeypatch.setattr(endurance_mod, "run_trial", broken)
+    cell = endurance_cell("flat", "truth", seconds=100.0)
+    assert cell["aborted"] == "3 episodes in a row raised" and len(cell["errors"]) == 3
+    assert cell["simulated_seconds"] == 0.0 and math.isnan(cell["falls_per_hour"])
+
+
+def test_bad_settings_are_refused():
+    with pytest.raises(ValueError, match="endurance seconds: expected a positive number"):
+        endurance_cell("flat", "truth", seconds=-1.0)
+    with pytest.raises(ValueError, match="unknown terrain"):
+        endurance_cell("lava", "truth", seconds=1.0)
+    with pytest.raises(ValueError, match="unknown estimator"):
+        endurance_cell("flat", "kalman9000", seconds=1.0)
+    from optistate_env.bench.endurance import bench_endurance
+
+    with pytest.raises(ValueError, match=r"unknown setting\(s\) \['hours'\]"):
+        bench_endurance(hours=1)
+
+
+def test_a_short_grid_runs_every_cell():
+    out = endurance(terrains="flat,rough", feedbacks="truth,linear_kf", seconds=2.0, workers=1)
+    cells = {(c["terrain"], c["feedback"]) for c in out["cells"]}
+    assert cells == {("flat", "truth"), ("flat", "linear_kf"), ("rough", "truth"),
+                     ("rough", "linear_kf")}  # fmt: skip
+    for row in out["table"]:
+        assert row["falls"] == 0 and row["errors"] == 0
+        assert math.isfinite(row["vel_rmse_mean"]) and row["hours"] == pytest.approx(2 / 3600)
