@@ -5,6 +5,7 @@ The reading types are re-exported from :mod:`optistate_env.conventions`, where t
 
 from optistate_env.conventions import IMUReading, SensorReading
 from optistate_env.sim.depth import DEPTH_BACKENDS, DepthCamera, DepthConfig
+from optistate_env.sim.disturbances import DisturbanceRun, Disturbances, Faults, Push
 from optistate_env.sim.sensors import IMU, EncoderConfig, Encoders, IMUConfig
 from optistate_env.sim.terrain import TERRAINS, Terrain, TerrainConfig, terrain_config
 from optistate_env.sim.world import World, WorldConfig
@@ -15,10 +16,14 @@ __all__ = [
     "TERRAINS",
     "DepthCamera",
     "DepthConfig",
+    "DisturbanceRun",
+    "Disturbances",
     "EncoderConfig",
     "Encoders",
+    "Faults",
     "IMUConfig",
     "IMUReading",
+    "Push",
     "SensorReading",
     "Terrain",
     "TerrainConfig",

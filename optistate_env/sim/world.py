@@ -37,6 +37,8 @@ from optistate_env.sim.terrain import Terrain, TerrainConfig, terrain_config
 
 __all__ = ["World", "WorldConfig"]
 
+_GROUND_GEOM = "optistate_terrain"  # the terrain's geom (sim/terrain.py names it)
+
 
 @dataclass(frozen=True)
 class WorldConfig:
@@ -121,6 +123,7 @@ class World:
         self.model: mujoco.MjModel | None = None
         self._camera: DepthCamera | None = None
         self.reuse_forward = True  # see step_motors; a test compares it with plain mj_step
+        self.payload = 0.0  # extra trunk mass, fraction of the robot's mass (set_payload)
         self.reset(seed=seed)
 
     # -- building -----------------------------------------------------------------------------
@@ -149,6 +152,14 @@ class World:
             for a in (self.index.joint_qpos, self.index.joint_dof, self.index.actuators)
         )
         self._torque_limit = np.ascontiguousarray(self.robot.torque_limit, dtype=float)
+        # the disturbance hooks' nominal values (set_payload, set_ground_friction)
+        base = self.index.base_body
+        self._trunk_nominal = (float(model.body_mass[base]), model.body_inertia[base].copy())
+        self._robot_mass = float(np.sum(model.body_mass[self.index.robot_bodies]))
+        self._ground_geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, _GROUND_GEOM)
+        self._ground_friction = float(model.geom_friction[self._ground_geom, 0])
+        if self.payload:
+            self._apply_payload()
 
     def _check_surrounds(self, cfg: TerrainConfig) -> None:
         """A height-field window must reach 1 m past the robot's feet on every side even when it
@@ -180,7 +191,8 @@ class World:
             self._build(cfg, self.rng)
         m, d = self.model, self.data
         assert m is not None
-        mujoco.mj_resetData(m, d)
+        mujoco.mj_resetData(m, d)  # clears any trunk force (xfrc_applied)
+        self.set_ground_friction(None)
         idx = self.index
         ground = max(
             self.terrain.height(x, y)
@@ -327,6 +339,51 @@ class World:
         else:
             r = state[3:6]
         return not self.terrain.contains(float(r[0]), float(r[1]))
+
+    # -- disturbance hooks (sim/disturbances.py) ----------------------------------------------
+    @property
+    def total_mass(self) -> float:
+        """The simulated robot's mass, kg (payload included)."""
+        return float(np.sum(self.model.body_mass[self.index.robot_bodies]))
+
+    def set_trunk_force(self, force_w: np.ndarray) -> None:
+        """Apply a force (3,), N, world frame, at the trunk's centre of mass until cleared
+        (MuJoCo's ``xfrc_applied``; a reset clears it)."""
+        f = np.asarray(force_w, dtype=float)
+        if f.shape != (3,) or not all_finite(f):
+            raise ValueError(f"set_trunk_force: expected a finite (3,) force, got {force_w!r}")
+        self.data.xfrc_applied[self.index.base_body] = [*f, 0.0, 0.0, 0.0]
+
+    def clear_trunk_force(self) -> None:
+        self.data.xfrc_applied[self.index.base_body] = 0.0
+
+    def set_ground_friction(self, mu: float | None) -> None:
+        """The terrain's sliding friction μ (it outranks the robot's geoms in contacts); None
+        restores the terrain's own (every reset does)."""
+        if mu is not None and not (math.isfinite(mu) and 0.0 < mu <= 3.0):
+            raise ValueError(f"set_ground_friction: expected None or μ in (0, 3], got {mu!r}")
+        self.model.geom_friction[self._ground_geom, 0] = self._ground_friction if mu is None else mu
+
+    def set_payload(self, fraction: float) -> None:
+        """Add ``fraction`` × the robot's mass to the trunk body of the simulated model (its
+        inertia scaled by the same ratio; MuJoCo's derived constants recomputed), from the
+        nominal trunk: setting it again replaces it, and it stays through resets and rebuilds.
+        The robot model (pinocchio, what the MPC and the filters use) is not changed."""
+        if not (math.isfinite(fraction) and 0.0 <= fraction <= 1.0):
+            raise ValueError(f"set_payload: expected a fraction in [0, 1], got {fraction!r}")
+        self.payload = float(fraction)
+        self._apply_payload()
+
+    def _apply_payload(self) -> None:
+        m, base = self.model, self.index.base_body
+        mass0, inertia0 = self._trunk_nominal
+        mass = mass0 + self.payload * self._robot_mass
+        m.body_mass[base] = mass
+        m.body_inertia[base] = inertia0 * (mass / mass0)
+        # subtree masses, inverse weights, ...: on a scratch MjData (mj_setConst writes its qpos);
+        # it also recomputes what the terrain's bind overrides (bounding volumes), so bind again
+        mujoco.mj_setConst(m, mujoco.MjData(m))
+        self.terrain.bind(m)
 
     # -- sensors ------------------------------------------------------------------------------
     def read_sensors(self) -> SensorReading:
