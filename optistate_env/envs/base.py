@@ -33,6 +33,7 @@ from optistate_env.features import FeatureRows, FeatureWindow
 from optistate_env.robots.robot import Robot, load_robot
 from optistate_env.rotations import wrap_angle_kernel
 from optistate_env.sim.commands import CommandConfig, CommandGenerator
+from optistate_env.sim.disturbances import DisturbanceRun, Disturbances, Faults
 from optistate_env.sim.terrain import TERRAINS
 from optistate_env.sim.world import World
 
@@ -71,6 +72,8 @@ ENV_KWARGS: dict[str, Any] = {
     "render_mode": None,
     "render_width": 640,
     "render_height": 480,
+    "disturbances": None,
+    "faults": None,
 }
 OBS_BOUND = 1e6  # observations are finite and clipped to ±OBS_BOUND
 ERROR_CAP = 1e3  # the reward's per-component error cap (a non-finite component scores it)
@@ -199,6 +202,11 @@ class OptiStateBaseEnv(gym.Env):
         self.robot = self._load_robot(cfg["robot"])
         self.world = World(robot=self.robot, terrain=cfg["terrain"], seed=0)
         self.n_sub = max(1, round(self.dt / self.world.dt))
+        self.disturbances = Disturbances.from_value(cfg["disturbances"])
+        self.faults = Faults.from_value(cfg["faults"])
+        if self.disturbances.payload:
+            self.world.set_payload(self.disturbances.payload)  # the simulated model only
+        self.disturbance_run: DisturbanceRun | None = None  # made at every reset
         self.controller = LocomotionController(self.robot)
         if abs(self.controller.config.control_dt - self.dt) > 1e-12:
             raise ValueError(
@@ -307,6 +315,11 @@ class OptiStateBaseEnv(gym.Env):
             if not (is_int(v) and 1 <= v <= 4096):
                 raise ValueError(f"{key}: expected an int in [1, 4096] pixels, got {v!r}")
         _command_config(cfg["command"])
+        for key, kind in (("disturbances", Disturbances), ("faults", Faults)):
+            try:
+                kind.from_value(cfg[key])
+            except ValueError as exc:
+                raise ValueError(f"{key}: {exc}") from exc
 
     @classmethod
     def _load_robot(cls, robot: Any) -> Robot:
@@ -332,6 +345,18 @@ class OptiStateBaseEnv(gym.Env):
         self.commands = CommandGenerator(
             self.command_config, np.random.default_rng(rng.integers(2**63))
         )
+        # only a scenario with random pushes draws (so other episodes' streams are unchanged)
+        push_rng = (
+            np.random.default_rng(rng.integers(2**63))
+            if self.disturbances.push_every is not None
+            else None
+        )
+        self.disturbance_run = (
+            DisturbanceRun(self.disturbances, self.faults, self.world, self.dt, push_rng)
+            if self.disturbances.timed or self.faults.timed
+            else None
+        )
+        self._pushing = False
         self.controller.reset()
         self.window.reset()
         self.readings.reset()
@@ -360,7 +385,10 @@ class OptiStateBaseEnv(gym.Env):
         """Read the sensors at the current instant, step the KF, render when due, add a row."""
         w = self.world
         t = w.time
-        self._reading = reading = w.read_sensors()
+        reading = w.read_sensors()
+        if self.disturbance_run is not None:  # sensor faults: everything downstream sees them
+            reading = self.disturbance_run.reading(reading)
+        self._reading = reading
         self.readings.update(reading)
         self._contact = self.controller.gait.contact(t)
         self._forces = np.asarray(forces_w, dtype=float)
@@ -414,6 +442,7 @@ class OptiStateBaseEnv(gym.Env):
             "depth_new": np.bool_(self._new_frame),
             "fell": np.bool_(False),
             "left_terrain": np.bool_(False),
+            "pushing": np.bool_(self._pushing),
         }
         for name in REWARD_TERMS:
             info[name] = np.float64(0.0 if reward_terms is None else reward_terms[name])
@@ -485,6 +514,8 @@ class OptiStateBaseEnv(gym.Env):
         mc = self.controller.act(
             t, x_fb, self._reading.q, self._reading.dq, self._command, strict=False
         )
+        if self.disturbance_run is not None:  # trunk force and ground friction of this tick
+            self._pushing = self.disturbance_run.before_tick(t)
         self.world.step_motors(mc.q_des, mc.dq_des, mc.kp, mc.kd, mc.tau_ff, n=self.n_sub)
         self._steps += 1
         self._truth = self.world.true_state()

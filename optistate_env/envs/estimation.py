@@ -74,7 +74,8 @@ _MANUAL = """
     ``rejected_measurements`` (KF), ``mpc_fallbacks``, ``action_fallbacks`` (ticks of this
     episode whose action was replaced by the filter's estimate, see **Action**),
     ``depth_frame`` (index of the latest frame, −1 before any), ``depth_new`` (a frame arrived
-    this step), ``fell``, ``left_terrain``, and the reward terms.
+    this step), ``fell``, ``left_terrain``, ``pushing`` (a push force of ``disturbances`` acted
+    on the trunk during this step), and the reward terms.
 
     **Episode end.** ``terminated`` when the robot falls (trunk below 45 % of its standing height
     or roll/pitch beyond 1 rad), with ``info["fell"] = True``; ``truncated`` after
@@ -115,10 +116,23 @@ _MANUAL = """
      render_mode         None, "rgb_array", "human" or "depth_array" (see **Rendering**)
      render_width        width of "rgb_array" frames, pixels (default 640)
      render_height       height of "rgb_array" frames, pixels (default 480)
+     disturbances        None (none), a dict or a ``Disturbances``
+                         (:mod:`optistate_env.sim.disturbances`): pushes on the trunk
+                         (``push_every``, ``push_speed`` ≤ 1 m/s, ``push_duration``,
+                         ``push_start``, or explicit ``pushes``), a trunk ``payload`` (fraction
+                         of the robot's mass, unknown to the MPC and the filters), a slippery
+                         patch in time (``slip_at``, ``slip_friction``); physics only
+     faults              None (none), a dict or a ``Faults``: an IMU bias step
+                         (``imu_bias_at``, ``imu_bias``, ``gyro_bias``), a dead encoder
+                         (``encoder_dead_at``, ``encoder_dead_joint``,
+                         ``encoder_dead_seconds``), a NaN burst (``nan_at``, ``nan_seconds``)
+                         on every reading the filters, the controller, the observation and
+                         ``info["inputs"]`` get; the truth is untouched
     ==================  ===================================================================
 
-    Seeding only through ``reset(seed=...)``: terrain, sensor noise and commands all come from
-    ``np_random``.
+    Seeding only through ``reset(seed=...)``: terrain, sensor noise, commands and random pushes
+    all come from ``np_random``. Unknown ``disturbances``/``faults`` keys and values out of their
+    ranges are a ``ValueError`` naming the key, with the valid keys or the range.
 """
 
 

@@ -44,6 +44,7 @@ INFO_SPECS: dict[str, tuple[tuple[int, ...], torch.dtype]] = {
     "depth_new": ((), torch.bool),
     "fell": ((), torch.bool),
     "left_terrain": ((), torch.bool),
+    "pushing": ((), torch.bool),
 }
 
 
