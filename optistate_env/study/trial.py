@@ -166,17 +166,20 @@ def run_trial(
     encoder: str | None = None,
     robot: Any = None,
     record: bool = False,
+    env_options: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """One trial (see the module docstring); returns its row (JSON-ready), with the
     ``recording`` under that key when ``record``.
 
     ``command``: ``"paper"`` (straight runs on slippery and incline, random elsewhere),
     ``"random"``, ``"straight"`` or a fixed ``(vx, vy, yaw_rate)``; ``robot``: None (built-in),
-    an MJCF path or a :class:`~optistate_env.robots.robot.Robot`.
+    an MJCF path or a :class:`~optistate_env.robots.robot.Robot`; ``env_options``: more keyword
+    arguments of ``gym.make`` (``disturbances=``, ``faults=``, ...), beside the ones the trial
+    sets itself.
 
     Raises:
         ValueError: an unknown estimator (listing the registry), feedback or terrain; a ``gru``
-            instance without a checkpoint.
+            instance without a checkpoint; an ``env_options`` key the trial sets itself.
     """
     (spec,) = parse_specs([estimator])
     if feedback not in FEEDBACKS:
@@ -194,6 +197,13 @@ def run_trial(
     }
     if spec.name == "gru" and encoder:
         kwargs["encoder"] = encoder
+    clash = sorted(set(env_options or {}) & {*kwargs, "encoder"})
+    if clash:
+        raise ValueError(
+            f"env_options: {clash} are set by run_trial's own arguments; expected other env "
+            "keywords (disturbances, faults, ...)"
+        )
+    kwargs.update(env_options or {})
     env = gym.make("OptiState/ClosedLoop-v0", **kwargs)
     core = env.unwrapped
     ctl = core.controller
