@@ -12,6 +12,7 @@
 ``optistate encode``      attach a trained encoder's latents to every frame of a dataset
 ``optistate closed-loop`` estimators feeding the MPC: falls, tracking and estimation errors
 ``optistate reproduce``   the whole study in one command
+``optistate leaderboard`` every estimator on the versioned scenario suite, open and closed loop
 
 Every sub-command takes ``key=value`` settings and ``config=file.yaml`` (merged first), merged
 over its defaults by OmegaConf and typed by a structured config (:mod:`optistate_env.overrides`:
@@ -368,6 +369,64 @@ def _cmd_reproduce(overrides: dict[str, Any]) -> int:
     return 0
 
 
+LEADERBOARD_DEFAULTS: dict[str, Any] = {
+    "suite": "configs/leaderboard",  # the suite folder (suite.yaml + one file a scenario)
+    "estimators": "all",
+    "out": "runs/leaderboard",
+    "workers": 2,
+    "scenarios": None,  # a subset, comma-separated
+    "seeds": None,  # every scenario's seeds instead of its own (quick runs)
+    "duration": None,  # s, the longest scenario (quick runs)
+    "checkpoint": None,
+    "cache": None,
+    "fresh": False,
+    "plots": True,
+    "progress": True,
+}
+LEADERBOARD_HELP: dict[str, str] = {
+    "suite": "the scenario suite: a folder with suite.yaml and one YAML a scenario "
+    "(docs/leaderboard.md); relative paths also from the repository root",
+    "estimators": "all (every registered estimator and plugin; gru with checkpoint=), or "
+    "comma-separated instances name[:label][:key=value]...",
+    "out": "folder: leaderboard.md, leaderboard.json, plots/ (results of another suite version "
+    "there are refused)",
+    "workers": "processes running the scenarios (null: one per CPU)",
+    "scenarios": "null (the whole suite) or comma-separated scenario names",
+    "seeds": "null (each scenario's own) or comma-separated seeds for every scenario",
+    "duration": "null (each scenario's own) or the longest scenario, s",
+    "checkpoint": "GRU checkpoint for gru instances without their own checkpoint=",
+    "cache": "folder of the recorded inputs and results (null: out/cache)",
+    "fresh": "re-run what the cache holds",
+    "plots": "write plots/ (top-down trajectories, drift over distance, error over time)",
+    "progress": "show a progress bar",
+}
+LEADERBOARD_TYPES: dict[str, Any] = {
+    "estimators": str | list[Any],
+    "workers": int | None,
+    "scenarios": str | list[str] | None,
+    "seeds": list[int] | None,
+    "duration": float | None,
+    "checkpoint": str | None,
+    "cache": str | None,
+}
+
+
+def _cmd_leaderboard(overrides: dict[str, Any]) -> int:
+    from optistate_env.study.leaderboard import load_suite, run_leaderboard
+
+    cfg = resolve_config("leaderboard", overrides)
+    suite = load_suite(cfg["suite"]).select(cfg["scenarios"], cfg["seeds"], cfg["duration"])
+    run_leaderboard(
+        suite, cfg["estimators"], cfg["out"], workers=cfg["workers"], cache=cfg["cache"],
+        checkpoint=cfg["checkpoint"], fresh=cfg["fresh"], progress=cfg["progress"],
+        plots=cfg["plots"], settings=cfg,
+    )  # fmt: skip
+    out = Path(cfg["out"])
+    sys.stdout.write((out / "leaderboard.md").read_text())
+    log.info("wrote %s", out / "leaderboard.json")
+    return 0
+
+
 BENCH_HELP: dict[str, str] = {
     "only": "comma-separated sections (physics,depth,mpc,closed_loop,kf,env,pipeline,vit,gru,"
     "online; soak and endurance run only when named); null: all but soak and endurance",
@@ -463,6 +522,9 @@ _EVALUATE = _spec("EvaluateSettings", EVALUATE_DEFAULTS, EVALUATE_HELP, EVALUATE
 _CLOSED_LOOP = _spec(
     "ClosedLoopSettings", CLOSED_LOOP_DEFAULTS, CLOSED_LOOP_HELP, CLOSED_LOOP_TYPES
 )
+_LEADERBOARD = _spec(
+    "LeaderboardSettings", LEADERBOARD_DEFAULTS, LEADERBOARD_HELP, LEADERBOARD_TYPES
+)
 
 
 def _collect_settings() -> Spec:
@@ -507,6 +569,7 @@ SETTINGS: dict[str, Callable[[], Spec]] = {
     "fit-noise": lambda: _FIT_NOISE,
     "evaluate": lambda: _EVALUATE,
     "closed-loop": lambda: _CLOSED_LOOP,
+    "leaderboard": lambda: _LEADERBOARD,
     "bench": _bench_settings,
     "collect": _collect_settings,
     "reproduce": _reproduce_settings,
@@ -628,6 +691,7 @@ COMMANDS: dict[str, tuple[str, Callable[[dict[str, Any]], int]]] = {
     "collect": ("run an env with an estimator policy into a dataset on disk", _cmd_collect),
     "reproduce": ("the whole study in one command (profile=tiny|quick|paper)", _cmd_reproduce),
     "closed-loop": ("estimators feeding the MPC: falls, tracking and errors", _cmd_closed_loop),
+    "leaderboard": ("every estimator on the versioned scenario suite", _cmd_leaderboard),
     "fit-noise": ("fit the OptiState KF's Q and R from truth-fed runs", _cmd_fit_noise),
     "evaluate": ("estimators vs truth on each terrain: report.md, metrics.json", _cmd_evaluate),
     "train-vit": ("train the ViT depth autoencoder (dataset=... out=...)", _cmd_train_vit),
