@@ -94,6 +94,11 @@ class ControllerConfig:
     accel_limit: float = 1.5  # m/s², ramp of the commanded velocity
     yaw_accel_limit: float = 2.0  # rad/s²
     foothold_max: float = 0.15  # m, clamp of the Raibert offset from the hip
+    # the ground as a plane through the latest footholds: footholds placed on it and the
+    # trunk's pitch and roll references along it (False: level trunk, footholds at the mean
+    # stance height, as before the endurance issue); its slope is clamped to slope_max_deg
+    follow_slope: bool = True
+    slope_max_deg: float = 25.0
 
     def __post_init__(self) -> None:
         checks = {
@@ -106,11 +111,14 @@ class ControllerConfig:
             "accel_limit": (0.01, 50.0),
             "yaw_accel_limit": (0.01, 50.0),
             "foothold_max": (0.0, 1.0),
+            "slope_max_deg": (0.0, 45.0),
         }
         for name, (lo, hi) in checks.items():
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
                 raise ValueError(f"controller {name}: expected a number in [{lo}, {hi}], got {v!r}")
+        if not isinstance(self.follow_slope, bool):
+            raise ValueError(f"controller follow_slope: expected a bool, got {self.follow_slope!r}")
         h = self.height
         if h is not None and not (
             isinstance(h, (int, float)) and math.isfinite(h) and 0.02 <= h <= 2.0

@@ -79,12 +79,16 @@ _P_TS, _P_TSW, _P_RAIBERT, _P_FOOTHOLD, _P_HEIGHT, _P_LIFT, _P_KP, _P_KD, _P_KD_
 
 @nb.njit(cache=True)
 def _tick_kernel(
-    x, p_b, contact, command, ramp, state, liftoff_w, prev_contact, R, feet_w
+    x, p_b, contact, command, ramp, state, liftoff_w, prev_contact, R, feet_w, footholds, slope
 ):  # pragma: no cover - compiled
     """The bookkeeping of one tick, in place: ``R = w_R_b(θ)``, the feet in the world frame,
     the commanded velocity ramped by at most ``ramp`` (3,) towards ``command``
     (``state[0:3]``), the low-pass ground height under the stance feet (``state[3]``, NaN
-    before the first stance) and the lift-off points of legs that just left the ground."""
+    before the first stance) and their low-pass centroid (``state[6:8]``), the lift-off points
+    of legs that just left the ground, each foot's latest stance position (``footholds``) and,
+    when ``slope[0]`` > 0 and every foot has stood once, the low-pass ground slope
+    ``(∂z/∂x, ∂z/∂y)`` of the plane through the four footholds (``state[4:6]``), its gradient
+    clamped to ``slope[1]``."""
     euler_matrix_kernel(x[0], x[1], x[2], R)
     for i in range(4):
         for r in range(3):
@@ -93,17 +97,47 @@ def _tick_kernel(
             )
     for k in range(3):
         state[k] += min(max(command[k] - state[k], -ramp[k]), ramp[k])
-    n, gz = 0, 0.0
+    n, gz, gx, gy = 0, 0.0, 0.0, 0.0
     for i in range(4):
         if contact[i] > 0.5:
             n += 1
             gz += feet_w[i, 2]
+            gx += feet_w[i, 0]
+            gy += feet_w[i, 1]
+            footholds[i, :] = feet_w[i, :]
         elif prev_contact[i] > 0.5:
             liftoff_w[i, :] = feet_w[i, :]
         prev_contact[i] = contact[i]
     if n > 0:
-        gz /= n
-        state[3] = gz if np.isnan(state[3]) else 0.9 * state[3] + 0.1 * gz
+        gz, gx, gy = gz / n, gx / n, gy / n
+        if np.isnan(state[3]):
+            state[3], state[6], state[7] = gz, gx, gy
+        else:
+            state[3] = 0.9 * state[3] + 0.1 * gz
+            state[6] = 0.9 * state[6] + 0.1 * gx
+            state[7] = 0.9 * state[7] + 0.1 * gy
+    if slope[0] <= 0.0 or np.isnan(footholds[:, 2]).any():
+        return
+    # least-squares plane z = a + sx x + sy y through the four footholds
+    mx, my, mz = footholds[:, 0].mean(), footholds[:, 1].mean(), footholds[:, 2].mean()
+    sxx = sxy = syy = sxz = syz = 0.0
+    for i in range(4):
+        dx, dy, dz = footholds[i, 0] - mx, footholds[i, 1] - my, footholds[i, 2] - mz
+        sxx += dx * dx
+        sxy += dx * dy
+        syy += dy * dy
+        sxz += dx * dz
+        syz += dy * dz
+    det = sxx * syy - sxy * sxy
+    if det <= 1e-12:
+        return
+    sx = (syy * sxz - sxy * syz) / det
+    sy = (sxx * syz - sxy * sxz) / det
+    g = np.hypot(sx, sy)
+    if g > slope[1]:
+        sx, sy = sx * slope[1] / g, sy * slope[1] / g
+    state[4] = 0.9 * state[4] + 0.1 * sx
+    state[5] = 0.9 * state[5] + 0.1 * sy
 
 
 @nb.njit(cache=True)
@@ -208,8 +242,11 @@ def swing_target_kernel(
     o1 = x[10] * Ts / 2 + prm[_P_RAIBERT] * (x[10] - vd1) - k_c * x[9] * yaw_rate
     lim = prm[_P_FOOTHOLD]
     o0, o1 = min(max(o0, -lim), lim), min(max(o1, -lim), lim)
-    ground = liftoff_w[i, 2] if np.isnan(state[3]) else state[3]
-    tx, ty, tz = hx + o0, hy + o1, ground
+    tx, ty = hx + o0, hy + o1
+    if np.isnan(state[3]):
+        tz = liftoff_w[i, 2]
+    else:  # the ground plane under the foothold (level when the slope is not followed)
+        tz = state[3] + state[4] * (tx - state[6]) + state[5] * (ty - state[7])
     b = 3 * s * s - 2 * s**3
     db = (6 * s - 6 * s * s) / Tsw
     sx, sy_, sz = liftoff_w[i, 0], liftoff_w[i, 1], liftoff_w[i, 2]
@@ -253,6 +290,9 @@ class LocomotionController:
         prm[_P_HEIGHT], prm[_P_LIFT] = self.height, c.swing_height
         prm[_P_KP], prm[_P_KD], prm[_P_KD_ST] = c.kp_swing, c.kd_swing, c.kd_stance
         self._prm = prm
+        self._slope = np.array(
+            [1.0 if c.follow_slope else 0.0, np.tan(np.radians(c.slope_max_deg))]
+        )
         lin, yaw = c.accel_limit * c.control_dt, c.yaw_accel_limit * c.control_dt
         self._ramp = np.array([lin, lin, yaw])
         self.reset()
@@ -266,8 +306,10 @@ class LocomotionController:
         self._plan_tick = 0
         self._prev_contact = np.ones(4)
         self._liftoff_w = np.zeros((4, 3))
-        # [ramped command vx, vy, yaw rate, low-pass ground height (NaN: no stance yet)]
-        self._cmd_state = np.array([0.0, 0.0, 0.0, np.nan])
+        # [ramped command vx, vy, yaw rate, low-pass ground height (NaN: no stance yet),
+        #  ground slope ∂z/∂x, ∂z/∂y, low-pass stance centroid x, y]
+        self._cmd_state = np.array([0.0, 0.0, 0.0, np.nan, 0.0, 0.0, 0.0, 0.0])
+        self._footholds = np.full((4, 3), np.nan)
         self._last_x: np.ndarray | None = None
         self._last_cmd = np.zeros(3)
         self.input_fallbacks = 0  # ticks with a non-finite state, command or joint reading
@@ -275,6 +317,7 @@ class LocomotionController:
         self.last_forces = np.zeros(12)
         self.last_contact = np.ones(4)
         self.last_solve = None
+        self.last_reference: np.ndarray | None = None  # the MPC's latest (H, 12) reference
 
     @property
     def mpc_fallbacks(self) -> int:
@@ -332,7 +375,7 @@ class LocomotionController:
         R, feet_w = np.empty((3, 3)), np.empty((4, 3))
         _tick_kernel(
             x, p_b, contact, command, self._ramp, self._cmd_state, self._liftoff_w,
-            self._prev_contact, R, feet_w,
+            self._prev_contact, R, feet_w, self._footholds, self._slope,
         )  # fmt: skip
         if self._plan is None or self._tick - self._plan_tick >= c.mpc_every:
             self._replan(t, x, R, p_b)
@@ -351,21 +394,29 @@ class LocomotionController:
 
     def _replan(self, t: float, x: np.ndarray, R: np.ndarray, p_b: np.ndarray) -> None:
         H, dt = self.config.mpc.horizon, self.config.mpc.dt
-        vx, vy, yaw_rate, ground = self._cmd_state
+        vx, vy, yaw_rate, ground, gx, gy, mx, my = self._cmd_state
         if np.isnan(ground):
             ground = x[5] - self.height
-        # The reference: level trunk at standing height above the ground, turning at the
-        # commanded yaw rate and moving with the commanded (body-frame) velocity.
+        else:  # the ground plane under the trunk
+            ground += gx * (x[3] - mx) + gy * (x[4] - my)
+        # The reference: trunk at standing height above the ground, along the ground's slope
+        # (level on level ground), turning at the commanded yaw rate and moving with the
+        # commanded (body-frame) velocity.
         yk = x[2] + yaw_rate * dt * np.arange(1, H + 1)
         cy, sy = np.cos(yk), np.sin(yk)
         x_ref = np.zeros((H, 12))
         x_ref[:, 2], x_ref[:, 5], x_ref[:, 8] = yk, ground + self.height, yaw_rate
+        if gx != 0.0 or gy != 0.0:
+            # ZYX Euler: the body x axis rises by −sin θy, the y axis by cos θy sin θx
+            x_ref[:, 1] = -np.arctan(gx * cy + gy * sy)
+            x_ref[:, 0] = np.arctan(-gx * sy + gy * cy)
         x_ref[:, 9], x_ref[:, 10] = cy * vx - sy * vy, sy * vx + cy * vy
         x_ref[:, 3] = x[3] + np.cumsum(x_ref[:, 9]) * dt
         x_ref[:, 4] = x[4] + np.cumsum(x_ref[:, 10]) * dt
         contact = self.gait.plan(t, H, dt)
         feet_rel_w = (p_b - self.com_b) @ R.T
         sol = self.mpc.solve_safe(x, x_ref, feet_rel_w, contact)
+        self.last_reference = x_ref
         self.last_solve = sol
         self._plan = sol.forces
         self._plan_tick = self._tick

@@ -32,8 +32,13 @@ def _swing_target_ref(ctrl, i, s, x, v_cmd, ground_z, liftoff_w):
         + 0.5 * ctrl.height / 9.81 * np.cross(v, np.array([0, 0, yaw_rate]))[:2]
     )
     offset = np.clip(offset, -c.foothold_max, c.foothold_max)
-    ground = ground_z if ground_z is not None else liftoff_w[i, 2]
-    target = np.array([hip_td[0] + offset[0], hip_td[1] + offset[1], ground])
+    tx, ty = hip_td[0] + offset[0], hip_td[1] + offset[1]
+    if ground_z is None:
+        ground = liftoff_w[i, 2]
+    else:  # the ground plane (z at the centroid (mx, my), slope gx, gy)
+        z, gx, gy, mx, my = ground_z
+        ground = z + gx * (tx - mx) + gy * (ty - my)
+    target = np.array([tx, ty, ground])
     start = liftoff_w[i]
     b, db = 3 * s * s - 2 * s**3, (6 * s - 6 * s * s) / Tsw
     p, dp = start + (target - start) * b, (target - start) * db
@@ -84,12 +89,15 @@ def _random_inputs(ctrl, rng):
     return x, q, p_b, J, contact, s_prog, f, v_cmd, liftoff_w
 
 
-@pytest.mark.parametrize("ground_z", [None, 0.05])
+@pytest.mark.parametrize(
+    "ground_z", [None, (0.05, 0.0, 0.0, 0.0, 0.0), (0.05, 0.17, -0.05, 0.3, -0.1)]
+)
 def test_leg_kernel_matches_numpy(ctrl, ground_z):
     rng = np.random.default_rng(3)
     for _ in range(200):
         x, q, p_b, J, contact, s_prog, f, v_cmd, liftoff_w = _random_inputs(ctrl, rng)
-        state = np.array([*v_cmd, np.nan if ground_z is None else ground_z])
+        plane = (np.nan, 0.0, 0.0, 0.0, 0.0) if ground_z is None else ground_z
+        state = np.array([*v_cmd, *plane])
         out = [np.full(12, np.nan) for _ in range(5)]
         _leg_kernel(
             x, matrix_from_euler(x[:3]), q, p_b, J, contact, s_prog, f, state, liftoff_w,
@@ -110,11 +118,13 @@ def test_tick_kernel_bookkeeping(ctrl):
     rng = np.random.default_rng(4)
     x, _, p_b, _, _, _, _, _, _ = _random_inputs(ctrl, rng)
     R, feet_w = np.empty((3, 3)), np.empty((4, 3))
-    state = np.array([0.0, 0.0, 0.0, np.nan])
+    state = np.array([0.0, 0.0, 0.0, np.nan, 0.0, 0.0, 0.0, 0.0])
     liftoff, prev = np.zeros((4, 3)), np.ones(4)
     contact = np.array([1.0, 0.0, 0.0, 1.0])
     command, ramp = np.array([1.0, -1.0, 0.001]), np.array([0.01, 0.01, 0.02])
-    _tick_kernel(x, p_b, contact, command, ramp, state, liftoff, prev, R, feet_w)
+    footholds, slope = np.full((4, 3), np.nan), np.array([1.0, np.tan(np.radians(25))])
+    args = (R, feet_w, footholds, slope)
+    _tick_kernel(x, p_b, contact, command, ramp, state, liftoff, prev, *args)
     np.testing.assert_allclose(R, matrix_from_euler(x[:3]), atol=1e-15)
     np.testing.assert_allclose(feet_w, x[3:6] + p_b @ R.T, atol=1e-15)
     np.testing.assert_allclose(state[:3], [0.01, -0.01, 0.001])  # ramp-limited, then reached
@@ -123,5 +133,52 @@ def test_tick_kernel_bookkeeping(ctrl):
     np.testing.assert_array_equal(liftoff[[0, 3]], 0.0)
     np.testing.assert_array_equal(prev, contact)
     first = state[3]
-    _tick_kernel(x + 0.0, p_b, np.ones(4), command, ramp, state, liftoff, prev, R, feet_w)
+    assert np.isnan(footholds[[1, 2]]).all() and state[4] == state[5] == 0.0  # 2 footholds
+    np.testing.assert_array_equal(footholds[[0, 3]], feet_w[[0, 3]])
+    np.testing.assert_allclose(state[6:8], np.mean(feet_w[[0, 3], :2], axis=0))
+    _tick_kernel(x + 0.0, p_b, np.ones(4), command, ramp, state, liftoff, prev, *args)
     assert state[3] == pytest.approx(0.9 * first + 0.1 * np.mean(feet_w[:, 2]))
+
+
+@pytest.mark.parametrize(("slope_deg", "clamp_deg"), [(8.0, 25.0), (-14.0, 25.0), (35.0, 20.0)])
+def test_tick_kernel_fits_the_ground_plane_through_the_footholds(ctrl, slope_deg, clamp_deg):
+    """Feet standing on a plane rising along a direction 30° from x: the low-pass slope
+    converges to the plane's gradient (clamped to the limit), and stays 0 when not followed."""
+    g = np.tan(np.radians(slope_deg)) * np.array([np.cos(0.52), np.sin(0.52)])
+    x = np.zeros(12)
+    x[3:6] = [0.4, -0.2, 0.3]
+    p_b = ctrl.p_stand_b.copy()
+    feet = x[3:6] + p_b
+    p_b[:, 2] += feet[:, :2] @ g  # each foot on the plane z = feet_z + g · (x, y)
+    for follow, want in ((1.0, g), (0.0, np.zeros(2))):
+        state = np.array([0.0, 0.0, 0.0, np.nan, 0.0, 0.0, 0.0, 0.0])
+        footholds = np.full((4, 3), np.nan)
+        slope = np.array([follow, np.tan(np.radians(clamp_deg))])
+        bufs = (np.zeros((4, 3)), np.ones(4), np.empty((3, 3)), np.empty((4, 3)))
+        for k in range(400):
+            contact = np.array([1.0, 0.0, 0.0, 1.0]) if k % 2 else np.array([0.0, 1.0, 1.0, 0.0])
+            _tick_kernel(x, p_b, contact, np.zeros(3), np.ones(3), state, bufs[0], bufs[1],
+                         bufs[2], bufs[3], footholds, slope)  # fmt: skip
+        got = state[4:6]
+        if abs(slope_deg) > clamp_deg and follow:
+            want = g / np.linalg.norm(g) * np.tan(np.radians(clamp_deg))
+        np.testing.assert_allclose(got, want, atol=1e-9)
+
+
+def test_the_trunk_reference_follows_the_ground_slope(ctrl):
+    """On ground rising 10° along the heading, the MPC's reference pitches the nose up (θy < 0
+    in ZYX Euler) by 10° and keeps the trunk its standing height above the plane under it; a
+    lateral slope rolls it; level ground keeps it level."""
+    for gx, gy, pitch, roll in ((np.tan(np.radians(10)), 0.0, -10.0, 0.0),
+                                (0.0, np.tan(np.radians(6)), 0.0, 6.0),
+                                (0.0, 0.0, 0.0, 0.0)):  # fmt: skip
+        ctrl.reset()
+        ctrl._cmd_state[:] = [0.0, 0.0, 0.0, 0.05, gx, gy, -0.1, 0.0]
+        x = np.zeros(12)
+        x[3:6] = [0.3, 0.2, 0.4]
+        ctrl._replan(0.0, x, np.eye(3), ctrl.p_stand_b)
+        ref = ctrl.last_reference
+        np.testing.assert_allclose(np.degrees(ref[:, 1]), pitch, atol=1e-9)
+        np.testing.assert_allclose(np.degrees(ref[:, 0]), roll, atol=1e-9)
+        ground = 0.05 + gx * (0.3 + 0.1) + gy * 0.2
+        np.testing.assert_allclose(ref[:, 5], ground + ctrl.height, atol=1e-12)
