@@ -65,10 +65,14 @@ def endurance_cell(
     seconds: float = 3600.0,
     seed: int = 0,
     episode_seconds: float = 600.0,
+    env_options: dict[str, Any] | None = None,
+    recovery_seconds: float = 2.0,
 ) -> dict[str, Any]:
     """One cell: ``seconds`` of walking on ``terrain`` with ``feedback`` (``truth`` or an
     estimator instance) on ``robot`` (None: built-in, or an MJCF/URDF path); see the module
-    docstring. Returns a JSON-ready dict.
+    docstring. ``env_options``: more env keywords (``disturbances=``, ``faults=``); with
+    pushes, a push is recovered unless the robot falls within ``recovery_seconds`` of its
+    start (``pushes``, ``pushes_failed``, ``push_recovery``). Returns a JSON-ready dict.
 
     Raises:
         ValueError: non-positive seconds or episode_seconds, an unknown terrain or estimator.
@@ -87,6 +91,7 @@ def endurance_cell(
     done, k = 0.0, 0
     falls, left, errors, episodes = [], [], [], []
     aborted, in_a_row = None, 0
+    n_pushes, pushes_failed = 0, 0
     sq, ticks = np.zeros(3), 0
     counters = {"substituted_ticks": 0, "mpc_fallbacks": 0}
     while seconds - done > 1e-6:
@@ -94,7 +99,7 @@ def endurance_cell(
         ep_seed = seed + k
         try:
             row = run_trial(estimator, terrain, ep_seed, length, command=command, feedback=fb,
-                            robot=robot)  # fmt: skip
+                            robot=robot, env_options=env_options)  # fmt: skip
         except Exception as exc:  # recorded, and the cell goes on with the next seed
             log.warning("endurance %s/%s seed %d: %s", terrain, feedback, ep_seed, exc)
             errors.append({"seed": ep_seed, "error": f"{type(exc).__name__}: {exc}"})
@@ -107,8 +112,13 @@ def endurance_cell(
         in_a_row = 0
         t = row["seconds"]
         episodes.append({"seed": ep_seed, "seconds": t, "fell": row["fell"]})
+        n_pushes += len(row["pushes"])
         if row["fell"]:
             falls.append({"seed": ep_seed, "time": done + t, "episode_time": t, **row["fall"]})
+            after = [p for p in row["pushes"] if 0.0 <= t - p <= recovery_seconds]
+            if after:
+                falls[-1]["after_push"] = t - max(after)
+                pushes_failed += 1
         if row["left_terrain"]:
             left.append({"seed": ep_seed, "time": done + t, "episode_time": t})
         n = row["vel_ticks"]
@@ -136,6 +146,9 @@ def endurance_cell(
         "left_terrain": left,
         "errors": errors,
         "aborted": aborted,
+        "pushes": n_pushes,
+        "pushes_failed": pushes_failed,
+        "push_recovery": 1.0 - pushes_failed / n_pushes if n_pushes else float("nan"),
         "vel_rmse": vel.tolist(),
         "vel_rmse_mean": float(np.mean(vel)),
         **counters,
@@ -152,7 +165,8 @@ def endurance_cell(
 
 
 def _run_cell(args: tuple) -> dict[str, Any]:
-    return endurance_cell(*args)
+    *cell, options = args
+    return endurance_cell(*cell, env_options=options)
 
 
 def endurance(
@@ -163,6 +177,7 @@ def endurance(
     seed: int = 0,
     episode_seconds: float = 600.0,
     workers: int | None = None,
+    env_options: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Every cell of terrains × feedbacks × robots (see :func:`endurance_cell`), over
     ``workers`` processes (default: the machine's CPUs). Returns ``{"cells": [...], "table":
@@ -172,7 +187,8 @@ def endurance(
     fbs = [feedbacks] if isinstance(feedbacks, str) else list(feedbacks)
     fbs = [f for item in fbs for f in str(item).split(",") if f]
     rbs = [robots] if isinstance(robots, str) or robots is None else list(robots)
-    jobs = [(t, f, r, seconds, seed, episode_seconds) for r in rbs for t in names for f in fbs]
+    jobs = [(t, f, r, seconds, seed, episode_seconds, env_options)
+            for r in rbs for t in names for f in fbs]  # fmt: skip
     n = max(1, min(len(jobs), workers or os.cpu_count() or 1))
     t0 = time.perf_counter()
     if n == 1:
@@ -184,6 +200,7 @@ def endurance(
               "hours": c["simulated_seconds"] / 3600.0, "falls": c["n_falls"],
               "falls_per_hour": c["falls_per_hour"], "vel_rmse_mean": c["vel_rmse_mean"],
               "left_terrain": len(c["left_terrain"]), "errors": len(c["errors"]),
+              "pushes": c["pushes"], "push_recovery": c["push_recovery"],
               "causes": sorted(f"{f['cause']}:{f['leg']}" for f in c["falls"])}
              for c in cells]  # fmt: skip
     return {

@@ -18,7 +18,8 @@ loop).
 
 **Measured**: whether and when it fell (``fall``: time, position and cause, from
 :class:`~optistate_env.study.falls.FallWatch`), whether it left the simulated ground
-(``left_terrain``, never a fall), the velocity-tracking RMSE (true body-frame vx, vy and
+(``left_terrain``, never a fall), the times of the trunk pushes begun (``pushes``, with
+``env_options={"disturbances": ...}``), the velocity-tracking RMSE (true body-frame vx, vy and
 yaw rate against the controller's ramped command, after the first command starts), the
 estimation RMSE of the estimate the trial acts with (angles wrapped, every tick before the end),
 the ticks whose action the env replaced (``substituted_ticks``, failures of the estimator), MPC
@@ -259,6 +260,8 @@ def run_trial(
         "wall_seconds": wall,
         "trajectory": trajectory_digest(truth),
     }
+    run = core.disturbance_run
+    row["pushes"] = [float(p.time) for p in run.pushes] if run is not None else []
     if row["fell"]:
         row["fall"] = {"time": float(info["time"]),
                        "position": [float(v) for v in truth[-1, 3:6]],

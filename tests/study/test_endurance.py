@@ -103,7 +103,7 @@ def test_a_cell_goes_on_after_falls_and_errors(monkeypatch):
         t = 3.0 if what in ("fall", "left") else seconds
         row = {"fell": what == "fall", "left_terrain": what == "left", "seconds": t,
                "vel_rmse": [0.1, 0.2, 0.3], "vel_ticks": 100, "substituted_ticks": 1,
-               "mpc_fallbacks": 0}  # fmt: skip
+               "mpc_fallbacks": 0, "pushes": [1.0, 2.5] if what == "fall" else [4.0]}  # fmt: skip
         if what == "fall":
             row["fall"] = {"time": t, "position": [1, 2, 0.1], "cause": "slip", "leg": "FL",
                            "condition": "low", "slip_seconds": [0.1, 0, 0, 0],
@@ -122,6 +122,10 @@ def test_a_cell_goes_on_after_falls_and_errors(monkeypatch):
     assert cell["falls_per_hour"] == pytest.approx(3600.0 / 26.0)
     np.testing.assert_allclose(cell["vel_rmse"], [0.1, 0.2, 0.3])
     assert cell["substituted_ticks"] == 4
+    # the fall at 3.0 s came 0.5 s after the push at 2.5 s: one failed push of five
+    assert cell["pushes"] == 5 and cell["pushes_failed"] == 1
+    assert cell["falls"][0]["after_push"] == pytest.approx(0.5)
+    assert cell["push_recovery"] == pytest.approx(0.8)
 
 
 def test_a_cell_whose_episodes_all_raise_ends(monkeypatch):
