@@ -409,6 +409,10 @@ def leaderboard_markdown(doc: dict[str, Any]) -> list[str]:
             "",
         ]
         lines += _open_table(sc["open_loop"])
+        fell = sorted({seed for r in sc["open_loop"] for seed in r.get("recording_fell", [])})
+        if fell:
+            lines += ["", f"The recording (truth fed to the MPC) fell in seed(s) "
+                      f"{', '.join(map(str, fell))}: those replays end at the fall."]  # fmt: skip
         lines += ["", "Closed loop:", ""]
         lines += _closed_table(sc["closed_loop"])
         if f"plots/{name}.png" in plots:
