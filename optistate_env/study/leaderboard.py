@@ -50,6 +50,7 @@ import json
 import logging
 import multiprocessing as mp
 import os
+import subprocess
 import time
 from collections.abc import Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -81,6 +82,7 @@ __all__ = [
     "Suite",
     "SuiteSchema",
     "check_comparable",
+    "code_version",
     "load_results",
     "load_scenario",
     "load_suite",
@@ -430,6 +432,37 @@ def resolve_estimators(value: Any = "all", checkpoint: str | None = None) -> lis
 
 
 # -- cache keys --------------------------------------------------------------------------------
+def code_version() -> str:
+    """The code that ran: the git commit of this checkout (``+dirty`` with uncommitted changes
+    under ``optistate_env/``), else the installed package's version. Recorded with every
+    result, not part of the cache keys: a cached result made by other code is reported
+    (``run.cached_code``, a warning), and ``fresh=true`` runs it again."""
+    root = SUITE_DIR.parents[1]
+    try:
+        head = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        )
+        dirty = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--", "optistate_env"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        )
+    except (OSError, subprocess.SubprocessError):
+        from importlib import metadata
+
+        try:
+            return f"optistate-env {metadata.version('optistate-env')}"
+        except metadata.PackageNotFoundError:
+            return "unknown"
+    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
+
 def _digest(obj: Any) -> str:
     text = json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:20]
@@ -482,6 +515,7 @@ class _Job:
     robot: str | None
     cache: str
     fresh: bool = False  # record again even where the cache holds the recording
+    code: str = ""  # code_version() of the run, recorded with each result
 
     @property
     def cost(self) -> float:
@@ -568,7 +602,7 @@ def _record(job: _Job) -> tuple[Recording, bool]:
         env_options=s.env_options(),
     )
     rec = row.pop("recording")
-    rec.meta.update({"scenario": s.name, "trial": row, "key": key})
+    rec.meta.update({"scenario": s.name, "trial": row, "key": key, "code": job.code})
     _save_recording(path, rec)
     return rec, False
 
@@ -601,7 +635,7 @@ def _run_open(job: _Job) -> list[dict[str, Any]]:
     for spec in truth:
         res = {**where, "mode": "closed", "estimator": spec.label, "name": spec.name,
                "options": spec.options, "status": "ok", "trial": trial,
-               "from_recording": True}  # fmt: skip
+               "from_recording": True, "code": rec.meta.get("code", "")}  # fmt: skip
         write_json(Path(job.cache) / "results" / f"{result_key(rkey, 'closed', spec)}.json", res)
         out.append(res)
     robot = load_robot(job.robot)
@@ -617,6 +651,8 @@ def _run_open(job: _Job) -> list[dict[str, Any]]:
             "recording_seconds": float(rec["time"][-1]),
             "wall_seconds": time.perf_counter() - t0,
             "recorded": not cached,
+            "code": job.code,
+            "recording_code": rec.meta.get("code", ""),
         }
         key = result_key(rkey, "open", spec)
         if trace is not None:
@@ -639,6 +675,7 @@ def _run_closed(job: _Job) -> list[dict[str, Any]]:
         "estimator": spec.label,
         "name": spec.name,
         "options": spec.options,
+        "code": job.code,
     }
     try:
         row = run_trial(
@@ -717,7 +754,7 @@ def _cached(cache: Path, rec_key: str, mode: str, spec: EstimatorSpec) -> dict |
 
 
 def _jobs(
-    suite: Suite, specs: Sequence[EstimatorSpec], cache: Path, fresh: bool
+    suite: Suite, specs: Sequence[EstimatorSpec], cache: Path, fresh: bool, code: str = ""
 ) -> tuple[list[_Job], list[dict[str, Any]]]:
     """(the jobs to run, the results found in the cache)."""
     jobs, found = [], []
@@ -735,8 +772,9 @@ def _jobs(
                     (found.append(hit) if hit else closed.append(spec))
             if todo:
                 jobs.append(_Job("open", sc, seed, tuple(todo), suite.version, suite.robot,
-                                 str(cache), fresh))  # fmt: skip
-            jobs += [_Job("closed", sc, seed, (spec,), suite.version, suite.robot, str(cache))
+                                 str(cache), fresh, code))  # fmt: skip
+            jobs += [_Job("closed", sc, seed, (spec,), suite.version, suite.robot, str(cache),
+                          code=code)
                      for spec in closed]  # fmt: skip
     jobs.sort(key=lambda j: -j.cost)
     return jobs, found
@@ -826,7 +864,13 @@ def run_leaderboard(
     cache_dir = Path(str(cache)) if cache is not None else out / "cache"
     n = max(1, int(workers or os.cpu_count() or 1))
     t0 = time.perf_counter()
-    jobs, found = _jobs(suite, specs, cache_dir, fresh)
+    code = code_version()
+    jobs, found = _jobs(suite, specs, cache_dir, fresh, code)
+    other = sorted({str(r.get("code", "")) for r in found} - {code})
+    if other:
+        log.warning("leaderboard: %d cached results were made by other code (%s; this is %s): "
+                    "fresh=true runs them again", sum(r.get("code") != code for r in found),
+                    ", ".join(other), code)  # fmt: skip
     log.info(
         "leaderboard %s v%s: %d scenarios, %d estimators; %d jobs to run, %d results cached",
         suite.name,
@@ -842,6 +886,8 @@ def run_leaderboard(
     doc["run"] = {
         "settings": dict(settings or {}),
         "workers": n,
+        "code": code,
+        "cached_code": other,
         "wall_seconds": wall,
         "jobs_run": len(jobs),
         "results_run": len(ran),

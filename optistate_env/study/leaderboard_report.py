@@ -383,6 +383,17 @@ def leaderboard_markdown(doc: dict[str, Any]) -> list[str]:
         f"Estimators: {', '.join(doc['estimators'])}. Robot: {s['robot'] or 'built-in'}. "
         + (f"Selection: {s['selection']}. " if s["selection"] else "")
         + (
+            f"Code {run['code']}"
+            + (
+                f" (cached results also from {', '.join(run['cached_code'])})"
+                if run.get("cached_code")
+                else ""
+            )
+            + ". "
+            if run.get("code")
+            else ""
+        )
+        + (
             f"Wall time {run['wall_seconds']:.0f} s on {run['workers']} workers "
             f"({run['results_run']} results run, {run['results_cached']} from the cache)."
             if run

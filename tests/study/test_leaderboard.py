@@ -135,6 +135,8 @@ def test_ranked_tables_and_plots_then_only_the_new_estimator_runs(tmp_path, monk
     assert calls["run_trial"] == [("optistate_kf", "action")]  # nothing else ran again
     assert calls["replay"] == ["OptiStateKF"]
     assert doc["run"]["results_cached"] == 4 and doc["run"]["results_run"] == 2
+    assert doc["run"]["code"] == lb.code_version() and doc["run"]["cached_code"] == []
+    assert all(r["code"] == doc["run"]["code"] for r in doc["scenarios"]["flat"]["runs"])
     assert len(doc["scenarios"]["flat"]["open_loop"]) == 3
 
 
