@@ -5,11 +5,13 @@ State on SE_{2+K}(3) with K ≤ 4 feet in contact, and the IMU biases beside it:
     X = [ R  v  p  d_1 … d_K ]        R = w_R_b, v, p: trunk velocity and position (world),
         [ 0  I_{2+K}         ]        d_j: foot j's centre (world) while it is in contact
     b = (b_g, b_a)                    gyro and accelerometer biases (body frame)
+    a = (e_a, ė_a)                    the AHRS's yaw error (rad) and its drift rate (rad/s)
 
 Error (right-invariant): ``X̂ = exp(ξ) X`` with ``ξ = (ξ_R, ξ_v, ξ_p, ξ_d1, …)``, and
-``ζ = b̂ − b``. The covariance ``P`` is kept at its largest size, 27 × 27, in the order of
-:data:`ERROR_STATE_NAMES` (φ, v, p, the four feet FL, FR, RL, RR, b_g, b_a); a foot out of the
-state has zero rows and columns, and no kernel touches them.
+``ζ = b̂ − b``, ``ζ_a = â − a``. The covariance ``P`` is kept at its largest size, 29 × 29, in
+the order of :data:`ERROR_STATE_NAMES` (φ, v, p, the four feet FL, FR, RL, RR, b_g, b_a, e_a,
+ė_a); a foot out of the state (and ``a`` with ``ahrs_update=False``) has zero rows and columns,
+and no kernel touches them.
 
 Propagation (one tick ``ΔT``, inputs held constant over it: the mean of the bias-corrected
 readings at both ends of the tick, ``ω = ω̃ − b̂_g``, ``a = ã − b̂_a``; with
@@ -25,13 +27,29 @@ invariant part, independent of the state (the log-linear property: ``ξ_v⁺ = �
 along the tick by 3-point Gauss–Legendre quadrature (error ~ (|ω| ΔT)⁶). Noise
 ``Q = G Q_c Gᵀ ΔT`` with ``G = Ad_X̂`` on the gyro, accelerometer and foot channels (Hartley's
 ``Q_d ≈ Φ G Q_c Gᵀ Φᵀ ΔT`` without the O(ΔT²) ``Φ``; the accelerometer's noise is larger on the
-body z axis, the feet's impacts), and the bias random walks.
+body z axis, the feet's impacts), and the bias random walks. The AHRS's yaw error walks
+(``ahrs_yaw_walk``) and grows at its rate: ``e_a⁺ = e_a + ė_a ΔT``.
+
+Stance feet roll (``foot_rolling``): ``d_j`` is the foot sphere's centre, which a rolling sphere
+carries forward by ``(R̂ ω_j) × (ρ_j e_z)`` (``ω_j`` the shank's rate: the gyro's plus the hip,
+thigh and knee rates; ``ρ_j`` the foot radius); the mean of each foot in the state moves by
+``foot_rolling`` times that a tick (a known input; its O(ρ |ω| ΔT) coupling to ξ_R is left out
+of ``Φ``). On truth-fed 120 s flat walks the stance foot centres moved forward 7–11 mm/s, and
+a least-squares fit of this model to them (seeds 0–2) gave 0.79: the default 0.8.
 
 Correction (forward kinematics, a right-invariant observation ``Y = X⁻¹ b + V``): for each
 foot in the state, ``y_j = R̂ h_j(q) − (d̂_j − p̂) = ξ_p − ξ_dj + noise``, so ``H`` is constant
 (``+I`` on p, ``−I`` on d_j); noise ``R̂ (J_j σ_q² J_jᵀ + σ_fk² I) R̂ᵀ`` (encoder noise through
 the leg Jacobian, and a model error). ``X̂ ← exp(−K y) X̂``, ``b̂ ← b̂ − K_b y``, and
 ``P ← P − K Uᵀ + E Kᵀ`` with ``U = P Hᵀ``, ``E = K S − U`` (the Joseph form for any gain).
+
+AHRS correction (``ahrs_update``, on by default; the linear KF takes its whole orientation from
+the same sensor): the AHRS orientation ``R_m = R_e R`` errs in the world frame (white tilt, a
+drifting yaw ``e_a``), so ``y_a = Log(R̂ R_mᵀ Rz(ê_a)) = ξ_R + ζ_a e_z − n``: ``H`` is constant
+(``+I`` on φ, ``+e_z`` on ζ_a), noise ``diag(σ_tilt², σ_tilt², σ_yaw²)``; stacked with the feet
+in one update. The yaw is then a fusion of the gyro's (its bias unobservable) and the AHRS's
+(its drift modelled, prior ``ahrs_yaw_drift``), with a covariance that keeps growing as both
+drift. With ``x0``, ``ê_a`` starts at the first reading's yaw against ``x0``'s.
 
 Contacts (the gait's reference contact, (4,) 0/1): a foot joins the state once its leg has been
 in reference contact for ``touchdown_delay`` s (the simulated foot lands after the plan says and
@@ -47,11 +65,12 @@ continuously), r = p̂, ω = R̂ (ω̃ − b̂_g) with the latest gyro reading, 
     δθ = E(θ) ξ_R                   (E: Euler rates from world angular velocity)
     δr = ξ_p − [p̂]ₓ ξ_R,   δv = ξ_v − [v̂]ₓ ξ_R,   δω = −[ω̂]ₓ ξ_R − R̂ ζ_g (+ the reading's noise)
 
-The filter does not read the AHRS (orientation comes from the gyro; roll and pitch are
-observed through gravity and the stance feet, yaw and horizontal position are not), except to
-start without ``x0``. The MPC forces are not used.
+Without the AHRS update roll and pitch are observed through gravity and the stance feet, yaw
+and horizontal position not at all. The MPC forces are not used.
 
-Screening (counted in :attr:`rejections`): a non-finite or out-of-range gyro or accelerometer
+Screening (counted in :attr:`rejections`): an AHRS orientation that is non-finite or tilted
+beyond ``tilt_limit`` skips the AHRS correction (``orientation``); a non-finite or out-of-range
+gyro or accelerometer
 reading (:class:`~optistate_env.estimation.base.ScreeningConfig`) is replaced by the last valid
 one; rejected encoder readings skip the correction and the touchdowns of that tick; a leg whose
 kinematics are non-finite or absurd (``|R̂ h| >`` ``height_limit``) is left out (``odometry``);
@@ -75,6 +94,7 @@ from optistate_env.estimation.base import (
     check_state,
 )
 from optistate_env.rotations import (
+    euler_matrix_kernel,
     matrix_euler_kernel,
     matrix_from_euler,
     wrap_angle_kernel,
@@ -102,9 +122,15 @@ ERROR_STATE_NAMES: tuple[str, ...] = (
     *(f"xi_d_{leg}_{a}" for leg in LEG_NAMES for a in _XYZ),
     *(f"b_g_{a}" for a in _XYZ),
     *(f"b_a_{a}" for a in _XYZ),
+    "ahrs_yaw",
+    "ahrs_yaw_rate",
 )
-N_ERR = 27  # φ (0:3), v (3:6), p (6:9), d_j (9+3j : 12+3j), b_g (21:24), b_a (24:27)
-_BG, _BA = 21, 24
+# φ (0:3), v (3:6), p (6:9), d_j (9+3j : 12+3j), b_g (21:24), b_a (24:27), the AHRS's yaw error
+# and its rate (27, 28)
+N_ERR = 29
+_BG, _BA, _EA, _ER = 21, 24, 27, 28
+# settings in the compiled kernels' ``prm`` beyond the noise figures (InEKF.__init__)
+_P_AHRS, _P_TILT2, _P_YAW2, _P_YAW_WALK, _P_TILT_LIM = 13, 14, 15, 16, 17
 _GRAVITY = 9.81
 # Gauss–Legendre, 3 nodes on [−1, 1]
 _GL_X = (-math.sqrt(0.6), 0.0, math.sqrt(0.6))
@@ -227,6 +253,7 @@ def _propagate(R, cols, in_state, w, a, dt, D):  # pragma: no cover - compiled
             D[3 + r, c] = dt * gx[r, c]
             D[6 + r, c] = 0.5 * dt * dt * gx[r, c]
         D[6 + r, 3 + r] = dt
+    D[_EA, _ER] = dt  # the AHRS's yaw error grows at its rate (used only with the update on)
     # bias columns: ∫ Φ(ΔT − s) B(s) ds along the estimated trajectory
     G0, G1, G2 = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
     Rs, T1, T2 = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
@@ -282,9 +309,10 @@ def _propagate(R, cols, in_state, w, a, dt, D):  # pragma: no cover - compiled
 
 
 @nb.njit(cache=True)
-def _active(in_state):  # pragma: no cover - compiled
-    """The error dimensions in use: φ, v, p, the feet in the state, the biases."""
-    n = 15
+def _active(in_state, ahrs):  # pragma: no cover - compiled
+    """The error dimensions in use: φ, v, p, the feet in the state, the biases, and with
+    ``ahrs`` the AHRS's yaw error and rate."""
+    n = 17 if ahrs else 15
     for j in range(4):
         if in_state[j]:
             n += 3
@@ -298,7 +326,7 @@ def _active(in_state):  # pragma: no cover - compiled
             for r in range(3):
                 idx[m] = 9 + 3 * j + r
                 m += 1
-    for i in range(6):
+    for i in range(n - m):
         idx[m] = _BG + i
         m += 1
     return idx
@@ -320,7 +348,7 @@ def _lever_matrix(x, identity, out):  # pragma: no cover - compiled
 @nb.njit(cache=True)
 def _cov_propagate(P, D, R, cols, in_state, prm):  # pragma: no cover - compiled
     """``P ← (I + D) P (I + D)ᵀ + Q`` over the dimensions in use."""
-    idx = _active(in_state)
+    idx = _active(in_state, prm[_P_AHRS] > 0.5)
     n = idx.size
     dt = prm[0]
     # D's non-zeros, row by row (at most 12 a row: φ, v and the biases)
@@ -390,6 +418,7 @@ def _cov_propagate(P, D, R, cols, in_state, prm):  # pragma: no cover - compiled
             P[3 + r, 3 + c] += qz * R[r, 2] * R[c, 2]
         P[_BG + r, _BG + r] += prm[4] ** 2 * dt
         P[_BA + r, _BA + r] += prm[5] ** 2 * dt
+    P[_EA, _EA] += prm[_P_YAW_WALK] ** 2 * dt
     for j in range(4):
         if in_state[j]:
             for r in range(3):
@@ -415,18 +444,49 @@ def _kin_noise(R, J, sq2, sf2, out):  # pragma: no cover - compiled
 
 
 @nb.njit(cache=True)
-def _correct(R, cols, bias, P, in_state, meas, h, J, prm):  # pragma: no cover - compiled
-    """The forward-kinematics correction with the feet ``meas`` (4,) (those in the state)."""
+def _so3_log(M, out):  # pragma: no cover - compiled
+    """``out`` (3,) = the rotation vector of ``M`` (3, 3) (angle below π)."""
+    c = 0.5 * (M[0, 0] + M[1, 1] + M[2, 2] - 1.0)
+    c = min(max(c, -1.0), 1.0)
+    th = math.acos(c)
+    f = 0.5 if th < 1e-8 else 0.5 * th / math.sin(th)
+    out[0] = f * (M[2, 1] - M[1, 2])
+    out[1] = f * (M[0, 2] - M[2, 0])
+    out[2] = f * (M[1, 0] - M[0, 1])
+
+
+@nb.njit(cache=True)
+def _ahrs_innovation(R, Rm, yaw_err, out):  # pragma: no cover - compiled
+    """``out`` (3,) = ``Log(R̂ R_mᵀ Rz(ê_a))``, the AHRS orientation ``R_m`` (3, 3) against
+    the estimate ``R̂`` with the AHRS's yaw error ``ê_a`` taken out: ``≈ ξ_R + ζ_a e_z − n``."""
+    cy, sy = math.cos(yaw_err), math.sin(yaw_err)
+    M = np.empty((3, 3))
+    for r in range(3):
+        # (R̂ R_mᵀ)[r, :] then times Rz(ê_a) on the right
+        m0 = R[r, 0] * Rm[0, 0] + R[r, 1] * Rm[0, 1] + R[r, 2] * Rm[0, 2]
+        m1 = R[r, 0] * Rm[1, 0] + R[r, 1] * Rm[1, 1] + R[r, 2] * Rm[1, 2]
+        m2 = R[r, 0] * Rm[2, 0] + R[r, 1] * Rm[2, 1] + R[r, 2] * Rm[2, 2]
+        M[r, 0] = m0 * cy + m1 * sy
+        M[r, 1] = -m0 * sy + m1 * cy
+        M[r, 2] = m2
+    _so3_log(M, out)
+
+
+@nb.njit(cache=True)
+def _correct(R, cols, bias, ahrs, P, in_state, meas, h, J, prm, Rm, use_ahrs):  # pragma: no cover
+    """The forward-kinematics correction with the feet ``meas`` (4,) (those in the state), and
+    with ``use_ahrs`` the AHRS orientation ``Rm`` (3, 3), in one update."""
     m = 0
     feet = np.empty(4, dtype=np.int64)
     for j in range(4):
         if meas[j]:
             feet[m] = j
             m += 1
-    if m == 0:
+    if m == 0 and not use_ahrs:
         return True
-    nz = 3 * m
-    idx = _active(in_state)
+    na = 3 * m  # the AHRS rows follow the feet's
+    nz = na + (3 if use_ahrs else 0)
+    idx = _active(in_state, prm[_P_AHRS] > 0.5)
     n = idx.size
     # innovation y_j = R̂ h_j − (d̂_j − p̂), its noise, U = P Hᵀ (H: +I on p, −I on d_j)
     y = np.empty(nz)
@@ -446,11 +506,28 @@ def _correct(R, cols, bias, P, in_state, meas, h, J, prm):  # pragma: no cover -
             i = idx[a]
             for r in range(3):
                 U[i, 3 * f + r] = P[i, 6 + r] - P[i, 9 + 3 * j + r]
+    if use_ahrs:  # y_a = Log(R̂ R_mᵀ Rz(ê_a)) ≈ ξ_R + ζ_a e_z − n (H: +I on φ, +e_z on ζ_a)
+        ya = np.empty(3)
+        _ahrs_innovation(R, Rm, ahrs[0], ya)
+        for r in range(3):
+            y[na + r] = ya[r]
+            S[na + r, na + r] = prm[_P_YAW2] if r == 2 else prm[_P_TILT2]
+        for a in range(n):
+            i = idx[a]
+            for r in range(3):
+                U[i, na + r] = P[i, r]
+            U[i, na + 2] += P[i, _EA]
     for f in range(m):
         j = feet[f]
         for r in range(3):
             for c in range(nz):
                 S[3 * f + r, c] += U[6 + r, c] - U[9 + 3 * j + r, c]
+    if use_ahrs:
+        for r in range(3):
+            for c in range(nz):
+                S[na + r, c] += U[r, c]
+        for c in range(nz):
+            S[na + 2, c] += U[_EA, c]
     # Cholesky S = L Lᵀ, K = U S⁻¹
     L = np.zeros((nz, nz))
     for a in range(nz):
@@ -480,7 +557,7 @@ def _correct(R, cols, bias, P, in_state, meas, h, J, prm):  # pragma: no cover -
             col[a] = s / L[a, a]
         for a in range(nz):
             K[i, a] = col[a]
-    # ξ̂ = K y; X̂ ← exp(−ξ̂) X̂, b̂ ← b̂ − ξ̂_b
+    # ξ̂ = K y; X̂ ← exp(−ξ̂) X̂, b̂ ← b̂ − ξ̂_b, ê_a ← ê_a − ξ̂_a
     dx = np.zeros(N_ERR)
     for t in range(n):
         i = idx[t]
@@ -507,6 +584,8 @@ def _correct(R, cols, bias, P, in_state, meas, h, J, prm):  # pragma: no cover -
             )  # fmt: skip
     for k in range(6):
         bias[k] += dx[_BG + k]
+    ahrs[0] += dx[_EA]
+    ahrs[1] += dx[_ER]
     # P ← P − K Uᵀ + E Kᵀ, E = K S − U
     E = np.zeros((N_ERR, nz))
     for t in range(n):
@@ -534,7 +613,7 @@ def _add_foot(R, cols, P, in_state, j, h, J, prm):  # pragma: no cover - compile
     for r in range(3):
         cols[2 + j, r] = cols[1, r] + R[r, 0] * h[0] + R[r, 1] * h[1] + R[r, 2] * h[2]
     in_state[j] = True
-    idx = _active(in_state)
+    idx = _active(in_state, prm[_P_AHRS] > 0.5)
     o = 9 + 3 * j
     for t in range(idx.size):
         i = idx[t]
@@ -665,12 +744,42 @@ def _screen(gyro, accel, q, dq, lim, prev, now):  # pragma: no cover - compiled
 
 
 @nb.njit(cache=True)
-def _tick(R, cols, bias, P, in_state, since_td, prev_c, imu_prev, imu_now, do_prop, contact,
-          fk_ok, h, J, prm, x, cov, prev_yaw):  # fmt: skip  # pragma: no cover - compiled
+def _roll_feet(R, cols, in_state, w, q, dq, legs, dt):  # pragma: no cover - compiled
+    """Move the feet in the state as spheres rolling on level ground: ``d_j += (R̂ ω_j) ×
+    (ρ_j e_z) ΔT`` with ``ω_j = ω + q̇_hip a_hip + (q̇_thigh + q̇_knee) Rot(a_hip, q_hip)
+    a_thigh`` the shank's body-frame rate (``legs`` (4, 7): ``ρ`` scaled by ``foot_rolling``,
+    the hip axis and the thigh axis at zero hip angle, base frame; knee ∥ thigh)."""
+    for j in range(4):
+        if not in_state[j] or legs[j, 0] == 0.0:
+            continue
+        k0, k1, k2 = legs[j, 1], legs[j, 2], legs[j, 3]
+        v0, v1, v2 = legs[j, 4], legs[j, 5], legs[j, 6]
+        th = q[3 * j]
+        c, sn = math.cos(th), math.sin(th)
+        kv = k0 * v0 + k1 * v1 + k2 * v2
+        a0 = v0 * c + (k1 * v2 - k2 * v1) * sn + k0 * kv * (1.0 - c)
+        a1 = v1 * c + (k2 * v0 - k0 * v2) * sn + k1 * kv * (1.0 - c)
+        a2 = v2 * c + (k0 * v1 - k1 * v0) * sn + k2 * kv * (1.0 - c)
+        qh, qk = dq[3 * j], dq[3 * j + 1] + dq[3 * j + 2]
+        o0 = w[0] + qh * k0 + qk * a0
+        o1 = w[1] + qh * k1 + qk * a1
+        o2 = w[2] + qh * k2 + qk * a2
+        ox = R[0, 0] * o0 + R[0, 1] * o1 + R[0, 2] * o2
+        oy = R[1, 0] * o0 + R[1, 1] * o1 + R[1, 2] * o2
+        # (ω_w) × (ρ e_z) = ρ (ω_y, −ω_x, 0)
+        cols[2 + j, 0] += legs[j, 0] * oy * dt
+        cols[2 + j, 1] -= legs[j, 0] * ox * dt
+
+
+@nb.njit(cache=True)
+def _tick(R, cols, bias, ahrs, P, in_state, since_td, prev_c, imu_prev, imu_now, euler,
+          do_prop, contact, fk_ok, h, J, q, dq, legs, prm, x, cov,
+          prev_yaw):  # fmt: skip  # pragma: no cover
     """One filter tick (touchdown timers, propagation, contact changes, correction, output), in
     place; returns (the new yaw, legs left out as absurd, whether the tick was numerically
-    sound). A tick that is not is rolled back."""
-    R0, c0, b0, P0 = R.copy(), cols.copy(), bias.copy(), P.copy()
+    sound, whether the AHRS reading ``euler`` (3,) was refused). A tick that is not sound is
+    rolled back."""
+    R0, c0, b0, a0, P0 = R.copy(), cols.copy(), bias.copy(), ahrs.copy(), P.copy()
     s0 = in_state.copy()
     dt, delay, trap, hlim = prm[0], prm[8], prm[9], prm[10]
     for j in range(4):  # a reference touchdown restarts the leg's timer (not at the first tick)
@@ -692,6 +801,20 @@ def _tick(R, cols, bias, P, in_state, since_td, prev_c, imu_prev, imu_now, do_pr
         D = np.empty((N_ERR, N_ERR))
         _propagate(R, cols, in_state, w, a, dt, D)
         _cov_propagate(P, D, R, cols, in_state, prm)
+        if fk_ok:
+            _roll_feet(R, cols, in_state, w, q, dq, legs, dt)
+        ahrs[0] += ahrs[1] * dt
+    # the AHRS orientation, where it is finite and its tilt in range
+    use_ahrs = False
+    ahrs_bad = False
+    Rm = np.empty((3, 3))
+    if prm[_P_AHRS] > 0.5:
+        tl = prm[_P_TILT_LIM]
+        if abs(euler[0]) <= tl and abs(euler[1]) <= tl and abs(euler[2]) < np.inf:
+            euler_matrix_kernel(euler[0], euler[1], euler[2], Rm)
+            use_ahrs = True
+        else:
+            ahrs_bad = True
     # contacts: which legs are usable this tick
     usable = np.zeros(4, dtype=np.bool_)
     n_bad = 0
@@ -718,12 +841,14 @@ def _tick(R, cols, bias, P, in_state, since_td, prev_c, imu_prev, imu_now, do_pr
             meas[j] = usable[j]
         elif in_c and usable[j] and since_td[j] >= delay - 1e-9:
             _add_foot(R, cols, P, in_state, j, h[j], J[j], prm)
-    ok = _correct(R, cols, bias, P, in_state, meas, h, J, prm)
+    ok = _correct(R, cols, bias, ahrs, P, in_state, meas, h, J, prm, Rm, use_ahrs)
     if ok:
         for k in range(6):
             for r in range(3):
                 if not math.isfinite(cols[k, r]):
                     ok = False
+        if not (math.isfinite(ahrs[0]) and math.isfinite(ahrs[1])):
+            ok = False
         for i in range(N_ERR):
             for j in range(N_ERR):
                 if not math.isfinite(P[i, j]):
@@ -732,12 +857,13 @@ def _tick(R, cols, bias, P, in_state, since_td, prev_c, imu_prev, imu_now, do_pr
         R[:] = R0
         cols[:] = c0
         bias[:] = b0
+        ahrs[:] = a0
         P[:] = P0
         in_state[:] = s0
     yaw = _output(R, cols, bias, P, imu_now, prev_yaw, prm[11], x, cov)
     for j in range(4):
         since_td[j] += dt
-    return yaw, n_bad, ok
+    return yaw, n_bad, ok, ahrs_bad
 
 
 def propagate(
@@ -793,6 +919,12 @@ class InEKFConfig:
     omega_noise: float = 0.004  # rad/s, one gyro reading's white noise (the ω output's own)
     touchdown_delay: float = 0.12  # s of reference contact before a foot joins the state
     imu_trapezoid: bool = True  # propagate with the mean of both ends' readings
+    foot_rolling: float = 0.8  # of a rolling sphere's motion the stance feet make (fitted)
+    ahrs_update: bool = True  # correct with the AHRS orientation (docs/estimation.md: why)
+    ahrs_tilt_noise: float = 0.002  # rad, white roll/pitch error of the AHRS (sensor)
+    ahrs_yaw_noise: float = 5e-4  # rad, white yaw error of one AHRS reading
+    ahrs_yaw_walk: float = 1e-3  # rad/√s, random walk of the AHRS's yaw error (sensor)
+    ahrs_yaw_drift: float = 2e-3  # rad/s, std of the AHRS's yaw drift rate (sensor)
     p0_rotation: float = 1e-6  # rad², initial variance of roll, pitch, yaw (x0 given)
     p0_velocity: float = 1e-4  # (m/s)², of v (x0 given)
     p0_position: float = 1e-6  # m², of p (x0 given)
@@ -805,10 +937,10 @@ class InEKFConfig:
         if not (isinstance(self.dt, (int, float)) and 1e-4 <= self.dt <= 0.1):
             raise ValueError(f"InEKFConfig.dt: expected a number in [1e-4, 0.1] s, got {self.dt!r}")
         for f in fields(self):
-            if f.name in ("dt", "imu_trapezoid", "p0_unaligned", "screening"):
+            if f.name in ("dt", "imu_trapezoid", "ahrs_update", "p0_unaligned", "screening"):
                 continue
             v = getattr(self, f.name)
-            zero_ok = f.name == "touchdown_delay"
+            zero_ok = f.name in ("touchdown_delay", "foot_rolling")
             if not (
                 isinstance(v, (int, float)) and math.isfinite(v) and (v > 0 or (zero_ok and v == 0))
             ):
@@ -829,7 +961,8 @@ class InEKF(Estimator):
         config: filter settings.
 
     After :meth:`step`: ``state`` (12,), ``cov`` (12, 12), ``R`` (3, 3), ``cols`` (6, 3)
-    (v, p and the feet, world frame), ``bias`` (6,) (b_g, b_a), ``P`` (27, 27) (the error
+    (v, p and the feet, world frame), ``bias`` (6,) (b_g, b_a), ``ahrs`` (2,) (the AHRS's yaw
+    error, rad, and its rate, rad/s), ``P`` (29, 29) (the error
     covariance, :data:`ERROR_STATE_NAMES`), ``in_state`` (4,) (the feet in the state),
     ``rejections`` (per reason).
     """
@@ -847,11 +980,16 @@ class InEKF(Estimator):
         self._foot_radius = np.array([leg.foot_radius for leg in robot.legs], dtype=float)
         self._p_stand = np.array(self.kin.foot_positions(robot.stand_pose))
         self._J_stand = np.array(self.kin.jacobians(robot.stand_pose))
+        axes = np.asarray(self.kin.joint_axes(np.zeros(12)))  # (12, 3), base frame
+        self._legs = np.zeros((4, 7))  # rolling radius, hip axis, thigh axis (_roll_feet)
+        self._legs[:, 0] = c.foot_rolling * self._foot_radius
+        self._legs[:, 1:4], self._legs[:, 4:7] = axes[0::3], axes[1::3]
         self._prm = np.array(
             [c.dt, c.gyro_noise, c.accel_noise, c.contact_noise, c.gyro_bias_walk,
              c.accel_bias_walk, c.encoder_noise, c.kinematics_noise, c.touchdown_delay,
              1.0 if c.imu_trapezoid else 0.0, c.screening.height_limit, c.omega_noise**2,
-             c.accel_noise_z]
+             c.accel_noise_z, 1.0 if c.ahrs_update else 0.0, c.ahrs_tilt_noise**2,
+             c.ahrs_yaw_noise**2, c.ahrs_yaw_walk, c.screening.tilt_limit]
         )  # fmt: skip
         scr = c.screening
         self._limits = np.array(
@@ -880,7 +1018,11 @@ class InEKF(Estimator):
             pr, pv, pp = c.p0_unaligned
         self.P[0:9, 0:9] = np.diag(np.r_[np.full(3, pr), np.full(3, pv), np.full(3, pp)])
         self.P[_BG:_BA, _BG:_BA] = c.p0_gyro_bias * np.eye(3)
-        self.P[_BA:, _BA:] = c.p0_accel_bias * np.eye(3)
+        self.P[_BA:_EA, _BA:_EA] = c.p0_accel_bias * np.eye(3)
+        self.ahrs = np.zeros(2)  # the AHRS's yaw error (rad) and its rate (rad/s)
+        if c.ahrs_update:
+            self.P[_EA, _EA] = c.ahrs_yaw_noise**2
+            self.P[_ER, _ER] = c.ahrs_yaw_drift**2
         self.in_state = np.zeros(4, dtype=bool)
         self._since_td = np.full(4, np.inf)  # s; a leg in contact at the start is settled
         self._prev_c = np.zeros(4, dtype=bool)
@@ -916,13 +1058,15 @@ class InEKF(Estimator):
         if not self._initialised:
             self._initialise(reading, p_b, c)
             prev = now
-        self._yaw, n_bad, ok = _tick(
-            self.R, self.cols, self.bias, self.P, self.in_state, self._since_td, self._prev_c,
-            prev, now, self._initialised, c, fk_ok, p_b, J, self._prm, self.state, self.cov,
-            self._yaw,
+        self._yaw, n_bad, ok, ahrs_bad = _tick(
+            self.R, self.cols, self.bias, self.ahrs, self.P, self.in_state, self._since_td,
+            self._prev_c, prev, now, np.asarray(imu.euler, dtype=float), self._initialised, c,
+            fk_ok, p_b, J, q, dq, self._legs, self._prm, self.state, self.cov, self._yaw,
         )  # fmt: skip
         self._initialised = True
         self._imu_now = now
+        if ahrs_bad:
+            self._reject("orientation")
         if n_bad:
             self.rejections["odometry"] += int(n_bad)
         if not ok:
@@ -930,15 +1074,24 @@ class InEKF(Estimator):
         return self.state.copy()
 
     def _initialise(self, reading: SensorReading, p_b: np.ndarray, c: np.ndarray) -> None:
-        """Start without ``x0``: the AHRS orientation (if valid), height over the stance feet."""
-        if self._x0 is not None:
-            return
+        """The first reading. Without ``x0``: the AHRS orientation (if valid), height over the
+        stance feet. With ``x0`` and the AHRS update: the AHRS's yaw error starts at the
+        reading's yaw against ``x0``'s (the AHRS's heading need not share ``x0``'s frame)."""
         euler = np.asarray(reading.imu.euler, dtype=float)
         scr = self.config.screening
-        if np.abs(euler[:2]).max() <= scr.tilt_limit and np.isfinite(euler[2]):
+        valid = bool(np.abs(euler[:2]).max() <= scr.tilt_limit and np.isfinite(euler[2]))
+        if self._x0 is not None:
+            if valid and self.config.ahrs_update:
+                y = np.empty(3)
+                _ahrs_innovation(self.R, matrix_from_euler(euler), 0.0, y)
+                self.ahrs[0] = -y[2]  # ≈ the reading's yaw − x0's
+                self.P[_EA, _EA] += self.P[2, 2]
+                self.P[_EA, 2] = self.P[2, _EA] = -self.P[2, 2]
+            return
+        if valid:
             self.R = matrix_from_euler(euler)
             self._yaw = float(euler[2])
-        else:
+        elif not self.config.ahrs_update:  # with it, the tick counts the refusal
             self._reject("orientation")
         stance = c > 0.5
         if not stance.any():

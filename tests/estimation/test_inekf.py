@@ -112,14 +112,19 @@ def test_error_transition_matches_finite_differences():
     for i in use:
         e = np.zeros(N_ERR)
         e[i] = h
-        up = _propagated_error(R, cols, w, a, e[:21], e[21:], feet)
-        dn = _propagated_error(R, cols, w, a, -e[:21], -e[21:], feet)
-        num[:, i] = (up - dn) / (2 * h)
+        up = _propagated_error(R, cols, w, a, e[:21], e[21:27], feet)
+        dn = _propagated_error(R, cols, w, a, -e[:21], -e[21:27], feet)
+        num[: len(up), i] = (up - dn) / (2 * h)
     np.testing.assert_allclose(Phi[np.ix_(use, use)], num[np.ix_(use, use)], rtol=0, atol=1e-8)
     assert np.abs(Phi[:, _BG_COLS]).max() > 1e-3  # the bias columns are not trivially zero
+    # the AHRS's yaw error grows at its rate, apart from everything else
+    ahrs = [_EA, _EA + 1]
+    np.testing.assert_array_equal(Phi[np.ix_(ahrs, ahrs)], [[1.0, DT], [0.0, 1.0]])
+    assert not Phi[np.ix_(ahrs, use)].any() and not Phi[np.ix_(use, ahrs)].any()
 
 
 _BG_COLS = slice(21, 24)
+_EA = 27  # the AHRS's yaw error, then its rate
 
 
 def test_log_linear_property():
@@ -157,7 +162,7 @@ def _linear_ode_solution(R0, v0, p0, w, a, t):
 def test_noise_free_constant_imu_trajectory_is_reproduced(builtin_robot):
     """Constant body rate and specific force (the trunk's twist rate constant in its frame) for
     2 s: the propagation, and the whole filter with no foot in contact, land on the exact
-    solution to 1e-9."""
+    solution to 1e-9 (without the AHRS update: the readings hold no orientation)."""
     R0 = matrix_from_euler([0.1, -0.2, 0.3])
     v0, p0 = np.array([0.5, -0.2, 0.1]), np.array([1.0, 2.0, 0.3])
     w, a = np.array([0.3, -0.4, 0.8]), np.array([0.2, 0.1, 9.9])
@@ -171,7 +176,7 @@ def test_noise_free_constant_imu_trajectory_is_reproduced(builtin_robot):
     np.testing.assert_allclose(cols[0], v_ex, rtol=0, atol=1e-9)
     np.testing.assert_allclose(cols[1], p_ex, rtol=0, atol=1e-9)
 
-    kf = InEKF(builtin_robot)
+    kf = InEKF(builtin_robot, InEKFConfig(ahrs_update=False))  # the IMU alone
     x0 = np.zeros(12)
     x0[0:3] = [0.1, -0.2, 0.3]
     x0[3:6], x0[9:12], x0[6:9] = p0, v0, R0 @ w
@@ -199,7 +204,7 @@ def test_output_covariance_is_the_first_order_map(builtin_robot, flat_log):
     def out(xi):
         X = sek3_exp(xi[:21]) @ _group(kf.R, kf.cols)
         x, cov = np.empty(12), np.empty((12, 12))
-        b = kf.bias + xi[21:]
+        b = kf.bias + xi[21:27]
         _output(X[:3, :3].copy(), X[:3, 3:].T.copy(), b, np.zeros((N_ERR, N_ERR)), gyro,
                 kf.state[2], 0.0, x, cov)  # fmt: skip
         return x
@@ -365,3 +370,81 @@ def test_starts_without_x0_from_the_ahrs_and_the_feet(builtin_robot, flat_log):
     truth = flat_log["true_state"][:200]
     assert np.abs(wrap_angle(x[:, 0:2] - truth[:, 0:2])).max() < 0.05
     assert np.abs(x[:, 5] - truth[:, 5]).max() < 0.03
+
+
+# -- the AHRS orientation update ------------------------------------------------------------------
+def test_ahrs_innovation_jacobian_matches_finite_differences():
+    """The AHRS innovation ``Log(R̂ R_mᵀ Rz(ê_a))`` at ``R̂ = Exp(ξ_R) R``, ``ê_a = e_a + ζ_a``
+    with ``R_m = Rz(e_a) R`` is zero at the truth and its derivative is the update's ``H``:
+    ``+I`` on ξ_R and ``+e_z`` on ζ_a (central differences)."""
+    from optistate_env.estimation.inekf import _ahrs_innovation
+
+    rng = np.random.default_rng(3)
+    R, _ = _random_state(rng)
+    e_a = 0.3
+    Rz = matrix_from_euler(np.array([0.0, 0.0, e_a]))
+    Rm = Rz @ R
+
+    def y(d):  # d = (ξ_R (3), ζ_a)
+        out = np.empty(3)
+        _ahrs_innovation(sek3_exp(np.r_[d[:3], 0.0, 0.0, 0.0])[:3, :3] @ R, Rm, e_a + d[3], out)
+        return out
+
+    np.testing.assert_allclose(y(np.zeros(4)), 0.0, atol=1e-12)
+    h = 1e-6
+    num = np.empty((3, 4))
+    for i in range(4):
+        d = np.zeros(4)
+        d[i] = h
+        num[:, i] = (y(d) - y(-d)) / (2 * h)
+    H = np.c_[np.eye(3), [0.0, 0.0, 1.0]]
+    np.testing.assert_allclose(num, H, rtol=0, atol=1e-8)
+
+
+def test_ahrs_update_holds_the_heading_and_can_be_turned_off(builtin_robot, flat_log):
+    """With the AHRS update the yaw error stays within the AHRS's own (its drift over 4 s is a
+    few mrad); without it the filter is the gyro-only one, and its yaw is not corrected."""
+    truth = flat_log["true_state"]
+    on = replay(flat_log, InEKF(builtin_robot))
+    off = replay(flat_log, InEKF(builtin_robot, InEKFConfig(ahrs_update=False)))
+    ahrs_err = np.abs(wrap_angle(flat_log["imu_euler"][:, 2] - truth[:, 2])).max()
+    assert np.abs(wrap_angle(on[:, 2] - truth[:, 2])).max() < ahrs_err + 0.005
+    assert np.abs(wrap_angle(on[:, 0:2] - truth[:, 0:2])).max() < 0.01
+    assert not np.array_equal(on[:, 2], off[:, 2])
+
+
+def test_bad_ahrs_readings_are_rejected_as_orientation(builtin_robot, flat_log):
+    kf = InEKF(builtin_robot)
+    kf.reset(flat_log["true_state"][0])
+    for k in range(100):
+        reading, f, c = flat_log.inputs(k)
+        if 40 <= k < 45:
+            imu = reading.imu
+            bad = np.array([np.nan, 0.0, 0.0])
+            reading = SensorReading(reading.time, IMUReading(imu.time, imu.quat_wxyz, bad,
+                                    imu.gyro_b, imu.accel_b), reading.q, reading.dq)  # fmt: skip
+        x = kf.step(reading, f, c)
+        assert np.isfinite(x).all()
+    assert kf.rejections["orientation"] == 5 and kf.rejected_total == 5
+
+
+def test_feet_roll_with_the_shank():
+    """The stance feet move as rolling spheres: ``(R̂ ω_shank) × (ρ e_z)`` a tick, the shank
+    rate from the gyro and the hip, thigh and knee rates (hip about x, thigh and knee about the
+    hip-rotated y)."""
+    from optistate_env.estimation.inekf import _roll_feet
+
+    R = matrix_from_euler(np.array([0.1, -0.2, 0.7]))
+    cols = np.zeros((6, 3))
+    feet = np.array([True, False, True, True])
+    w = np.array([0.3, -0.5, 0.2])
+    q = np.tile([0.2, 0.8, -1.6], 4)
+    dq = np.tile([0.5, 2.0, -1.0], 4)
+    legs = np.zeros((4, 7))
+    legs[:, 0], legs[:, 1:4], legs[:, 4:7] = 0.02, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]
+    _roll_feet(R, cols, feet, w, q, dq, legs, DT)
+    Rx = matrix_from_euler(np.array([0.2, 0.0, 0.0]))
+    om = R @ (w + 0.5 * np.array([1.0, 0.0, 0.0]) + 1.0 * Rx @ [0.0, 1.0, 0.0])
+    expect = np.cross(om, [0.0, 0.0, 0.02]) * DT
+    for j in range(4):
+        np.testing.assert_allclose(cols[2 + j], expect if feet[j] else 0.0, atol=1e-15)
