@@ -24,17 +24,20 @@ def bench_physics(
     out: dict[str, Any] = {}
     for terrain in terrains:
         world = World(terrain=terrain, seed=0)
-        robot, m, d = world.robot, world.model, world.data
+        robot = world.robot
         pd = JointPD(60.0, 2.0, robot.torque_limit)
         qa, va, act = world.index.joint_qpos, world.index.joint_dof, world.index.actuators
         rates, pd_rates = [], []
         for _ in range(repeats):
+            # a reset rebuilds the rough world: its model and data are new ones
             world.reset(seed=0)
+            m, d = world.model, world.data
             t0 = time.perf_counter()
             for _ in range(steps):
                 mujoco.mj_step(m, d)
             rates.append(steps / (time.perf_counter() - t0))
             world.reset(seed=0)
+            m, d = world.model, world.data
             t0 = time.perf_counter()
             for _ in range(steps):
                 d.ctrl[act] = pd(robot.stand_pose, d.qpos[qa], d.qvel[va])

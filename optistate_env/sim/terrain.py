@@ -329,11 +329,14 @@ class Terrain:
             # the body and its own pos ignored: this one moves
             model.geom_sameframe[self._geom] = 0
             # MuJoCo culls ray casts and contacts with the world body's bounding volumes, compiled
-            # around where its geoms were: make them cover the plane, so nothing is culled
+            # around where its geoms were: widen them to cover the plane horizontally (keeping
+            # their heights, so the trunk and thighs are still culled against the ground)
             b = int(model.geom_bodyid[self._geom])
             a, n = int(model.body_bvhadr[b]), int(model.body_bvhnum[b])
             if a >= 0:
-                model.bvh_aabb[a : a + n] = [0.0, 0.0, 0.0, 1e6, 1e6, 1e6]
+                nodes = model.bvh_aabb[a : a + n]
+                nodes[:, 0:2] = 0.0
+                nodes[:, 3:5] = 1e6
 
     def _write(self, model: mujoco.MjModel) -> None:
         assert self._heights is not None
