@@ -291,19 +291,24 @@ def _closed_table(rows: list[dict[str, Any]]) -> list[str]:
     ]
     body = []
     for r in rows:
-        cells = [
-            _rank(r),
-            r["estimator"],
-            f"{r['falls']}/{r['runs']}",
-            str(r["left_terrain"]),
-            _f(r["vel_rmse"]),
-            _f(r["est_rmse"]),
-            "; ".join(r["fall_causes"]) or "—",
-        ]
+        cells = _closed_cells(r, "; ".join(r["fall_causes"]) or "—")
         if r["status"] != "ok":
             cells[-1] = f"**failed**: {str(r['reason']).replace('|', '/')}"
         body.append(cells)
     return _table(header, body)
+
+
+def _closed_cells(r: dict[str, Any], last: str) -> list[str]:
+    """A closed-loop row's cells: rank, estimator, falls, left terrain, the two RMSEs, ``last``."""
+    return [
+        _rank(r),
+        r["estimator"],
+        f"{r['falls']}/{r['runs']}",
+        str(r["left_terrain"]),
+        _f(r["vel_rmse"]),
+        _f(r["est_rmse"]),
+        last,
+    ]
 
 
 def _overall_tables(doc: dict[str, Any]) -> list[str]:
@@ -345,18 +350,7 @@ def _overall_tables(doc: dict[str, Any]) -> list[str]:
         "est RMSE mean",
         "failed in",
     ]
-    body = [
-        [
-            _rank(r),
-            r["estimator"],
-            f"{r['falls']}/{r['runs']}",
-            str(r["left_terrain"]),
-            _f(r["vel_rmse"]),
-            _f(r["est_rmse"]),
-            ", ".join(r["failed_scenarios"]) or "—",
-        ]
-        for r in c
-    ]
+    body = [_closed_cells(r, ", ".join(r["failed_scenarios"]) or "—") for r in c]
     return lines + _table(header, body)
 
 
