@@ -159,3 +159,22 @@ def test_a_short_grid_runs_every_cell():
     for row in out["table"]:
         assert row["falls"] == 0 and row["errors"] == 0
         assert math.isfinite(row["vel_rmse_mean"]) and row["hours"] == pytest.approx(2 / 3600)
+
+
+@pytest.mark.slow
+def test_five_minutes_on_flat_and_rough_without_a_fall():
+    """The endurance benchmark on a short budget: the truth fed to the MPC, random commands,
+    the ground following the robot (the one-hour figures: docs/study.md)."""
+    out = endurance(terrains="flat,rough", feedbacks="truth", seconds=300.0, workers=2)
+    for row in out["table"]:
+        assert row["falls"] == 0 and row["left_terrain"] == 0 and row["errors"] == 0, row
+        assert row["vel_rmse_mean"] < 0.15, row
+
+
+@pytest.mark.slow
+def test_pushes_are_recovered_while_trotting():
+    """Trunk pushes of Δv 0.3 m/s over 0.1 s every 3-5 s in random horizontal directions."""
+    push = {"disturbances": {"push_every": [3.0, 5.0], "push_speed": 0.3, "push_duration": 0.1}}
+    cell = endurance_cell("rough", "truth", seconds=120.0, seed=100, env_options=push)
+    assert cell["pushes"] >= 20
+    assert cell["push_recovery"] == 1.0, cell["falls"]
