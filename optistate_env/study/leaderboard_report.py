@@ -279,16 +279,12 @@ def _open_table(rows: list[dict[str, Any]]) -> list[str]:
     return _table(header, body)
 
 
+# the closed-loop tables' columns before their last (fall causes, or failed scenarios)
+_CLOSED_COLUMNS = ("rank", "estimator", "falls", "left terrain", "vel RMSE", "est RMSE mean")
+
+
 def _closed_table(rows: list[dict[str, Any]]) -> list[str]:
-    header = [
-        "rank",
-        "estimator",
-        "falls",
-        "left terrain",
-        "vel RMSE",
-        "est RMSE mean",
-        "fall causes",
-    ]
+    header = [*_CLOSED_COLUMNS, "fall causes"]
     body = []
     for r in rows:
         cells = _closed_cells(r, "; ".join(r["fall_causes"]) or "—")
@@ -341,15 +337,7 @@ def _overall_tables(doc: dict[str, Any]) -> list[str]:
         "the velocity-tracking RMSE (mean of vx, vy, yaw rate; m/s, rad/s):",
         "",
     ]
-    header = [
-        "rank",
-        "estimator",
-        "falls",
-        "left terrain",
-        "vel RMSE",
-        "est RMSE mean",
-        "failed in",
-    ]
+    header = [*_CLOSED_COLUMNS, "failed in"]
     body = [_closed_cells(r, ", ".join(r["failed_scenarios"]) or "—") for r in c]
     return lines + _table(header, body)
 
