@@ -29,6 +29,7 @@ __all__ = ["TERRAINS", "Terrain", "TerrainConfig", "terrain_config", "terrain_li
 TERRAINS: tuple[str, ...] = ("flat", "slippery", "incline", "rough")
 
 TERRAIN_PRIORITY = 10  # above any robot geom's priority
+TERRAIN_GEOM = "optistate_terrain"  # the name of the ground's geom (plane or height field)
 TILE = 64  # rough terrain: cells per side of a tile of white noise drawn from one seed
 MAX_CELLS = 4_000_000  # height-field window cells (memory, compile and render cost)
 
@@ -341,7 +342,7 @@ class Terrain:
     def _write(self, model: mujoco.MjModel) -> None:
         assert self._heights is not None
         if self._geom < 0:
-            self._geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "optistate_terrain")
+            self._geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, TERRAIN_GEOM)
             self._hfield = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_HFIELD, "optistate_heights")
         adr = int(model.hfield_adr[self._hfield])
         n = self._heights.size
@@ -392,7 +393,7 @@ class Terrain:
             )
             cx, cy = self.centre
             world.add_geom(
-                name="optistate_terrain",
+                name=TERRAIN_GEOM,
                 type=mujoco.mjtGeom.mjGEOM_HFIELD,
                 hfieldname="optistate_heights",
                 pos=[cx, cy, self._lo],
@@ -401,7 +402,7 @@ class Terrain:
             )
             return
         world.add_geom(
-            name="optistate_terrain",
+            name=TERRAIN_GEOM,
             type=mujoco.mjtGeom.mjGEOM_PLANE,
             size=[0.0, 0.0, 0.05],
             material="optistate_ground",

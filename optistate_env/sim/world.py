@@ -33,11 +33,9 @@ from optistate_env.rotations import (
 )
 from optistate_env.sim.depth import DepthCamera, DepthConfig
 from optistate_env.sim.sensors import IMU, EncoderConfig, Encoders, IMUConfig
-from optistate_env.sim.terrain import Terrain, TerrainConfig, terrain_config
+from optistate_env.sim.terrain import TERRAIN_GEOM, Terrain, TerrainConfig, terrain_config
 
 __all__ = ["World", "WorldConfig"]
-
-_GROUND_GEOM = "optistate_terrain"  # the terrain's geom (sim/terrain.py names it)
 
 
 @dataclass(frozen=True)
@@ -156,7 +154,7 @@ class World:
         base = self.index.base_body
         self._trunk_nominal = (float(model.body_mass[base]), model.body_inertia[base].copy())
         self._robot_mass = float(np.sum(model.body_mass[self.index.robot_bodies]))
-        self._ground_geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, _GROUND_GEOM)
+        self._ground_geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, TERRAIN_GEOM)
         self._ground_friction = float(model.geom_friction[self._ground_geom, 0])
         if self.payload:
             self._apply_payload()
