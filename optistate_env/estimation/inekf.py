@@ -912,7 +912,13 @@ class InEKFConfig:
     accel_noise: float = 0.15  # m/s² per tick, body x and y (sensor: 0.04)
     accel_noise_z: float = 1.1  # m/s² per tick, body z (one reading stands for 5 ms of impacts)
     contact_noise: float = 0.03  # m/s, foot velocity in contact (the foot sphere rolls, slips)
-    gyro_bias_walk: float = 2e-4  # rad/s/√s (sensor)
+    # rad/s/√s; the sensor's is 2e-4. The filter's gyro bias is observed through the stance
+    # feet (the body turns against a foot held still), which scrub and roll as the robot turns:
+    # trusted at the sensor's walk, the yaw-rate bias locked onto them (its σ shrank to 1.1e-3
+    # rad/s against the 1.5e-3 of gyro + AHRS alone) and the heading drifted. Chosen on flat 120 s
+    # walks, seeds 10-29 (not the leaderboard's): mean drift 1.71 % at 2e-4, 1.41 at 1e-3, 1.23
+    # at 2e-3, 1.19 at 3e-3, 1.27 at 5e-3 (docs/estimation.md)
+    gyro_bias_walk: float = 3e-3
     accel_bias_walk: float = 2e-3  # m/s²/√s (sensor)
     encoder_noise: float = 5e-4  # rad (sensor), through the leg Jacobian
     kinematics_noise: float = 2e-3  # m, foot position model error
