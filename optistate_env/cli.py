@@ -13,6 +13,8 @@
 ``optistate closed-loop`` estimators feeding the MPC: falls, tracking and estimation errors
 ``optistate reproduce``   the whole study in one command
 ``optistate leaderboard`` every estimator on the versioned scenario suite, open and closed loop
+``optistate import``      a robot's log (benchmark CSV, ROS bag) into an imported-log folder
+``optistate export``      a dataset trajectory or an imported log as the CSV layout or a bag
 
 Every sub-command takes ``key=value`` settings and ``config=file.yaml`` (merged first), merged
 over its defaults by OmegaConf and typed by a structured config (:mod:`optistate_env.overrides`:
@@ -211,7 +213,8 @@ EVALUATE_HELP: dict[str, str] = {
     "float32), kf (the env's own estimator, float64) or truth (docs/study.md)",
     "plots": "write the PNG plots",
     "out": "folder: report.md, metrics.json, plots",
-    "dataset": "held-out mode: a dataset folder (then the KFs and checkpoints are scored on it)",
+    "dataset": "held-out mode: a dataset folder (then the KFs and checkpoints are scored on it), "
+    "or an imported log (every estimator replayed on it; docs/logs.md)",
     "checkpoints": "held-out mode: GRU checkpoints, name=path,name=path (or one path)",
     "split": "dataset mode: heldout (one trajectory per terrain, the training split's) or all "
     "(every trajectory)",
@@ -250,8 +253,17 @@ def _cmd_evaluate_heldout(cfg: dict[str, Any]) -> int:
 
 def _cmd_evaluate(overrides: dict[str, Any]) -> int:
     from optistate_env.commands.evaluate import evaluate_terrains
+    from optistate_env.logs.format import is_log
 
     cfg = resolve_config("evaluate", overrides)
+    if cfg["dataset"] and is_log(cfg["dataset"]):  # an imported robot log (docs/logs.md)
+        from optistate_env.commands.import_log import evaluate_log
+
+        evaluate_log(cfg)
+        out = Path(cfg["out"])
+        sys.stdout.write((out / "report.md").read_text() + "\n")
+        log.info("wrote %s and %s", out / "report.md", out / "metrics.json")
+        return 0
     if cfg["dataset"]:
         return _cmd_evaluate_heldout(cfg)
     metrics = evaluate_terrains(cfg)
@@ -260,6 +272,76 @@ def _cmd_evaluate(overrides: dict[str, Any]) -> int:
     log.info("wrote %s and %s", out / "report.md", out / "metrics.json")
     fell = any(m["fell"] for d in metrics.get("closed_loop", {}).values() for m in d.values())
     return 1 if fell else 0
+
+
+IMPORT_DEFAULTS: dict[str, Any] = {
+    "format": "csv",  # csv | bag
+    "path": None,  # the CSV folder (sensor_data.csv, groundtruth.csv) or the bag
+    "robot": "builtin",  # the robot's URDF or MJCF
+    "out": None,  # the imported-log folder (new or empty)
+    "topics": None,  # bags: the YAML topic map
+    "rate": 200.0,  # Hz, the estimator rate the log is resampled to
+    "gt_velocity_frame": "world",  # world | body (CSV ground truth)
+    "joints": None,  # CSV: the 12 model joint names in column order
+    "progress": True,
+}
+IMPORT_HELP: dict[str, str] = {
+    "format": "csv (the proprioceptive benchmark layout) or bag (ROS 1 or ROS 2, via rosbags)",
+    "path": "csv: the folder with sensor_data.csv (and groundtruth.csv), or the sensor file; "
+    "bag: the bag file or ROS 2 bag folder",
+    "robot": "builtin, or the robot's URDF or MJCF (its kinematics and mass)",
+    "out": "the imported-log folder to write (new or empty; nothing is left there on an error)",
+    "topics": "bag: the YAML topic map (docs/logs.md)",
+    "rate": "Hz, the estimator rate the log is resampled to (IMU and joints interpolated, "
+    "contacts held)",
+    "gt_velocity_frame": "csv: the frame of groundtruth.csv's velocity, world or body",
+    "joints": "csv: the 12 model joint names in the file's column order (null: the model's "
+    "order, or the header's q_<joint> names)",
+    "progress": "show a progress bar",
+}
+IMPORT_TYPES: dict[str, Any] = {
+    "path": str | None,
+    "out": str | None,
+    "topics": str | None,
+    "joints": str | list[str] | None,
+}
+
+
+def _cmd_import(overrides: dict[str, Any]) -> int:
+    from optistate_env.commands.import_log import import_log
+
+    meta = import_log(resolve_config("import", overrides))
+    keys = ("n_ticks", "rate_hz", "duration_s", "forces", "lacks", "substitutions", "rows_read",
+            "rows_per_s")  # fmt: skip
+    sys.stdout.write(json.dumps({k: meta[k] for k in keys if k in meta}) + "\n")
+    return 0
+
+
+EXPORT_DEFAULTS: dict[str, Any] = {
+    "format": "csv",  # csv | bag
+    "dataset": None,  # a dataset folder or an imported log
+    "traj": 0,  # the dataset's trajectory
+    "out": None,
+    "robot": "builtin",  # builtin: the robot the dataset or log records
+    "ros": 2,  # bags: 1 (rosbag1 .bag) or 2 (rosbag2 folder)
+}
+EXPORT_HELP: dict[str, str] = {
+    "format": "csv (sensor_data.csv, groundtruth.csv) or bag",
+    "dataset": "a dataset folder or an imported log",
+    "traj": "the dataset trajectory to write",
+    "out": "csv: the folder for the two files; bag: the bag path",
+    "robot": "builtin (the robot the dataset or log records) or a URDF/MJCF (its joint names)",
+    "ros": "bags: 1 (a rosbag1 .bag file) or 2 (a rosbag2 folder)",
+}
+EXPORT_TYPES: dict[str, Any] = {"dataset": str | None, "out": str | None}
+
+
+def _cmd_export(overrides: dict[str, Any]) -> int:
+    from optistate_env.commands.import_log import export_recording
+
+    path = export_recording(resolve_config("export", overrides))
+    sys.stdout.write(json.dumps({"out": str(path)}) + "\n")
+    return 0
 
 
 def _cmd_collect(overrides: dict[str, Any]) -> int:
@@ -522,6 +604,8 @@ _EVALUATE = _spec("EvaluateSettings", EVALUATE_DEFAULTS, EVALUATE_HELP, EVALUATE
 _CLOSED_LOOP = _spec(
     "ClosedLoopSettings", CLOSED_LOOP_DEFAULTS, CLOSED_LOOP_HELP, CLOSED_LOOP_TYPES
 )
+_IMPORT = _spec("ImportSettings", IMPORT_DEFAULTS, IMPORT_HELP, IMPORT_TYPES)
+_EXPORT = _spec("ExportSettings", EXPORT_DEFAULTS, EXPORT_HELP, EXPORT_TYPES)
 _LEADERBOARD = _spec(
     "LeaderboardSettings", LEADERBOARD_DEFAULTS, LEADERBOARD_HELP, LEADERBOARD_TYPES
 )
@@ -570,6 +654,8 @@ SETTINGS: dict[str, Callable[[], Spec]] = {
     "evaluate": lambda: _EVALUATE,
     "closed-loop": lambda: _CLOSED_LOOP,
     "leaderboard": lambda: _LEADERBOARD,
+    "import": lambda: _IMPORT,
+    "export": lambda: _EXPORT,
     "bench": _bench_settings,
     "collect": _collect_settings,
     "reproduce": _reproduce_settings,
@@ -697,6 +783,8 @@ COMMANDS: dict[str, tuple[str, Callable[[dict[str, Any]], int]]] = {
     "train-vit": ("train the ViT depth autoencoder (dataset=... out=...)", _cmd_train_vit),
     "encode": ("attach depth latents to a dataset (dataset=... checkpoint=...)", _cmd_encode),
     "train-gru": ("train the GRU estimator from a dataset (config=..., key=value)", _cmd_train_gru),
+    "import": ("a robot's log (csv or bag) into an imported-log folder", _cmd_import),
+    "export": ("a dataset trajectory or imported log as csv or a bag", _cmd_export),
 }
 
 
