@@ -35,10 +35,7 @@ from optistate_env.logs.forces import TorqueForces, static_split
 from optistate_env.logs.format import LogWriter
 from optistate_env.logs.resample import Cursor, LogImportError, Stream
 from optistate_env.rotations import (
-    euler_from_matrix,
-    matrix_from_quat_wxyz,
     quat_wxyz_from_euler,
-    unwrap_angle,
 )
 
 __all__ = ["DEFAULT_RATE", "import_streams", "truth_omega", "with_substitutions"]
@@ -50,10 +47,22 @@ GRID_CHUNK = 20_000  # ticks resampled at a time
 
 
 def _euler_many(quat_wxyz: np.ndarray) -> np.ndarray:
+    """(n, 3) ZYX Euler (roll, pitch, yaw; yaw wrapped) of unit quaternions (n, 4) (w, x, y, z),
+    the formulas of :func:`optistate_env.rotations.euler_from_matrix` on the quaternion's
+    matrix, vectorised (checked equal in ``tests/logs``)."""
+    w, x, y, z = quat_wxyz.T
     out = np.empty((len(quat_wxyz), 3))
-    for k, q in enumerate(quat_wxyz):
-        out[k] = euler_from_matrix(matrix_from_quat_wxyz(q))
+    out[:, 0] = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    out[:, 1] = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
+    out[:, 2] = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
     return out
+
+
+def _unwrap_yaw(yaw: np.ndarray, prev: float | None) -> np.ndarray:
+    """``yaw`` (n,) made continuous, starting within π of ``prev`` (the last tick before)."""
+    if prev is None:
+        return np.unwrap(yaw)
+    return np.unwrap(np.concatenate(([prev], yaw)))[1:]
 
 
 def _rotate(quat_wxyz: np.ndarray, v_b: np.ndarray) -> np.ndarray:
@@ -67,31 +76,30 @@ def truth_omega(
     t: np.ndarray, quat_wxyz: np.ndarray, prev: tuple | None
 ) -> tuple[np.ndarray, tuple]:
     """World-frame angular velocity (n, 3) of orientation samples by the backward difference
-    ``ω_w,i = vee(log(R_i R_i−1ᵀ)) / (t_i − t_i−1)``; the first sample of a log takes the
+    ``ω_w,i = vee(log(q_i ⊗ q_i−1⁻¹)) / (t_i − t_i−1)``; the first sample of a log takes the
     second's. ``prev``: (t, q) of the previous chunk's last sample (None at the start)."""
     if prev is not None:
         t = np.concatenate(([prev[0]], t))
         quat_wxyz = np.concatenate((prev[1][None], quat_wxyz))
-    n = len(t)
-    omega = np.zeros((n, 3))
-    for i in range(1, n):
-        qa, qb = quat_wxyz[i - 1], quat_wxyz[i]
-        # relative rotation in the world frame: qb ⊗ qa⁻¹
-        wa, va = qa[0], -qa[1:]
-        wb, vb = qb[0], qb[1:]
-        w = wb * wa - vb @ va
+    omega = np.zeros((len(t), 3))
+    if len(t) > 1:
+        qa, qb = quat_wxyz[:-1], quat_wxyz[1:]
+        wa, va = qa[:, :1], -qa[:, 1:]  # qa⁻¹
+        wb, vb = qb[:, :1], qb[:, 1:]
+        w = wb * wa - np.sum(vb * va, axis=1, keepdims=True)
         v = wb * va + wa * vb + np.cross(vb, va)
-        if w < 0:
-            w, v = -w, -v
-        s = np.linalg.norm(v)
-        angle = 2.0 * math.atan2(s, w)
-        axis = v / s if s > 1e-15 else np.zeros(3)
-        omega[i] = axis * angle / (t[i] - t[i - 1])
+        sign = np.where(w < 0, -1.0, 1.0)
+        w, v = w * sign, v * sign
+        s = np.linalg.norm(v, axis=1, keepdims=True)
+        angle = 2.0 * np.arctan2(s, w)
+        axis = np.divide(v, s, out=np.zeros_like(v), where=s > 1e-15)
+        omega[1:] = axis * angle / np.diff(t)[:, None]
+    last = (t[-1], quat_wxyz[-1])
     if prev is None:
-        if n > 1:
+        if len(t) > 1:
             omega[0] = omega[1]
-        return omega, (t[-1], quat_wxyz[-1])
-    return omega[1:], (t[-1], quat_wxyz[-1])
+        return omega, last
+    return omega[1:], last
 
 
 def import_streams(
@@ -110,8 +118,9 @@ def import_streams(
 
     ``streams``: ``"imu"`` (``gyro_b``, ``accel_b``, optional ``imu_quat_wxyz``), ``"joints"``
     (``joint_pos``, ``joint_vel``, optional ``joint_torque``), ``"contact"`` (``contact``),
-    optional ``"truth"`` (``position``, ``quat_wxyz``, ``velocity``, optional ``omega_w``; its
-    velocity world-frame, or ``velocity_b`` body-frame). One stream may carry several of
+    optional ``"truth"`` (``position``, ``quat_wxyz``; ``velocity`` world-frame, or
+    ``velocity_b`` body-frame, or neither: differentiated; ``omega_w`` world-frame, or
+    ``omega_b`` body-frame, or neither: differentiated). One stream may carry several of
     these groups (a CSV row holds the IMU, the joints and the contact): pass it under each name.
     Returns the log's ``meta`` (with ``n_ticks`` and ``import_seconds``).
 
@@ -156,6 +165,7 @@ def import_streams(
     att: AttitudeFilter | None = None
     yaw_prev: float | None = None
     omega_prev: tuple | None = None
+    pos_prev: np.ndarray | None = None
     n_total = 0
     total = int(total_seconds * rate) if total_seconds else None
     bar = tqdm(total=total, desc="import", unit="tick", disable=not progress, mininterval=1.0)
@@ -179,20 +189,27 @@ def import_streams(
             if has_truth:
                 q_true = vals["quat_wxyz"]
                 euler = _euler_many(q_true)
-                for i in range(n):  # yaw continuous over the whole log
-                    if yaw_prev is not None:
-                        euler[i, 2] = unwrap_angle(yaw_prev, euler[i, 2])
-                    yaw_prev = float(euler[i, 2])
+                euler[:, 2] = _unwrap_yaw(euler[:, 2], yaw_prev)  # continuous over the log
+                yaw_prev = float(euler[-1, 2])
                 truth[:, 0:3] = euler
                 truth[:, 3:6] = vals["position"]
                 if "omega_w" in vals:
                     truth[:, 6:9] = vals["omega_w"]
+                elif "omega_b" in vals:
+                    truth[:, 6:9] = _rotate(q_true, vals["omega_b"])
                 else:
                     truth[:, 6:9], omega_prev = truth_omega(rel, q_true, omega_prev)
                 if "velocity_b" in vals:
                     truth[:, 9:12] = _rotate(q_true, vals["velocity_b"])
-                else:
+                elif "velocity" in vals:
                     truth[:, 9:12] = vals["velocity"]
+                else:  # a pose-only truth: the positions' backward difference
+                    p_prev = vals["position"][0] if pos_prev is None else pos_prev
+                    d = np.diff(np.concatenate((p_prev[None], vals["position"])), axis=0) / dt
+                    if pos_prev is None and n > 1:
+                        d[0] = d[1]
+                    truth[:, 9:12] = d
+                pos_prev = vals["position"][-1].copy()
             if has_orientation:
                 quat = vals["imu_quat_wxyz"]
                 euler_imu = _euler_many(quat)
@@ -259,18 +276,22 @@ def import_streams(
 
 
 def with_substitutions(
-    rec: Recording, robot: Any, attitude: AttitudeFilterConfig | None = None
+    rec: Recording,
+    robot: Any,
+    attitude: AttitudeFilterConfig | None = None,
+    orientation: bool = True,
 ) -> Recording:
-    """``rec`` with the importer's substitutions for a log without an AHRS and without torques
-    (the attitude filter's orientation, started at the first true orientation; the static
-    force split; contact flags thresholded at 0.5): what an export and re-import of ``rec`` at
-    its own rate replays as (tested to 1e-9)."""
+    """``rec`` with the importer's substitutions for a log without an AHRS (``orientation``:
+    the attitude filter's, started at the first true orientation) and without torques (the
+    static force split), contact flags thresholded at 0.5: what an export and re-import of
+    ``rec`` at its own rate replays as (tested to 1e-9)."""
     cols = {k: np.array(v, dtype=np.float64) for k, v in rec.columns.items()}
     dt = float(rec.meta.get("dt", 1.0 / DEFAULT_RATE))
-    q0 = quat_wxyz_from_euler(cols["true_state"][0, :3])
-    cols["imu_quat_wxyz"], cols["imu_euler"] = AttitudeFilter(dt, q0, attitude).run(
-        cols["gyro_b"], cols["accel_b"]
-    )
+    if orientation:
+        q0 = quat_wxyz_from_euler(cols["true_state"][0, :3])
+        cols["imu_quat_wxyz"], cols["imu_euler"] = AttitudeFilter(dt, q0, attitude).run(
+            cols["gyro_b"], cols["accel_b"]
+        )
     cols["contact"] = (cols["contact"] > 0.5).astype(np.float64)
     cols["forces_w"] = static_split(cols["contact"], robot.mass)
     return Recording(cols, dict(rec.meta))

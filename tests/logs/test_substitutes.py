@@ -105,3 +105,23 @@ def test_torque_forces_invert_the_statics(robot_model):
     got = tf.forces(q, tau, contact.astype(float), quat)
     np.testing.assert_allclose(got, f_w, atol=1e-8)
     assert tf.singular == 0
+
+
+def test_vectorised_truth_conversions():
+    """Euler angles of many quaternions as the rotations module gives them one at a time; the
+    backward-difference ω of a constant-rate rotation is that rate."""
+    from optistate_env.logs.importer import _euler_many, truth_omega
+    from optistate_env.rotations import matrix_from_quat_wxyz
+
+    rng = np.random.default_rng(2)
+    q = rng.standard_normal((200, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    ref = np.array([euler_from_matrix(matrix_from_quat_wxyz(x)) for x in q])
+    np.testing.assert_allclose(_euler_many(q), ref, atol=1e-12)
+    t = np.arange(100) * 0.005
+    omega_w = np.array([0.3, -0.5, 1.1])
+    quats = Rotation.from_rotvec(t[:, None] * omega_w).as_quat(scalar_first=True)
+    first, carry = truth_omega(t[:50], quats[:50], None)
+    second, _ = truth_omega(t[50:], quats[50:], carry)  # chunks carry the previous sample
+    np.testing.assert_allclose(np.concatenate((first, second)), np.tile(omega_w, (100, 1)),
+                               atol=1e-9)  # fmt: skip
