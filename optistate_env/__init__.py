@@ -22,6 +22,7 @@ def _register() -> None:
     for env_id, entry in (
         ("OptiState/Estimation-v0", "optistate_env.envs.estimation:EstimationEnv"),
         ("OptiState/ClosedLoop-v0", "optistate_env.envs.estimation:ClosedLoopEnv"),
+        ("OptiState/Replay-v0", "optistate_env.envs.replay:ReplayEnv"),
     ):
         if env_id not in gym.registry:
             gym.register(id=env_id, entry_point=entry)

@@ -1,7 +1,10 @@
 """Gymnasium environments (DESIGN §10), registered on ``import optistate_env``:
 
 - ``OptiState/Estimation-v0``: :class:`EstimationEnv`, estimator evaluation;
-- ``OptiState/ClosedLoop-v0``: :class:`ClosedLoopEnv`, the action feeds the MPC.
+- ``OptiState/ClosedLoop-v0``: :class:`ClosedLoopEnv`, the action feeds the MPC;
+- ``OptiState/Replay-v0``: :class:`~optistate_env.envs.replay.ReplayEnv`, stepping through an
+  imported log or a recording, no physics (:data:`REPLAY_ID`; not in :data:`ENV_IDS`, the
+  simulated ids, whose keywords it does not take).
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ __all__ = [
     "N_FEATURES",
     "READING_KEYS",
     "RENDER_MODES",
+    "REPLAY_ID",
     "REWARD_TERMS",
     "ActionSubstitutedWarning",
     "ClosedLoopEnv",
@@ -35,3 +39,4 @@ __all__ = [
 ]
 
 ENV_IDS = ("OptiState/Estimation-v0", "OptiState/ClosedLoop-v0")  # registered by optistate_env
+REPLAY_ID = "OptiState/Replay-v0"  # registered by optistate_env too (optistate_env.envs.replay)
