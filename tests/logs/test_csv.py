@@ -189,3 +189,34 @@ def test_refuses_a_non_empty_output_folder(tmp_path, robot_model):
     with pytest.raises(ValueError, match="exists and is not empty"):
         import_csv(tmp_path / "csv", robot_model, tmp_path / "out", progress=False)
     assert [p.name for p in (tmp_path / "out").iterdir()] == ["keep.txt"]
+
+
+def test_torque_columns_give_the_forces(tmp_path, sim_recording, robot_model):
+    """47 columns: the forces come from the torques (the statics the sim's MPC forces make,
+    at the orientation the importer's attitude filter gives), and the report says so."""
+    import pinocchio as pin
+
+    from optistate_env.rotations import matrix_from_quat_wxyz, quat_wxyz_to_xyzw
+
+    rec = sim_recording
+    quat = with_substitutions(rec, robot_model)["imu_quat_wxyz"]
+    kin = robot_model.kinematics
+    model, data = kin.model, kin.model.createData()
+    stance = rec["contact"] > 0.5
+    f_w = rec["forces_w"] * np.repeat(stance, 3, axis=1)
+    tau = np.empty((len(rec), 12))
+    for k in range(len(rec)):
+        _, _, J = kin.foot_state(rec["joint_pos"][k], np.zeros(12))
+        cfg = pin.neutral(model)
+        cfg[kin._idx_q], cfg[3:7] = rec["joint_pos"][k], quat_wxyz_to_xyzw(quat[k])
+        g = pin.computeGeneralizedGravity(model, data, cfg)[kin._idx_v]
+        R = matrix_from_quat_wxyz(quat[k])
+        for leg in range(4):
+            sl = slice(3 * leg, 3 * leg + 3)
+            tau[k, sl] = g[sl] - J[leg].T @ (R.T @ f_w[k, sl])
+    export_csv(rec, robot_model, tmp_path / "csv", torques=tau)
+    meta = import_csv(tmp_path / "csv", robot_model, tmp_path / "log", progress=False)
+    assert meta["forces"] == "joint_torques" and meta["forces_singular_ticks"] == 0
+    lg = open_log(tmp_path / "log")
+    np.testing.assert_allclose(lg.recording()["forces_w"], f_w, atol=1e-7)
+    np.testing.assert_allclose(lg.columns["joint_torque"], tau, atol=1e-12)
