@@ -37,6 +37,7 @@ model:
   dropout: 0.0
   mu_head: mlp        # tuned (paper: shared): μ from its own MLP on the detached GRU output
   mu_hidden: 64       # width of the mlp μ head
+  base: optistate_kf  # the filter whose x̂ it reads: optistate_kf | linear_kf | inekf | plugin
 optim:
   lr: 1.0e-03         # tuned (paper: 1e-5)
   weight_decay: 1.0e-05
@@ -48,6 +49,9 @@ loss:
   mu: mse             # mse (the paper) | laplace (NLL |x̄ − x|/μ + log μ, x̄ detached)
   mu_weight: 1.0      # MSE(x̄, x) + mu_weight * (μ term), normalised units
   mu_calibration: 0.0 # last fraction of each training trajectory: windows train μ only
+gate:                 # gru_gated's μ gate, fitted on the training split, kept in the checkpoint
+  score: ratio        # ratio (μ over the base filter's σ) | mu
+  quantile: 0.99      # threshold: this quantile of the training windows' gate score
 logger:
   out: runs/train_gru_tuned
   exp_name: gru

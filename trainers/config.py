@@ -74,6 +74,7 @@ class GRUModel:  # the fields of optistate_env.learning.gru.GRUConfig a recipe s
     dropout: float = MISSING
     mu_head: str = MISSING
     mu_hidden: int = MISSING
+    base: str = MISSING
 
 
 @dataclass
@@ -91,6 +92,12 @@ class GRULoss:
     mu: str = MISSING
     mu_weight: float = MISSING
     mu_calibration: float = MISSING
+
+
+@dataclass
+class GRUGate:
+    score: str = MISSING
+    quantile: float = MISSING
 
 
 @dataclass
@@ -120,6 +127,7 @@ class GRURecipe:
     model: GRUModel = field(default_factory=GRUModel)
     optim: GRUOptim = field(default_factory=GRUOptim)
     loss: GRULoss = field(default_factory=GRULoss)
+    gate: GRUGate = field(default_factory=GRUGate)
     logger: GRULogger = field(default_factory=GRULogger)
     checkpoint: GRUCheckpoint = field(default_factory=GRUCheckpoint)
 

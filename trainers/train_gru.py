@@ -34,6 +34,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torchrl.record.loggers.csv import CSVLogger
 from tqdm import tqdm
@@ -48,13 +49,16 @@ from optistate_env.data.metrics import (
     split_windows,
     with_latents,
 )
+from optistate_env.data.rebase import check_base, with_base
 from optistate_env.learning.checkpoint import (
     check_compatible,
     load_checkpoint,
     load_model,
     save_checkpoint,
 )
+from optistate_env.learning.gate import GATE_SCORES, fit_gate, gate_score
 from optistate_env.learning.gru import GRUConfig, GRUEstimator, Normaliser, fit_normaliser, targets
+from optistate_env.metrics import per_component, state_rmse
 from optistate_env.overrides import check_range
 from trainers.config import GRURecipe, load_recipe_file, make_recipe
 
@@ -65,10 +69,12 @@ __all__ = [
     "SETTINGS_HELP",
     "check_config",
     "check_mu_loss",
+    "gated_metrics",
     "gru_loss",
     "make_batches",
     "make_config",
     "make_dataset",
+    "make_gate",
     "make_logger",
     "make_model",
     "make_model_config",
@@ -107,6 +113,8 @@ SETTINGS_HELP: dict[str, str] = {
     "model.dropout": "dropout between GRU layers, in [0, 1)",
     "model.mu_head": "shared (the paper: one linear head for x̄ and μ) | mlp (μ's own head)",
     "model.mu_hidden": "width of the mlp μ head",
+    "model.base": "the filter whose estimate x̂ the GRU reads (replayed on the dataset's inputs): "
+    "optistate_kf | linear_kf | inekf | a plugin",
     "optim.lr": "Adam learning rate (the paper: 1e-5)",
     "optim.weight_decay": "Adam weight decay (the paper: 1e-5)",
     "optim.batch_size": "windows per optimiser step (the paper: 64)",
@@ -116,6 +124,8 @@ SETTINGS_HELP: dict[str, str] = {
     "loss.mu": "μ's loss: mse (the paper) | laplace (negative log-likelihood)",
     "loss.mu_weight": "weight of μ's term beside the state MSE",
     "loss.mu_calibration": "fraction in [0, 1) of each trajectory's last ticks that train μ only",
+    "gate.score": "gru_gated's score: ratio (μ over the base filter's σ) | mu",
+    "gate.quantile": "gru_gated's threshold: this quantile of the training windows' score",
     "logger.out": "output folder: checkpoints, CSV logs, metrics.json",
     "logger.exp_name": "CSV logger experiment name (logs under {out}/{exp_name}/)",
     "logger.log_every": "steps between logged training losses",
@@ -154,12 +164,18 @@ def check_config(cfg: dict[str, Any]) -> None:
     check_range("checkpoint.eval_every", ck["eval_every"], at_least=1)
     check_range("checkpoint.eval_max_windows", ck["eval_max_windows"], at_least=1, nullable=True)
     check_range("logger.log_every", cfg["logger"]["log_every"], at_least=1)
+    check_range("gate.quantile", cfg["gate"]["quantile"], above=0.0, below=1.0)
+    if cfg["gate"]["score"] not in GATE_SCORES:
+        raise ValueError(f"gate.score: expected one of {GATE_SCORES}, got {cfg['gate']['score']!r}")
+    check_base(cfg["model"]["base"])
 
 
 def make_dataset(cfg: dict[str, Any]) -> Dataset:
-    """Open the dataset (with per-tick latents for vision variants, or the "encode first"
-    error)."""
-    ds = open_dataset(cfg["data"]["dataset"])
+    """Open the dataset, its ``features`` and ``kf_cov`` over the base filter ``model.base``
+    (replayed on the recorded inputs where the stored rows are another filter's,
+    :func:`~optistate_env.data.rebase.with_base`), with per-tick latents for vision variants
+    (or the "encode first" error)."""
+    ds = with_base(open_dataset(cfg["data"]["dataset"]), check_base(cfg["model"]["base"]))
     return with_latents(
         ds, GRUConfig(**cfg["model"], window=cfg["data"]["window"], latent_dim=_latent_dim(ds))
     )
@@ -351,6 +367,43 @@ def _window_loss(
     return total / max(n, 1)
 
 
+def make_gate(
+    cfg: dict[str, Any], model: GRUEstimator, train_w: dict[str, torch.Tensor], train_ids: list
+) -> dict[str, Any]:
+    """``gru_gated``'s gate (:func:`~optistate_env.learning.gate.fit_gate`) on training windows
+    only: μ of the model and the base filter's variances (``kf_cov``) at each window's last
+    tick; the threshold is the ``gate.quantile`` of their scores."""
+    _, mu = predict_windows(model, train_w)
+    g = cfg["gate"]
+    return fit_gate(
+        mu.double().numpy(),
+        train_w["kf_cov"].double().numpy(),
+        str(g["score"]),
+        float(g["quantile"]),
+        {"split": "train", "traj_ids": list(train_ids)},
+    )
+
+
+def gated_metrics(
+    model: GRUEstimator, w: dict[str, torch.Tensor], gate: dict[str, Any]
+) -> dict[str, Any]:
+    """What ``gru_gated`` with ``gate`` does on the windows ``w`` (held out): the fraction of
+    gated windows and the per-component RMSE of its output (the base filter's x̂ where gated,
+    x̄ elsewhere) beside the GRU's and the base filter's."""
+    xbar, mu = predict_windows(model, w)
+    base = w["features"][:, -1, :12].double().numpy()
+    s = gate_score(mu.double().numpy(), w["kf_cov"].double().numpy(), gate["score"], gate["scale"])
+    gated = ~(s <= gate["threshold"])
+    out = np.where(gated[:, None], base, xbar.double().numpy())
+    truth = w["truth"].numpy()
+    return {
+        "gated_fraction": float(gated.mean()) if len(gated) else 0.0,
+        "rmse_gated": per_component(state_rmse(out, truth)),
+        "rmse_gru": per_component(state_rmse(xbar.double().numpy(), truth)),
+        "rmse_base": per_component(state_rmse(base, truth)),
+    }
+
+
 def _evaluate(model: GRUEstimator, w: dict[str, torch.Tensor]) -> dict[str, Any]:
     xbar, mu = predict_windows(model, w)
     kf = w["features"][:, -1, :12].double()
@@ -454,7 +507,8 @@ def _train(cfg: dict[str, Any]) -> dict[str, Any]:
             logger.log_scalar("val/loss", val_loss, step + 1)
             logger.log_scalar("val/rmse_mean", m["rmse_gru"]["mean"], step + 1)
             logger.log_scalar("val/rmse_kf_mean", m["rmse_kf"]["mean"], step + 1)
-            state = {"optimizer": opt.state_dict(), **encoder_record}
+            gate = make_gate(cfg, model, train_w, train_ids)
+            state = {"optimizer": opt.state_dict(), "gate": gate, **encoder_record}
             metrics = {"val_loss": val_loss, "val_rmse_mean": m["rmse_gru"]["mean"]}
             if val_loss < best:
                 best = val_loss
@@ -473,6 +527,8 @@ def _train(cfg: dict[str, Any]) -> dict[str, Any]:
     final_train_loss = _window_loss(model, train_w, mu_w, mu_loss)
     result: dict[str, Any] = {
         "config": cfg,
+        "base": mcfg.base,  # heldout_*'s rmse_kf is this filter's (the windows' x̂)
+        "gate": make_gate(cfg, model, train_w, train_ids),
         "steps": steps,
         "wall_seconds": wall,
         "train_loss_initial": initial_train_loss,
@@ -483,6 +539,7 @@ def _train(cfg: dict[str, Any]) -> dict[str, Any]:
         "test_trajectories": test_ids,
         "heldout_last": _evaluate(model, val_w),
     }
+    result["heldout_gated"] = gated_metrics(model, val_w, result["gate"])
     best_path = ckdir / "best.pt"
     if best_path.exists():
         result["heldout_best"] = _evaluate(load_model(best_path), val_w)

@@ -451,7 +451,8 @@ def collect(cfg: dict[str, Any]) -> dict[str, Any]:
         raise ValueError(f"seed: expected a non-negative integer, got {cfg['seed']}")
     if int(cfg["frames_per_batch"]) < 1:
         raise ValueError(f"frames_per_batch: expected at least 1, got {cfg['frames_per_batch']}")
-    policy = make_policy(cfg["policy"], cfg["checkpoint"])  # refuses unknown policies
+    # refuses unknown policies, and a GRU trained over another filter than the env's
+    policy = make_policy(cfg["policy"], cfg["checkpoint"], ENV_KWARGS["estimator"])
     settings = collect_settings(cfg)
     todo, n_target, n_done = _plan(cfg, out, terrains, settings)
     written = {"trajectories": 0, "ticks": 0, "frames": 0, "falls": 0}

@@ -66,8 +66,9 @@ def split_windows(
     ticks: TensorDict, window: int, max_windows: int | None = None, seed: int = 0
 ) -> dict[str, torch.Tensor]:
     """Every full window of ``ticks`` (or ``max_windows`` of them, evenly spaced):
-    ``features`` (n, N, 58), ``depth_latent`` (n, N, D) when present, ``truth`` (n, 12) and
-    ``terrain`` (n,) at each window's last tick."""
+    ``features`` (n, N, 58), ``depth_latent`` (n, N, D) when present, ``truth`` (n, 12),
+    ``terrain`` (n,) and, where the ticks have it, ``kf_cov`` (n, 12) (the base filter's
+    variances) at each window's last tick."""
     starts = window_starts(ticks["traj_id"], window)
     if max_windows is not None and len(starts) > max_windows:
         starts = starts[torch.linspace(0, len(starts) - 1, max_windows).long()]
@@ -77,6 +78,8 @@ def split_windows(
         "truth": ticks["true_state"][idx[:, -1]].to(torch.float64),
         "terrain": ticks["terrain"][idx[:, -1]],
     }
+    if "kf_cov" in ticks.keys():
+        out["kf_cov"] = ticks["kf_cov"][idx[:, -1]]
     if LATENT_KEY in ticks.keys():
         out[LATENT_KEY] = ticks[LATENT_KEY][idx]
     return out

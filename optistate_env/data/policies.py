@@ -57,17 +57,23 @@ def truth_policy() -> PassThrough:
     return PassThrough("true_state")
 
 
-def learned_policy(checkpoint: str) -> TensorDictModule:
-    """The GRU of a checkpoint as a policy (:func:`~optistate_env.learning.policy.load_policy`)."""
-    return load_policy(checkpoint)
+def learned_policy(checkpoint: str, base: str = "optistate_kf") -> TensorDictModule:
+    """The GRU of a checkpoint as a policy (:func:`~optistate_env.learning.policy.load_policy`)
+    on the windows of an env whose estimator is ``base`` (a checkpoint trained over another base
+    filter is refused with the reason)."""
+    return load_policy(checkpoint, base)
 
 
-def make_policy(name: str, checkpoint: str | None = None) -> TensorDictModule:
-    """A policy by registry name: ``optistate_kf``, ``truth`` or ``gru`` (with ``checkpoint``).
+def make_policy(
+    name: str, checkpoint: str | None = None, base: str = "optistate_kf"
+) -> TensorDictModule:
+    """A policy by registry name: ``optistate_kf``, ``truth`` or ``gru`` (with ``checkpoint``;
+    ``base``: the env's estimator, whose x̂ its windows hold).
 
     Raises:
         ValueError: an unknown or renamed name (listing the registry), another registered
-            estimator (a collection's env runs the OptiState KF), ``gru`` without a checkpoint.
+            estimator (a collection's env runs the OptiState KF), ``gru`` without a checkpoint
+            or with one trained over another base filter than ``base``.
     """
     try:
         estimators.check_names([name])
@@ -76,7 +82,7 @@ def make_policy(name: str, checkpoint: str | None = None) -> TensorDictModule:
     if name == "gru":
         if not checkpoint:
             raise ValueError("policy 'gru': expected a checkpoint path (checkpoint=PATH)")
-        return learned_policy(checkpoint)
+        return learned_policy(checkpoint, base)
     if name not in POLICY_NAMES:
         raise ValueError(
             f"policy: expected one of {list(POLICY_NAMES)}, got {name!r} (a collection's env "

@@ -214,6 +214,9 @@ class OptiStateBaseEnv(gym.Env):
                 f"{self.dt}"
             )
         self.kf = _make_filter(cfg["estimator"], self.robot, lambda: self._truth)
+        # the registry name of the estimator behind kf_state and the window's x̂ columns (what a
+        # learned policy on sensor_window must have been trained over: its model.base)
+        self.estimator_name = _estimator_spec(cfg["estimator"]).name
         # optionally the other filter too, on the same inputs, reported in info["baseline_state"]
         self.baseline = None
         if cfg["baseline"]:

@@ -2,13 +2,14 @@
 
 >>> from optistate_env import estimators
 >>> estimators.available()[:4]
-['gru', 'inekf', 'linear_kf', 'optistate_kf']
+['gru', 'gru_gated', 'inekf', 'linear_kf']
 >>> spec = estimators.parse_specs("optistate_kf,linear_kf:baseline")[1]
 >>> spec.name, spec.label
 ('linear_kf', 'baseline')
 
 - :func:`available`: the names, sorted: the built-ins ``truth``, ``optistate_kf``,
-  ``linear_kf``, ``inekf``, ``gru`` and every plugin of the entry-point group
+  ``linear_kf``, ``inekf``, ``gru``, ``gru_gated`` (the learned ones, :data:`NEEDS_CHECKPOINT`,
+  take ``checkpoint=``) and every plugin of the entry-point group
   ``optistate.estimators``;
 - :func:`make`: ``make(name, robot, **options)`` → an estimator with ``reset(x0)``,
   ``step(reading, forces_w, contact) -> x̂ (12,)``, ``state``, ``cov`` (12, 12) and
@@ -43,6 +44,7 @@ from optistate_env.estimators import builtin
 
 __all__ = [
     "BUILTIN",
+    "NEEDS_CHECKPOINT",
     "PLUGIN_GROUP",
     "RENAMED",
     "EstimatorSpec",
@@ -67,6 +69,12 @@ def _gru(robot: Any, **options: Any) -> Any:
     return gru(robot, **options)
 
 
+def _gru_gated(robot: Any, **options: Any) -> Any:
+    from optistate_env.estimators.gru import gru_gated
+
+    return gru_gated(robot, **options)
+
+
 # name -> factory f(robot, **options)
 BUILTIN: dict[str, Callable[..., Any]] = {
     "truth": builtin.truth,
@@ -74,7 +82,10 @@ BUILTIN: dict[str, Callable[..., Any]] = {
     "linear_kf": builtin.linear_kf,
     "inekf": builtin.inekf,
     "gru": _gru,
+    "gru_gated": _gru_gated,
 }
+# The learned estimators: each needs the option checkpoint=PATH.
+NEEDS_CHECKPOINT = ("gru", "gru_gated")
 # Names of earlier versions -> the one name each estimator has now.
 RENAMED = {
     "kf": "optistate_kf",

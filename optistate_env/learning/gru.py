@@ -5,7 +5,7 @@ Inputs per tick (the *input layout*, recorded by column name in every checkpoint
 ==========  ===  =============================================  =====================
  group       n    columns                                        variants
 ==========  ===  =============================================  =====================
- kf_state    12   x̂ (the OptiState KF's estimate)                full, no_vision
+ kf_state    12   x̂ (the base filter's estimate, ``base``)       full, no_vision
  latent      128  L (ViT depth latent of the latest frame)       full, no_kf
  foot_pos    12   p (body frame)                                 all
  foot_vel    12   ṗ (body frame)                                 all
@@ -105,6 +105,11 @@ class GRUConfig:
         mu_head: ``shared`` (the paper: one linear head for x̄ and μ) or ``mlp`` (μ from its own
             MLP of ``mu_hidden`` units on the detached GRU output).
         mu_hidden: width of the ``mlp`` μ head.
+        base: the registered estimator whose estimate x̂ fills the window's first 12 columns
+            (``optistate_kf``, the env's filter and what datasets store, by default;
+            ``linear_kf``, ``inekf`` or a plugin: the trainer replays it on the dataset's
+            recorded inputs). Windows from another estimator are refused where the model is
+            used (:class:`~optistate_env.learning.policy.LearnedEstimator`).
     """
 
     variant: str = "full"
@@ -119,8 +124,11 @@ class GRUConfig:
     dropout: float = 0.0
     mu_head: str = "shared"
     mu_hidden: int = 64
+    base: str = "optistate_kf"
 
     def __post_init__(self) -> None:
+        if not isinstance(self.base, str) or not self.base:
+            raise ValueError(f"model.base: expected an estimator name, got {self.base!r}")
         if self.variant not in VARIANTS:
             raise ValueError(f"model.variant: expected one of {VARIANTS}, got {self.variant!r}")
         if self.residual not in RESIDUALS:
@@ -168,8 +176,9 @@ class GRUConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> GRUConfig:
         """Build from a mapping; unknown keys are refused (a config of another version). Keys
-        added later (``mu_head``, ``mu_hidden``) take their defaults, which rebuild the network of
-        a checkpoint saved before them."""
+        added later (``mu_head``, ``mu_hidden``, ``base``) take their defaults, which rebuild the
+        network of a checkpoint saved before them (and its base: every earlier model was trained
+        on the stored rows of the OptiState KF)."""
         names = {f.name for f in fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:

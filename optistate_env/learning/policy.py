@@ -8,6 +8,13 @@
 The module reads the env observation ``sensor_window`` (N, 58) (and ``depth_latent`` (N, D) for
 the vision variants) with any leading batch dimensions and writes ``action`` (12,) float32 = x̄
 and ``mu`` (12,) float32 = μ (the predicted |x̄ − x|).
+
+**The base filter.** A model reads windows whose first 12 columns are one estimator's x̂, the
+``base`` it was trained over (``model.base``, recorded in its checkpoint's model config). The
+caller says which estimator made the windows it will give (``base=``: ``optistate_kf``, the
+env's default filter and what datasets store, unless told otherwise; for an env,
+``env.unwrapped.estimator_name``); a model of another base is refused with the reason. A
+``no_kf`` model reads no x̂ and takes windows of any base.
 """
 
 from __future__ import annotations
@@ -23,7 +30,23 @@ from torch import nn
 from optistate_env.learning.checkpoint import load_model
 from optistate_env.learning.gru import GRUEstimator, GRUStreamer
 
-__all__ = ["LearnedEstimator", "load_policy"]
+__all__ = ["DEFAULT_BASE", "LearnedEstimator", "check_base_matches", "load_policy"]
+
+DEFAULT_BASE = "optistate_kf"  # the env's default filter: the x̂ of datasets' stored windows
+
+
+def check_base_matches(model: GRUEstimator, base: str, where: str = "GRU checkpoint") -> None:
+    """Refuse (``ValueError`` with the reason) windows of estimator ``base`` for a model trained
+    over another base filter; a ``no_kf`` model (no x̂ input) takes any."""
+    cfg = model.cfg
+    if cfg.uses_kf and cfg.base != base:
+        raise ValueError(
+            f"{where}: trained over the base filter {cfg.base!r} (model.base: its windows' x̂ "
+            f"columns are that estimator's), but the windows here come from {base!r}: build the "
+            f"env with estimator={cfg.base!r} and pass base={cfg.base!r}, replay the base on a "
+            "dataset (optistate_env.data.rebase.with_base), or use the estimator 'gru', which "
+            "runs its own base filter"
+        )
 
 
 class _WindowNet(nn.Module):
@@ -54,14 +77,21 @@ class LearnedEstimator:
     """A loaded GRU checkpoint: :meth:`estimate` (NumPy), :meth:`policy` (TensorDict module),
     :meth:`streamer` (one tick per call)."""
 
-    def __init__(self, model: GRUEstimator) -> None:
+    def __init__(self, model: GRUEstimator, base: str = DEFAULT_BASE, where: str = "") -> None:
+        check_base_matches(model, base, where or "GRU model")
         self.model = model.eval()
         self.config = model.cfg
+        self.base = model.cfg.base  # the estimator whose x̂ the windows must hold
         self._net = _WindowNet(self.model)
 
     @classmethod
-    def load(cls, checkpoint: str | Path | dict[str, Any]) -> LearnedEstimator:
-        return cls(load_model(checkpoint))
+    def load(
+        cls, checkpoint: str | Path | dict[str, Any], base: str = DEFAULT_BASE
+    ) -> LearnedEstimator:
+        """The model of ``checkpoint``, for windows whose x̂ is estimator ``base``'s (refused,
+        with the reason, where the checkpoint was trained over another base filter)."""
+        where = "GRU checkpoint" if isinstance(checkpoint, dict) else f"GRU checkpoint {checkpoint}"
+        return cls(load_model(checkpoint), base, where)
 
     def estimate(
         self, window: np.ndarray, latent: np.ndarray | None = None
@@ -86,7 +116,9 @@ class LearnedEstimator:
         return GRUStreamer(self.model, mode)
 
 
-def load_policy(checkpoint: str | Path) -> TensorDictModule:
+def load_policy(checkpoint: str | Path, base: str = DEFAULT_BASE) -> TensorDictModule:
     """The GRU of ``checkpoint`` as a policy: ``sensor_window`` [+ ``depth_latent``] →
-    ``action`` (x̄) and ``mu`` (μ). Refuses invalid checkpoints (``ValueError``)."""
-    return LearnedEstimator.load(checkpoint).policy()
+    ``action`` (x̄) and ``mu`` (μ), for an env whose estimator is ``base`` (the default
+    ``optistate_kf``: ``env.unwrapped.estimator_name`` names another). Refuses invalid
+    checkpoints and one trained over another base filter (``ValueError``)."""
+    return LearnedEstimator.load(checkpoint, base).policy()

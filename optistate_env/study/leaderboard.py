@@ -411,16 +411,17 @@ def resolve_estimators(value: Any = "all", checkpoint: str | None = None) -> lis
             without a checkpoint.
     """
     if value == "all" or value == ["all"]:
-        names = [n for n in estimators.available() if n != "gru" or checkpoint]
+        learned = estimators.NEEDS_CHECKPOINT
+        names = [n for n in estimators.available() if n not in learned or checkpoint]
         specs = parse_specs(names)
     else:
         specs = parse_specs(value)
     out = []
     for s in specs:
-        if s.name == "gru" and not s.options.get("checkpoint"):
+        if s.name in estimators.NEEDS_CHECKPOINT and not s.options.get("checkpoint"):
             if not checkpoint:
-                raise ValueError(f"estimator {s.label!r} (gru): expected checkpoint=PATH")
-            s = EstimatorSpec("gru", s.label, {**s.options, "checkpoint": checkpoint})
+                raise ValueError(f"estimator {s.label!r} ({s.name}): expected checkpoint=PATH")
+            s = EstimatorSpec(s.name, s.label, {**s.options, "checkpoint": checkpoint})
         out.append(s)
     labels = [s.label for s in out]
     twice = sorted({lb for lb in labels if labels.count(lb) > 1})
