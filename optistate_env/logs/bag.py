@@ -16,7 +16,9 @@ MultiArrays). ``JointState`` names are matched to the robot model's joints (ever
 must be there; a name not in the model is refused); ``effort`` of the same length gives the
 torques. ``Odometry``'s twist is in its child (body) frame, as REP 105 has it, and rotated to the
 world by its pose; a ``PoseStamped`` truth has its velocity differentiated from the positions.
-Messages are read in time order and buffered per topic, a few thousand at a time.
+Messages are read in time order and buffered per topic, a few thousand at a time, as their wire
+bytes, and each topic's batch is decoded at once (:mod:`optistate_env.logs.wire`: the standard
+messages vectorised, anything else through rosbags' deserialiser).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from __future__ import annotations
 import logging
 from collections import deque
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +36,7 @@ import yaml
 from optistate_env.conventions import LEG_NAMES
 from optistate_env.logs.importer import DEFAULT_RATE, import_streams
 from optistate_env.logs.resample import Chunk, LogImportError, Stream
+from optistate_env.logs.wire import Block, assemble, decode
 from optistate_env.rotations import matrix_from_quat_wxyz, quat_wxyz_from_euler
 
 __all__ = [
@@ -86,25 +90,51 @@ def read_topic_map(path: str | Path | dict) -> dict[str, Any]:
     return out
 
 
-def _stamp(msg: Any, t_bag: int) -> float:
-    h = getattr(msg, "header", None)
-    if h is None:
-        return t_bag * 1e-9
-    return h.stamp.sec + h.stamp.nanosec * 1e-9
+@dataclass
+class _Batch:
+    """One topic's messages, decoded: ``blocks`` (:class:`~optistate_env.logs.wire.Block`)
+    covering rows 0 … n − 1, ``t_bag`` (n,) the bag's receive times in ns, ``first`` the
+    1-based index of row 0 among the topic's messages."""
+
+    blocks: list[Block]
+    t_bag: np.ndarray
+    first: int
+
+    @property
+    def n(self) -> int:
+        return len(self.t_bag)
+
+    def stamps(self) -> np.ndarray:
+        """(n,) s: the header stamps, the bag's receive time for a header-less message."""
+        t = self.t_bag.astype(np.float64) * 1e-9
+        for b in self.blocks:
+            if b.t is not None:
+                t[b.rows] = b.t
+        return t
+
+    def field(self, key: str, topic: str) -> np.ndarray:
+        try:
+            return assemble(self.blocks, self.n, key)
+        except ValueError as e:
+            raise LogImportError(f"topic {topic}, messages {self.first}-"
+                                 f"{self.first + self.n - 1}: {e}") from None  # fmt: skip
 
 
 class _Demux:
-    """Messages of several topics in time order, buffered per topic for their streams."""
+    """Messages of several topics in time order, buffered per topic (wire bytes) for their
+    streams, decoded a batch at a time."""
 
     def __init__(self, reader: Any, topics: dict[str, Any]) -> None:
         self.reader = reader
+        self.ros2 = bool(reader.is2)
         self.conns = {c.id: c for c in reader.connections if c.topic in topics.values()}
+        self.msgtype = {c.topic: c.msgtype for c in self.conns.values()}
         self._it = reader.messages(connections=list(self.conns.values()))
         self.queues: dict[str, deque] = {t: deque() for t in topics.values()}
         self.count: dict[str, int] = dict.fromkeys(topics.values(), 0)
         self.done = False
 
-    def next_batch(self, topic: str, n: int) -> list[tuple[float, Any, int]]:
+    def next_batch(self, topic: str, n: int) -> _Batch | None:
         q = self.queues[topic]
         while len(q) < n and not self.done:
             try:
@@ -112,26 +142,25 @@ class _Demux:
             except StopIteration:
                 self.done = True
                 break
-            msg = self.reader.deserialize(raw, conn.msgtype)
             self.count[conn.topic] += 1
-            self.queues[conn.topic].append((_stamp(msg, t_bag), msg, self.count[conn.topic]))
-        return [q.popleft() for _ in range(min(n, len(q)))]
+            self.queues[conn.topic].append((t_bag, raw, self.count[conn.topic]))
+        items = [q.popleft() for _ in range(min(n, len(q)))]
+        if not items:
+            return None
+        raws = [it[1] for it in items]
+        blocks = decode(raws, self.msgtype[topic], self.ros2, self.reader.deserialize)
+        return _Batch(blocks, np.array([it[0] for it in items], dtype=np.int64), items[0][2])
 
 
 def _stream(demux: _Demux, topic: str, kinds: dict[str, str], convert) -> Stream:
     def gen() -> Iterator[Chunk]:
         while True:
             batch = demux.next_batch(topic, BAG_CHUNK)
-            if not batch:
+            if batch is None:
                 return
-            t = np.array([b[0] for b in batch])
-            yield Chunk(t, convert(batch), batch[0][2])
+            yield Chunk(batch.stamps(), convert(batch), batch.first)
 
     return Stream(f"topic {topic}", "message", kinds, gen())
-
-
-def _vec(v: Any) -> list[float]:
-    return [v.x, v.y, v.z]
 
 
 def _joint_converter(robot: Any, topic: str):
@@ -154,23 +183,26 @@ def _joint_converter(robot: Any, topic: str):
             cache[names] = np.array([names.index(n) for n in model])
         return cache[names]
 
-    def convert(batch: list) -> dict[str, np.ndarray]:
-        pos, vel, eff = [], [], []
-        for _, m, i in batch:
-            idx = order(tuple(m.name), i)
-            p, v, e = np.asarray(m.position), np.asarray(m.velocity), np.asarray(m.effort)
-            if len(p) != len(m.name) or len(v) != len(m.name):
+    def convert(batch: _Batch) -> dict[str, np.ndarray]:
+        n = batch.n
+        pos, vel, eff = np.empty((n, 12)), np.empty((n, 12)), np.full((n, 12), np.nan)
+        for b in batch.blocks:
+            i = batch.first + int(b.rows.min())
+            names = b.names or ()
+            idx = order(names, i)
+            p, v, e = b.fields["position"], b.fields["velocity"], b.fields["effort"]
+            if p.shape[1] != len(names) or v.shape[1] != len(names):
                 raise LogImportError(
-                    f"topic {topic}, message {i}: {len(m.name)} names, {len(p)} positions, "
-                    f"{len(v)} velocities; expected as many of each"
+                    f"topic {topic}, message {i}: {len(names)} names, {p.shape[1]} positions, "
+                    f"{v.shape[1]} velocities; expected as many of each"
                 )
-            pos.append(p[idx])
-            vel.append(v[idx])
-            eff.append(e[idx] if len(e) == len(m.name) else np.full(12, np.nan))
-        out = {"joint_pos": np.array(pos), "joint_vel": np.array(vel)}
-        effort = np.array(eff)
-        if not np.isnan(effort).all():
-            out["joint_torque"] = effort
+            pos[b.rows] = p[:, idx]
+            vel[b.rows] = v[:, idx]
+            if e.shape[1] == len(names):
+                eff[b.rows] = e[:, idx]
+        out = {"joint_pos": pos, "joint_vel": vel}
+        if not np.isnan(eff).all():
+            out["joint_torque"] = eff
         return out
 
     return convert
@@ -215,14 +247,13 @@ def import_bag(
         demux = _Demux(reader, wanted)
         use_orientation = tmap["imu_orientation"] == "auto"
 
-        def imu(batch: list) -> dict[str, np.ndarray]:
+        def imu(batch: _Batch) -> dict[str, np.ndarray]:
             out_ = {
-                "gyro_b": np.array([_vec(m.angular_velocity) for _, m, _ in batch]),
-                "accel_b": np.array([_vec(m.linear_acceleration) for _, m, _ in batch]),
+                "gyro_b": batch.field("angular_velocity", tmap["imu"]),
+                "accel_b": batch.field("linear_acceleration", tmap["imu"]),
             }
-            if use_orientation and batch[0][1].orientation_covariance[0] != -1:
-                o = [m.orientation for _, m, _ in batch]
-                out_["imu_quat_wxyz"] = np.array([[q.w, q.x, q.y, q.z] for q in o])
+            if use_orientation and batch.field("orientation_covariance", tmap["imu"])[0, 0] != -1:
+                out_["imu_quat_wxyz"] = batch.field("orientation", tmap["imu"])[:, [3, 0, 1, 2]]
             return out_
 
         streams = {
@@ -245,7 +276,7 @@ def import_bag(
         if tmap.get("ground_truth"):
             kind = have[tmap["ground_truth"]]
             streams["truth"] = _stream(demux, tmap["ground_truth"], {"quat_wxyz": "quat"},
-                                       _truth_converter(kind))  # fmt: skip
+                                       _truth_converter(kind, tmap["ground_truth"]))  # fmt: skip
         else:
             meta["lacks"] = {"ground_truth": "no ground truth: no ground_truth topic mapped"}
         doc = import_streams(streams, out, robot, rate=rate, meta=meta, progress=progress)
@@ -253,39 +284,30 @@ def import_bag(
 
 
 def _array_converter(topic: str, key: str, threshold: float | None):
-    def convert(batch: list) -> dict[str, np.ndarray]:
-        rows = []
-        for _, m, i in batch:
-            d = np.asarray(m.data, dtype=float)
-            if d.shape != (4,):
+    def convert(batch: _Batch) -> dict[str, np.ndarray]:
+        for b in batch.blocks:
+            if b.fields["data"].shape[1] != 4:
                 raise LogImportError(
-                    f"topic {topic}, message {i}: {d.size} values, expected 4 "
-                    f"({', '.join(LEG_NAMES)})"
+                    f"topic {topic}, message {batch.first + int(b.rows.min())}: "
+                    f"{b.fields['data'].shape[1]} values, expected 4 ({', '.join(LEG_NAMES)})"
                 )
-            rows.append(d)
-        a = np.array(rows)
+        a = batch.field("data", topic)
         return {key: a if threshold is None else (a > threshold).astype(float)}
 
     return convert
 
 
-def _truth_converter(msgtype: str):
+def _truth_converter(msgtype: str, topic: str):
     odom = msgtype == "nav_msgs/msg/Odometry"
 
-    def convert(batch: list) -> dict[str, np.ndarray]:
-        poses = [m.pose.pose if odom else m.pose for _, m, _ in batch]
+    def convert(batch: _Batch) -> dict[str, np.ndarray]:
         out = {
-            "position": np.array([_vec(p.position) for p in poses]),
-            "quat_wxyz": np.array(
-                [
-                    [p.orientation.w, p.orientation.x, p.orientation.y, p.orientation.z]
-                    for p in poses
-                ]
-            ),
+            "position": batch.field("position", topic),
+            "quat_wxyz": batch.field("orientation", topic)[:, [3, 0, 1, 2]],
         }
         if odom:
-            out["velocity_b"] = np.array([_vec(m.twist.twist.linear) for _, m, _ in batch])
-            out["omega_b"] = np.array([_vec(m.twist.twist.angular) for _, m, _ in batch])
+            out["velocity_b"] = batch.field("linear", topic)
+            out["omega_b"] = batch.field("angular", topic)
         return out
 
     return convert

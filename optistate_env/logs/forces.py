@@ -36,6 +36,19 @@ def static_split(contact: np.ndarray, mass: float) -> np.ndarray:
     return out.reshape(-1, 12)
 
 
+def _ill_conditioned(J: np.ndarray, limit: float) -> np.ndarray:
+    """``cond(J) > limit`` (2-norm) for 3 × 3 matrices (…, 3, 3), with the SVD only where the
+    cheap bound ``cond(J) ≤ ‖J‖_F³ / |det J|`` (from ``σ_min ≥ |det J| / σ_max²``,
+    ``σ_max ≤ ‖J‖_F``) does not already settle it."""
+    det = np.abs(np.einsum("...i,...i->...", J[..., 0, :], np.cross(J[..., 1, :], J[..., 2, :])))
+    bound = np.sqrt(np.einsum("...ij,...ij->...", J, J)) ** 3
+    out = np.zeros(J.shape[:-2], dtype=bool)
+    unsure = ~(bound < 0.5 * limit * det)  # NaN-safe: an undecided bound goes to the SVD
+    if unsure.any():
+        out[unsure] = np.linalg.cond(J[unsure]) > limit
+    return out
+
+
 class TorqueForces:
     """Stance forces from joint torques (module docstring) for one robot (a ``RobotModel``
     or ``Robot``: its ``kinematics``, ``mass``)."""
@@ -63,21 +76,25 @@ class TorqueForces:
         """(n, 12) world forces for joint angles, torques (n, 12), contact (n, 4) and the base
         orientation (n, 4) (w, x, y, z) of each tick."""
         n = len(q)
-        out = np.zeros((n, 12))
-        for k in range(n):
-            stance = contact[k] > 0.5
-            if not stance.any():
-                continue
-            _, _, J = self.kin.foot_state(q[k], np.zeros(12))
-            w_R_b = matrix_from_quat_wxyz(quat_wxyz[k])
-            t = tau[k] - self._gravity(q[k], quat_wxyz[k])
-            fallback = static_split(contact[k : k + 1], self.mass)[0]
-            for leg in np.flatnonzero(stance):
-                Jl = J[leg]
-                if np.linalg.cond(Jl) > 1e6:
-                    self.singular += 1
-                    out[k, 3 * leg : 3 * leg + 3] = fallback[3 * leg : 3 * leg + 3]
-                    continue
-                f_b = -np.linalg.solve(Jl.T, t[3 * leg : 3 * leg + 3])
-                out[k, 3 * leg : 3 * leg + 3] = w_R_b @ f_b
-        return out
+        out = np.zeros((n, 4, 3))
+        stance = np.asarray(contact) > 0.5
+        ticks = np.flatnonzero(stance.any(axis=1))
+        if not len(ticks):
+            return out.reshape(n, 12)
+        m = len(ticks)
+        J, t, w_R_b = np.empty((m, 4, 3, 3)), np.empty((m, 12)), np.empty((m, 3, 3))
+        zeros = np.zeros(12)
+        for j, k in enumerate(ticks):  # the kinematics one tick at a time, the algebra batched
+            J[j] = self.kin.foot_state(q[k], zeros)[2]
+            t[j] = tau[k] - self._gravity(q[k], quat_wxyz[k])
+            w_R_b[j] = matrix_from_quat_wxyz(quat_wxyz[k])
+        legs = stance[ticks]  # (m, 4)
+        singular = legs & _ill_conditioned(J, 1e6)
+        ok = legs & ~singular
+        J_T = np.where(ok[..., None, None], np.swapaxes(J, -1, -2), np.eye(3))
+        f_b = -np.linalg.solve(J_T, t.reshape(m, 4, 3, 1))[..., 0]  # (m, 4, 3)
+        f_w = np.einsum("mij,mlj->mli", w_R_b, f_b)
+        fallback = static_split(contact[ticks], self.mass).reshape(m, 4, 3)
+        out[ticks] = np.where(ok[..., None], f_w, np.where(singular[..., None], fallback, 0.0))
+        self.singular += int(singular.sum())
+        return out.reshape(n, 12)

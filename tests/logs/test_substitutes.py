@@ -125,3 +125,21 @@ def test_vectorised_truth_conversions():
     second, _ = truth_omega(t[50:], quats[50:], carry)  # chunks carry the previous sample
     np.testing.assert_allclose(np.concatenate((first, second)), np.tile(omega_w, (100, 1)),
                                atol=1e-9)  # fmt: skip
+
+
+def test_the_conditioning_test_equals_numpys():
+    """The torque forces' singular-leg test (a bound, then the SVD where it does not settle it)
+    decides as ``np.linalg.cond(J) > 1e6`` does, on conditions spanning 1e3 to 1e9 and zeros."""
+    from optistate_env.logs.forces import _ill_conditioned
+
+    rng = np.random.default_rng(5)
+    J = rng.standard_normal((20_000, 3, 3))
+    u, s, vt = np.linalg.svd(J[:10_000])
+    s[:, 2] = s[:, 0] / np.logspace(3, 9, 10_000)
+    J[:10_000] = u @ (s[..., None] * vt)
+    J[10_000:10_010] = 0.0
+    ref = np.linalg.cond(J) > 1e6
+    assert 4_000 < ref.sum() < 6_000
+    np.testing.assert_array_equal(_ill_conditioned(J, 1e6), ref)
+    np.testing.assert_array_equal(_ill_conditioned(J.reshape(5_000, 4, 3, 3), 1e6),
+                                  ref.reshape(5_000, 4))  # fmt: skip
