@@ -163,9 +163,13 @@ class ImportedLog:
     def has_depth(self) -> bool:
         return "depth" not in self.meta.get("lacks", {})
 
-    def recording(self) -> Recording:
-        """The log as a :class:`Recording` (``meta``: the log's, plus ``dt``, ``log``)."""
-        cols = {k: self.columns[k] for k in RECORDING_COLUMNS}
+    def recording(self, seconds: float | None = None) -> Recording:
+        """The log as a :class:`Recording` (``meta``: the log's, plus ``dt``, ``log``); with
+        ``seconds``, only its ticks at ``time ≤ seconds``."""
+        n = len(self)
+        if seconds is not None:
+            n = int(np.searchsorted(self.columns["time"], seconds + 1e-9, side="right"))
+        cols = {k: self.columns[k][:n] for k in RECORDING_COLUMNS}
         meta = {**self.meta, "log": str(self.root), "fell": False, "terrain": self.name}
         return Recording(cols, meta)
 

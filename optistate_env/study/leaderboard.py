@@ -11,6 +11,14 @@ after the scenario ends) is a ``ValueError`` naming the file and the key. ``dist
 (:class:`~optistate_env.sim.disturbances.Disturbances`, :class:`~optistate_env.sim.disturbances.
 Faults`), passed to it as they are.
 
+**A log scenario** (:class:`LogScenarioSchema`: ``log``, optional ``duration``,
+``description``) replays an imported robot log (``optistate import``, :mod:`optistate_env.logs`;
+a relative path is from the scenario file's folder) in place of a simulated recording: open loop
+only, every estimator replaying the log from its first true state and scored by the same
+metrics; the closed loop is impossible on a log (nothing to feed the estimate back into), so its
+table says it was skipped. A log without ground truth is refused as a scenario (nothing to
+score against), and so is a log imported for another robot than the suite's, when it runs.
+
 **Each estimator instance** runs on every scenario and seed twice:
 
 - *open loop*: on the same recorded inputs, the trial recorded with the truth fed to the MPC
@@ -77,6 +85,7 @@ from optistate_env.study.trial import run_trial
 __all__ = [
     "SUITE_DIR",
     "CommandSchema",
+    "LogScenarioSchema",
     "Scenario",
     "ScenarioSchema",
     "Suite",
@@ -130,6 +139,16 @@ class ScenarioSchema:
 
 
 @dataclass
+class LogScenarioSchema:
+    """A log scenario's file (a file with a ``log`` key): the imported-log folder, the seconds
+    of it replayed (None: all), the description."""
+
+    log: str = MISSING
+    duration: float | None = None
+    description: str = ""
+
+
+@dataclass
 class SuiteSchema:
     """``suite.yaml``: the version (text), the name, the robot (None: built-in), the scenario
     names in table order (``<name>.yaml`` beside it)."""
@@ -153,8 +172,12 @@ class Scenario:
     disturbances: dict[str, Any]
     faults: dict[str, Any]
     description: str = ""
+    log: str | None = None  # an imported-log folder: a log scenario (module docstring)
+    log_id: str = ""  # the digest of its meta.json, for the cache keys
 
     def settings(self) -> dict[str, Any]:
+        if self.log is not None:
+            return {"log": self.log, "log_id": self.log_id, "duration": self.duration}
         return {
             "terrain": self.terrain,
             "duration": self.duration,
@@ -241,7 +264,7 @@ class Suite:
             sel["scenarios"] = names
         if seeds is not None:
             seeds = _check_seeds("seeds", seeds)
-            chosen = [replace(s, seeds=seeds) for s in chosen]
+            chosen = [s if s.log else replace(s, seeds=seeds) for s in chosen]  # a log: one run
             sel["seeds"] = list(seeds)
         if duration is not None:
             check_range("duration", duration, above=0.0, at_most=3600.0)
@@ -303,6 +326,9 @@ def load_scenario(path: str | Path, name: str | None = None) -> Scenario:
     p = Path(str(path))
     name = name or p.stem
     where = f"scenario {name!r} ({p})"
+    doc = _yaml_mapping(p)
+    if "log" in doc:
+        return _load_log_scenario(p, name, where)
     try:
         cfg = make_settings(ScenarioSchema, {"config": str(p)})
     except ValueError as exc:
@@ -354,6 +380,46 @@ def load_scenario(path: str | Path, name: str | None = None) -> Scenario:
         sections["faults"],
         str(cfg["description"]),
     )
+
+
+def _yaml_mapping(p: Path) -> dict[str, Any]:
+    """The file's top-level mapping (empty where it is not one: the schema says what is wrong)."""
+    import yaml
+
+    try:
+        doc = yaml.safe_load(p.read_text())
+    except (OSError, yaml.YAMLError):
+        return {}
+    return doc if isinstance(doc, dict) else {}
+
+
+def _load_log_scenario(p: Path, name: str, where: str) -> Scenario:
+    from optistate_env.logs import open_log
+
+    try:
+        cfg = make_settings(LogScenarioSchema, {"config": str(p)})
+    except ValueError as exc:
+        raise ValueError(f"{where} (a log scenario): {exc}") from None
+    folder = Path(cfg["log"]).expanduser()
+    folder = folder if folder.is_absolute() else (p.parent / folder)
+    try:
+        log_ = open_log(folder.resolve())
+    except ValueError as exc:
+        raise ValueError(f"{where}: log: {exc}") from None
+    if not log_.has_truth:
+        raise ValueError(f"{where}: log: {folder} has no ground truth "
+                         f"({log_.meta['lacks']['ground_truth']}): a scenario scores the "
+                         "estimators against the truth; evaluate it with optistate evaluate "
+                         "dataset=LOG instead")  # fmt: skip
+    length = float(log_.columns["time"][-1]) if len(log_) else 0.0
+    duration = length if cfg["duration"] is None else float(cfg["duration"])
+    try:
+        check_range("duration", duration, above=0.0, at_most=length)
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc} (the log's length)") from None
+    log_id = hashlib.sha256((folder / "meta.json").read_bytes()).hexdigest()[:20]
+    return Scenario(name, "log", (0,), duration, {}, {}, {}, str(cfg["description"]),
+                    log=str(folder.resolve()), log_id=log_id)  # fmt: skip
 
 
 def _scheduled(settings: Disturbances | Faults) -> list[tuple[str, float]]:
@@ -591,6 +657,8 @@ def _record(job: _Job) -> tuple[Recording, bool]:
     if path.is_file() and not job.fresh:
         return _load_recording(path), True
     s = job.scenario
+    if s.log is not None:
+        return _log_recording(job), True
     row = run_trial(
         "truth",  # the env's own estimator: the truth (the inputs do not depend on it)
         s.terrain,
@@ -608,6 +676,25 @@ def _record(job: _Job) -> tuple[Recording, bool]:
     return rec, False
 
 
+def _log_recording(job: _Job) -> Recording:
+    """A log scenario's recording: the imported log's first ``duration`` seconds.
+
+    Raises:
+        ValueError: the log was imported for another robot than the suite's."""
+    from optistate_env.logs import open_log
+
+    s = job.scenario
+    log_ = open_log(s.log)
+    robot = load_robot(job.robot)
+    if list(log_.meta.get("joint_names", [])) != list(robot.joint_names):
+        raise ValueError(f"the log {s.log} was imported for the robot {log_.meta.get('robot')} "
+                         f"(joints {log_.meta.get('joint_names')}), the suite's is "
+                         f"{robot.source} (joints {list(robot.joint_names)})")  # fmt: skip
+    rec = log_.recording(seconds=s.duration)
+    rec.meta.update({"scenario": s.name, "trial": {}, "code": job.code})
+    return rec
+
+
 def _run_open(job: _Job) -> list[dict[str, Any]]:
     """The recording (from the cache, or run), then every spec replaying it; ``truth``'s
     closed-loop row is the recording's own trial (the truth fed to the MPC)."""
@@ -615,8 +702,9 @@ def _run_open(job: _Job) -> list[dict[str, Any]]:
     where = {"scenario": job.scenario.name, "seed": job.seed}
     try:
         rec, cached = _record(job)
-    except Exception as exc:  # the truth-fed run itself failed: no estimator can be scored
-        reason = f"the recording (truth fed to the MPC) raised {_error(exc)}"
+    except Exception as exc:  # the truth-fed run (or the log) failed: no estimator can be scored
+        what = "the log" if job.scenario.log else "the recording (truth fed to the MPC)"
+        reason = f"{what} raised {_error(exc)}"
         log.warning("leaderboard %s seed %d: %s", job.scenario.name, job.seed, reason)
         return [
             {
@@ -633,7 +721,7 @@ def _run_open(job: _Job) -> list[dict[str, Any]]:
     trial = rec.meta.get("trial", {})
     out = []
     truth = [s for s in job.specs if s.name == "truth"]
-    for spec in truth:
+    for spec in truth if job.scenario.log is None else []:  # a log: no closed loop
         res = {**where, "mode": "closed", "estimator": spec.label, "name": spec.name,
                "options": spec.options, "status": "ok", "trial": trial,
                "from_recording": True, "code": rec.meta.get("code", "")}  # fmt: skip
@@ -764,11 +852,13 @@ def _jobs(
             rk = recording_key(suite.version, suite.robot, sc, seed)
             todo, closed = [], []
             for spec in specs:
+                if sc.log is not None and spec.name == "truth":
+                    continue  # a log: no closed loop, so no reference row
                 # truth: no open loop (it is the reference); its closed loop is the recording's
                 mode = "closed" if spec.name == "truth" else "open"
                 hit = None if fresh else _cached(cache, rk, mode, spec)
                 (found.append(hit) if hit else todo.append(spec))
-                if spec.name != "truth":
+                if spec.name != "truth" and sc.log is None:
                     hit = None if fresh else _cached(cache, rk, "closed", spec)
                     (found.append(hit) if hit else closed.append(spec))
             if todo:

@@ -6,7 +6,9 @@ seeds; overall: by the mean of an estimator's ranks over the scenarios (a failur
 last rank), ties by the mean ATE. **Closed loop**, per scenario and overall: by the number of
 falls, then the velocity-tracking RMSE (mean of vx, vy, yaw rate, over the seeds); ``truth`` is
 the reference row, shown first and not ranked. A failure (the estimator raised or returned
-non-finite values in any seed) is listed below the ranked rows with its reason.
+non-finite values in any seed) is listed below the ranked rows with its reason. A log scenario
+(an imported robot log) is ranked in the open loop like the others; its closed loop is skipped
+(:data:`LOG_CLOSED_LOOP`), so it is left out of the overall closed-loop table.
 """
 
 from __future__ import annotations
@@ -23,7 +25,17 @@ from optistate_env.estimators import EstimatorSpec
 from optistate_env.metrics import STATE_NAMES, TRAJECTORY_COLUMNS
 from optistate_env.study.report import versions_doc
 
-__all__ = ["leaderboard_doc", "leaderboard_markdown", "write_json", "write_leaderboard"]
+__all__ = [
+    "LOG_CLOSED_LOOP",
+    "leaderboard_doc",
+    "leaderboard_markdown",
+    "write_json",
+    "write_leaderboard",
+]
+
+
+LOG_CLOSED_LOOP = ("skipped: the closed loop is impossible on a log (no simulation to feed the "
+                   "estimate back into)")  # fmt: skip
 
 
 def write_json(path: Path, doc: Any) -> None:
@@ -135,10 +147,12 @@ def leaderboard_doc(
     for sc in suite.scenarios:
         o = [_open_row(lb, by.get((sc.name, "open", lb), [])) for lb in open_labels]
         c = [_closed_row(lb, by.get((sc.name, "closed", lb), [])) for lb in labels]
+        skipped = getattr(sc, "log", None) is not None
         scenarios[sc.name] = {
             "settings": sc.as_dict(),
             "open_loop": _ranked(o, _open_key),
-            "closed_loop": _ranked(c, _closed_key, ref),
+            "closed_loop": [] if skipped else _ranked(c, _closed_key, ref),
+            **({"closed_loop_skipped": LOG_CLOSED_LOOP} if skipped else {}),
             "runs": sorted(
                 (r for r in results if r["scenario"] == sc.name),
                 key=lambda r: (r["mode"], r["estimator"], r["seed"]),
@@ -180,9 +194,10 @@ def _overall(
             }
         )
     closed_rows = []
+    closed = {n: sc for n, sc in scenarios.items() if "closed_loop_skipped" not in sc}
     for lb in labels:
         rows = [
-            next(r for r in sc["closed_loop"] if r["estimator"] == lb) for sc in scenarios.values()
+            next(r for r in sc["closed_loop"] if r["estimator"] == lb) for sc in closed.values()
         ]
         closed_rows.append(
             {
@@ -195,7 +210,7 @@ def _overall(
                 "est_rmse": _finite_mean(r["est_rmse"] for r in rows),
                 "failed_scenarios": [
                     n
-                    for n, sc, r in zip(scenarios, scenarios.values(), rows, strict=True)
+                    for n, sc, r in zip(closed, closed.values(), rows, strict=True)
                     if r["status"] != "ok"
                 ],
             }
@@ -337,12 +352,20 @@ def _overall_tables(doc: dict[str, Any]) -> list[str]:
         "the velocity-tracking RMSE (mean of vx, vy, yaw rate; m/s, rad/s):",
         "",
     ]
+    skipped = [n for n, sc in doc["scenarios"].items() if "closed_loop_skipped" in sc]
+    if skipped:
+        lines[-2] = lines[-2][:-1] + (
+            f"; without the log scenarios {', '.join(skipped)} (the closed loop is impossible "
+            "on a log):"
+        )
     header = [*_CLOSED_COLUMNS, "failed in"]
     body = [_closed_cells(r, ", ".join(r["failed_scenarios"]) or "—") for r in c]
     return lines + _table(header, body)
 
 
 def _what(settings: dict[str, Any]) -> str:
+    if settings.get("log"):
+        return f"imported log {settings['log']}; {settings['duration']:g} s replayed"
     parts = [
         f"terrain {settings['terrain']}",
         f"{settings['duration']:g} s",
@@ -384,7 +407,13 @@ def leaderboard_markdown(doc: dict[str, Any]) -> list[str]:
         "",
         "Open loop: each estimator replays the inputs recorded with the truth fed to the MPC, "
         "from the true first state; ATE/RPE/drift as in docs/metrics.md (ATE unaligned ranks). "
-        "Closed loop: the estimate feeds the MPC (truth: the reference row).",
+        "Closed loop: the estimate feeds the MPC (truth: the reference row)."
+        + (
+            " A log scenario (an imported robot log) is replayed from its own inputs and truth, "
+            "open loop only."
+            if any("closed_loop_skipped" in sc for sc in doc["scenarios"].values())
+            else ""
+        ),
         "",
     ]
     if "plots/ate.png" in plots:
@@ -407,7 +436,10 @@ def leaderboard_markdown(doc: dict[str, Any]) -> list[str]:
             lines += ["", f"The recording (truth fed to the MPC) fell in seed(s) "
                       f"{', '.join(map(str, fell))}: those replays end at the fall."]  # fmt: skip
         lines += ["", "Closed loop:", ""]
-        lines += _closed_table(sc["closed_loop"])
+        if "closed_loop_skipped" in sc:
+            lines.append(sc["closed_loop_skipped"][0].upper() + sc["closed_loop_skipped"][1:] + ".")
+        else:
+            lines += _closed_table(sc["closed_loop"])
         if f"plots/{name}.png" in plots:
             lines += ["", f"![{name}](plots/{name}.png)"]
     return lines
