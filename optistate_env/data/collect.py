@@ -62,7 +62,7 @@ from optistate_env import estimators
 from optistate_env.conventions import INPUT_COLUMNS, INPUT_SLICES
 from optistate_env.data.dataset import DatasetWriter, open_dataset, settings_key
 from optistate_env.data.policies import make_policy
-from optistate_env.envs.base import ENV_KWARGS
+from optistate_env.envs.base import ENV_KWARGS, check_start_pose
 from optistate_env.envs.torchrl import OptiStateTorchEnv
 from optistate_env.sim.commands import paper_command_mode
 from optistate_env.sim.terrain import TERRAINS, terrain_list
@@ -90,6 +90,9 @@ COLLECT_DEFAULTS: dict[str, Any] = {
     "command": "paper",
     "depth": True,  # store depth frames (60 Hz)
     "baseline": True,  # also run the baseline filter and store its estimate (baseline_state)
+    # origin (facing +x) | random (x, y in ±5 m, yaw in [−π, π), from the trajectory's seed);
+    # from Python also a fixed (x, y, yaw)
+    "start_pose": "origin",
     "workers": 2,
     "frames_per_batch": 400,  # per worker
     "seed": 0,  # trajectory k of terrain t: seed + 1000·t + k (trajectory_seed)
@@ -133,7 +136,16 @@ def collect_settings(cfg: dict[str, Any]) -> dict[str, Any]:
         "dt": ENV_KWARGS["dt"],
         "window": ENV_KWARGS["window"],
         "checkpoint": _file_digest(cfg["checkpoint"]) if cfg["policy"] == "gru" else None,
+        # only where it is not the origin: the settings keys of earlier datasets stay valid
+        **({"start_pose": pose} if (pose := _start_pose(cfg["start_pose"])) is not None else {}),
     }
+
+
+def _start_pose(value: Any) -> str | list[float] | None:
+    """The ``start_pose`` setting as the env takes it and a record stores it (JSON): None for
+    the origin, ``"random"``, or ``[x, y, yaw]``; refuses anything else (``ValueError``)."""
+    pose = check_start_pose(value)
+    return list(pose) if isinstance(pose, tuple) else pose
 
 
 class CollectionInterrupted(KeyboardInterrupt):
@@ -523,6 +535,8 @@ def _collect_terrain(
     }
     if cfg["feedback"]:
         kwargs["feedback"] = cfg["feedback"]
+    if settings.get("start_pose") is not None:
+        kwargs["start_pose"] = settings["start_pose"]
     n_workers = min(workers, len(seeds))  # a worker without a seed would only idle
     fns = [
         functools.partial(

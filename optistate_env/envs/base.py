@@ -35,15 +35,18 @@ from optistate_env.rotations import wrap_angle_kernel
 from optistate_env.sim.commands import CommandConfig, CommandGenerator
 from optistate_env.sim.disturbances import DisturbanceRun, Disturbances, Faults
 from optistate_env.sim.terrain import TERRAINS
-from optistate_env.sim.world import World
+from optistate_env.sim.world import POSE_LIMIT, World, check_pose
 
 __all__ = [
     "ENV_KWARGS",
     "FEEDBACKS",
+    "RESET_OPTIONS",
     "REWARD_TERMS",
+    "START_SPREAD",
     "ActionSubstitutedWarning",
     "OptiStateBaseEnv",
     "UnknownKeywordError",
+    "check_start_pose",
 ]
 
 FEEDBACKS = ("truth", "kf", "action")
@@ -74,7 +77,11 @@ ENV_KWARGS: dict[str, Any] = {
     "render_height": 480,
     "disturbances": None,
     "faults": None,
+    "start_pose": None,
 }
+# reset(options=...) keys: the start pose of that episode (x, y, yaw), m, m, rad
+RESET_OPTIONS = ("start_pose",)
+START_SPREAD = 5.0  # start_pose="random": x, y uniform in ±START_SPREAD m, yaw in [−π, π)
 OBS_BOUND = 1e6  # observations are finite and clipped to ±OBS_BOUND
 ERROR_CAP = 1e3  # the reward's per-component error cap (a non-finite component scores it)
 _ACTION_BOUND = np.array(
@@ -123,6 +130,27 @@ def _command_config(command: Any) -> CommandConfig:
             f"(m/s, rad/s), got {command!r}"
         )
     return CommandConfig(mode="fixed", fixed=fixed)
+
+
+def check_start_pose(value: Any) -> tuple[float, float, float] | str | None:
+    """The env's ``start_pose`` (and ``reset(options={"start_pose": ...})``): None or
+    ``"origin"`` (the origin facing +x; returned as None), ``"random"`` (drawn at every reset),
+    or a fixed ``(x, y, yaw)`` (returned as floats).
+
+    Raises:
+        ValueError: anything else, saying what was expected.
+    """
+    if value is None or (isinstance(value, str) and value == "origin"):
+        return None
+    if isinstance(value, str) and value == "random":
+        return value
+    try:
+        return check_pose(value)
+    except ValueError:
+        raise ValueError(
+            f"start_pose: expected None, 'origin', 'random' or (x, y, yaw): finite numbers, "
+            f"|x|, |y| <= {POSE_LIMIT:g} m, yaw in rad, got {value!r}"
+        ) from None
 
 
 @nb.njit(cache=True)
@@ -318,6 +346,7 @@ class OptiStateBaseEnv(gym.Env):
             if not (is_int(v) and 1 <= v <= 4096):
                 raise ValueError(f"{key}: expected an int in [1, 4096] pixels, got {v!r}")
         _command_config(cfg["command"])
+        check_start_pose(cfg["start_pose"])
         for key, kind in (("disturbances", Disturbances), ("faults", Faults)):
             try:
                 kind.from_value(cfg[key])
@@ -343,8 +372,9 @@ class OptiStateBaseEnv(gym.Env):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         super().reset(seed=seed)
+        pose = self._episode_pose(options)  # refuses bad options before anything changes
         rng = self.np_random
-        self.world.reset(rng=np.random.default_rng(rng.integers(2**63)))
+        world_rng = np.random.default_rng(rng.integers(2**63))
         self.commands = CommandGenerator(
             self.command_config, np.random.default_rng(rng.integers(2**63))
         )
@@ -354,6 +384,11 @@ class OptiStateBaseEnv(gym.Env):
             if self.disturbances.push_every is not None
             else None
         )
+        if pose == "random":  # drawn last, and only then: the other streams are unchanged
+            u = rng.uniform(-1.0, 1.0, size=3)
+            pose = (START_SPREAD * u[0], START_SPREAD * u[1], math.pi * u[2])
+        self.start_pose = (0.0, 0.0, 0.0) if pose is None else tuple(float(v) for v in pose)
+        self.world.reset(rng=world_rng, pose=pose)
         self.disturbance_run = (
             DisturbanceRun(self.disturbances, self.faults, self.world, self.dt, push_rng)
             if self.disturbances.timed or self.faults.timed
@@ -383,6 +418,22 @@ class OptiStateBaseEnv(gym.Env):
         if self.render_mode == "human":
             self.render()
         return self._observation(), self._info()
+
+    def _episode_pose(self, options: dict[str, Any] | None) -> tuple[float, ...] | str | None:
+        """The start pose of the episode: ``options["start_pose"]``, else the ``start_pose``
+        keyword's."""
+        if options is None:
+            return check_start_pose(self.config["start_pose"])
+        if not isinstance(options, dict):
+            raise ValueError(f"reset options: expected a dict or None, got {options!r}")
+        unknown = sorted(set(options) - set(RESET_OPTIONS))
+        if unknown:
+            raise ValueError(
+                f"reset options: unknown key(s) {unknown}: expected some of {list(RESET_OPTIONS)}"
+            )
+        if "start_pose" not in options:
+            return check_start_pose(self.config["start_pose"])
+        return check_start_pose(options["start_pose"])
 
     def _sense(self, forces_w: np.ndarray) -> None:
         """Read the sensors at the current instant, step the KF, render when due, add a row."""

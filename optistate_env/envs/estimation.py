@@ -128,11 +128,22 @@ _MANUAL = """
                          ``encoder_dead_seconds``), a NaN burst (``nan_at``, ``nan_seconds``)
                          on every reading the filters, the controller, the observation and
                          ``info["inputs"]`` get; the truth is untouched
+     start_pose          where an episode starts: None or "origin" (the origin facing +x,
+                         default), "random" (x, y uniform in ±5 m, yaw in [−π, π), drawn from
+                         the reset's seed) or a fixed (x, y, yaw) (m, m, rad)
     ==================  ===================================================================
 
-    Seeding only through ``reset(seed=...)``: terrain, sensor noise, commands and random pushes
-    all come from ``np_random``. Unknown ``disturbances``/``faults`` keys and values out of their
-    ranges are a ``ValueError`` naming the key, with the valid keys or the range.
+    **Reset options.** ``reset(seed=..., options={"start_pose": (x, y, yaw)})`` starts that
+    episode at that pose (world frame, level trunk, standing in the stand pose on the ground
+    under its feet; the true state, and the filters aligned with it, start there, yaw as given);
+    ``{"start_pose": "random"}`` or ``None`` as for the keyword, which is the default for a reset
+    without the option. Any other option key is a ``ValueError``.
+
+    Seeding only through ``reset(seed=...)``: terrain, sensor noise, commands, random pushes and
+    random start poses all come from ``np_random`` (a random start pose is drawn after the
+    others, so the other streams of a seed do not depend on it). Unknown
+    ``disturbances``/``faults`` keys and values out of their ranges are a ``ValueError`` naming
+    the key, with the valid keys or the range.
 """
 
 

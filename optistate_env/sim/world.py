@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import mujoco
 import numba as nb
@@ -35,7 +36,7 @@ from optistate_env.sim.depth import DepthCamera, DepthConfig
 from optistate_env.sim.sensors import IMU, EncoderConfig, Encoders, IMUConfig
 from optistate_env.sim.terrain import TERRAIN_GEOM, Terrain, TerrainConfig, terrain_config
 
-__all__ = ["World", "WorldConfig"]
+__all__ = ["POSE_LIMIT", "World", "WorldConfig", "check_pose"]
 
 
 @dataclass(frozen=True)
@@ -92,6 +93,32 @@ def _motor_torque(qd, dqd, kp, kd, ff, q, dq, lim, out):  # pragma: no cover - c
     for j in range(12):
         t = kp[j] * (qd[j] - q[j]) + kd[j] * (dqd[j] - dq[j]) + ff[j]
         out[j] = min(max(t, -lim[j]), lim[j])
+
+
+POSE_LIMIT = 1000.0  # |x|, |y| of a start pose, m
+
+
+def check_pose(pose: Any) -> tuple[float, float, float]:
+    """A start pose ``(x, y, yaw)`` as floats: finite, |x| and |y| ≤ :data:`POSE_LIMIT` m.
+
+    Raises:
+        ValueError: anything else, saying what was expected.
+    """
+    try:
+        vals = tuple(float(v) for v in pose)
+    except (TypeError, ValueError):
+        vals = ()
+    if (
+        isinstance(pose, (str, bytes))
+        or len(vals) != 3
+        or not all(math.isfinite(v) for v in vals)
+        or max(abs(vals[0]), abs(vals[1])) > POSE_LIMIT
+    ):
+        raise ValueError(
+            f"start pose: expected (x, y, yaw): finite numbers, |x|, |y| <= {POSE_LIMIT:g} m, "
+            f"yaw in rad, got {pose!r}"
+        )
+    return vals  # type: ignore[return-value]
 
 
 class World:
@@ -174,9 +201,22 @@ class World:
                 f"{2 * need:.2f} m"
             )
 
-    def reset(self, seed: int | None = None, rng: np.random.Generator | None = None) -> None:
-        """Start an episode: terrain (re)drawn from the generator, robot standing at the origin,
-        sensor biases redrawn. Give either ``seed`` or ``rng`` (the env's ``np_random``)."""
+    def reset(
+        self,
+        seed: int | None = None,
+        rng: np.random.Generator | None = None,
+        pose: tuple[float, float, float] | None = None,
+    ) -> None:
+        """Start an episode: terrain (re)drawn from the generator, robot standing in its stand
+        pose, sensor biases redrawn. Give either ``seed`` or ``rng`` (the env's ``np_random``).
+
+        ``pose``: ``(x, y, yaw)`` of the trunk (m, m, rad; world frame, level trunk), or None for
+        the origin facing +x. The trunk is placed ``stand_height`` (+ 2 mm) above the highest
+        ground point under the feet, the heights from the terrain's world function at the
+        rotated feet, so it starts standing on every terrain (on a slope or bumps the lower feet
+        touch down within the first ticks). The true yaw starts at ``yaw`` as given (yaw is
+        unwrapped from there on).
+        """
         self.rng = rng if rng is not None else np.random.default_rng(seed)
         cfg = (
             self.terrain_config.sample(self.rng)
@@ -192,23 +232,31 @@ class World:
         mujoco.mj_resetData(m, d)  # clears any trunk force (xfrc_applied)
         self.set_ground_friction(None)
         idx = self.index
-        ground = max(
-            self.terrain.height(x, y)
-            for x, y in self.kinematics.foot_positions(self.robot.stand_pose)[:, :2]
-        )
+        feet_b = self.kinematics.foot_positions(self.robot.stand_pose)[:, :2]
+        if pose is None:  # the origin, facing +x (kept apart: bit-identical to before poses)
+            x0, y0, yaw = 0.0, 0.0, 0.0
+            ground = max(self.terrain.height(x, y) for x, y in feet_b)
+            quat = [1.0, 0.0, 0.0, 0.0]
+        else:
+            x0, y0, yaw = check_pose(pose)
+            c, s = math.cos(yaw), math.sin(yaw)
+            ground = max(
+                self.terrain.height(x0 + c * fx - s * fy, y0 + s * fx + c * fy) for fx, fy in feet_b
+            )
+            quat = [math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)]
         d.qpos[idx.free_qpos : idx.free_qpos + 3] = [
-            0.0,
-            0.0,
+            x0,
+            y0,
             ground + self.robot.stand_height + 0.002,
         ]
-        d.qpos[idx.free_qpos + 3 : idx.free_qpos + 7] = [1.0, 0.0, 0.0, 0.0]
+        d.qpos[idx.free_qpos + 3 : idx.free_qpos + 7] = quat
         d.qpos[idx.joint_qpos] = self.robot.stand_pose
-        if self.terrain.recentre(m, 0.0, 0.0) and self._camera is not None:
+        if self.terrain.recentre(m, x0, y0) and self._camera is not None:
             self._camera.upload_terrain()
         mujoco.mj_forward(m, d)
         self.imu = IMU(self.config.imu, self.rng)
         self.encoders = Encoders(self.config.encoders, self.rng)
-        self._yaw = 0.0
+        self._yaw = yaw
         self._forward_time = d.time
 
     # -- stepping -----------------------------------------------------------------------------
