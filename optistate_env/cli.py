@@ -283,6 +283,7 @@ IMPORT_DEFAULTS: dict[str, Any] = {
     "rate": 200.0,  # Hz, the estimator rate the log is resampled to
     "gt_velocity_frame": "world",  # world | body (CSV ground truth)
     "joints": None,  # CSV: the 12 model joint names in column order
+    "imu_extrinsics": None,  # {quat_xyzw: [4], translation: [3] m}: the log IMU's pose in the trunk
     "progress": True,
 }
 IMPORT_HELP: dict[str, str] = {
@@ -297,6 +298,8 @@ IMPORT_HELP: dict[str, str] = {
     "gt_velocity_frame": "csv: the frame of groundtruth.csv's velocity, world or body",
     "joints": "csv: the 12 model joint names in the file's column order (null: the model's "
     "order, or the header's q_<joint> names)",
+    "imu_extrinsics": "the log's IMU pose in the trunk (IMU-site) frame, {quat_xyzw: [x, y, z, w], "
+    "translation: [x, y, z] m}; null: the IMU is at the IMU site (docs/logs.md)",
     "progress": "show a progress bar",
 }
 IMPORT_TYPES: dict[str, Any] = {
@@ -304,6 +307,7 @@ IMPORT_TYPES: dict[str, Any] = {
     "out": str | None,
     "topics": str | None,
     "joints": str | list[str] | None,
+    "imu_extrinsics": Any,  # a mapping or null, checked by logs.extrinsics
 }
 
 

@@ -15,6 +15,7 @@ import numpy as np
 
 from optistate_env.estimation.recording import Recording, replay
 from optistate_env.estimators import attach_truth, parse_specs
+from optistate_env.logs.extrinsics import parse_imu_extrinsics
 from optistate_env.logs.format import open_log
 from optistate_env.logs.needs import check_estimator
 from optistate_env.robots import load_robot_model
@@ -32,8 +33,9 @@ def _robot(path: Any):
 
 def import_log(cfg: dict[str, Any]) -> dict[str, Any]:
     """Import ``cfg["path"]`` (format ``cfg["format"]``) for ``cfg["robot"]`` into
-    ``cfg["out"]``; returns the log's meta with ``rows_per_s`` (input rows or messages per
-    second of wall time)."""
+    ``cfg["out"]`` (``cfg["imu_extrinsics"]``: the log IMU's pose in the trunk frame, or None;
+    checked before anything is read); returns the log's meta with ``rows_per_s`` (input rows
+    or messages per second of wall time)."""
     fmt = str(cfg["format"])
     if fmt not in FORMATS:
         raise ValueError(f"format: expected one of {list(FORMATS)}, got {fmt!r}")
@@ -42,6 +44,7 @@ def import_log(cfg: dict[str, Any]) -> dict[str, Any]:
             raise ValueError(f"import: {key}= is required")
     robot = _robot(cfg["robot"])
     joints = cfg.get("joints")
+    extrinsics = parse_imu_extrinsics(cfg.get("imu_extrinsics"))
     if isinstance(joints, str):
         joints = [j for j in joints.split(",") if j]
     started = time.perf_counter()
@@ -51,7 +54,7 @@ def import_log(cfg: dict[str, Any]) -> dict[str, Any]:
         meta = import_csv(
             cfg["path"], robot, cfg["out"], rate=float(cfg["rate"]),
             gt_velocity_frame=str(cfg["gt_velocity_frame"]), joints=joints,
-            progress=bool(cfg["progress"]),
+            progress=bool(cfg["progress"]), imu_extrinsics=extrinsics,
         )  # fmt: skip
     else:
         from optistate_env.logs.bag import import_bag
@@ -60,7 +63,7 @@ def import_log(cfg: dict[str, Any]) -> dict[str, Any]:
             raise ValueError("import format=bag: topics=MAP.yaml is required (docs/logs.md)")
         meta = import_bag(
             cfg["path"], robot, cfg["out"], cfg["topics"], rate=float(cfg["rate"]),
-            progress=bool(cfg["progress"]),
+            progress=bool(cfg["progress"]), imu_extrinsics=extrinsics,
         )  # fmt: skip
     seconds = time.perf_counter() - started
     rows = int(meta.get("rows_read", 0))

@@ -34,6 +34,7 @@ import numpy as np
 import yaml
 
 from optistate_env.conventions import LEG_NAMES
+from optistate_env.logs.extrinsics import ImuExtrinsics, parse_imu_extrinsics
 from optistate_env.logs.importer import DEFAULT_RATE, import_streams
 from optistate_env.logs.resample import Chunk, LogImportError, Stream
 from optistate_env.logs.wire import Block, assemble, decode
@@ -215,10 +216,12 @@ def import_bag(
     topics: str | Path | dict,
     *,
     rate: float = DEFAULT_RATE,
+    imu_extrinsics: ImuExtrinsics | dict[str, Any] | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Import the bag at ``path`` (a ROS 1 ``.bag`` file or a ROS 2 bag folder) with the topic
-    map ``topics`` into the imported-log folder ``out``; returns its meta.
+    map ``topics`` into the imported-log folder ``out``; returns its meta. ``imu_extrinsics``:
+    the ``Imu`` frame's pose in the trunk frame (:mod:`optistate_env.logs.extrinsics`).
 
     Raises:
         LogImportError: a mapped topic missing from the bag or of another message type, bad
@@ -226,6 +229,7 @@ def import_bag(
     """
     from rosbags.highlevel import AnyReader
 
+    extrinsics = parse_imu_extrinsics(imu_extrinsics)
     tmap = read_topic_map(topics)
     path = Path(path)
     if not path.exists():
@@ -279,7 +283,10 @@ def import_bag(
                                        _truth_converter(kind, tmap["ground_truth"]))  # fmt: skip
         else:
             meta["lacks"] = {"ground_truth": "no ground truth: no ground_truth topic mapped"}
-        doc = import_streams(streams, out, robot, rate=rate, meta=meta, progress=progress)
+        doc = import_streams(
+            streams, out, robot, rate=rate, meta=meta, progress=progress,
+            imu_extrinsics=extrinsics,
+        )  # fmt: skip
     return doc
 
 

@@ -7,11 +7,12 @@
     [, 12 joint torques (N m)]
 
 35 columns, or 47 with the torques (an extension of the layout: the importer then computes the
-forces from them, :mod:`optistate_env.logs.forces`). The gyro and accelerometer are in the base
-(IMU) frame. Joint columns follow the robot model's joint order (legs FL, FR, RL, RR × hip,
-thigh, knee) unless a header names them ``q_<joint>``, ``dq_<joint>``, ``tau_<joint>`` (the
-exporter's header) or ``joints=`` gives the 12 model joint names in column order. Legs follow
-FL, FR, RL, RR for the contact flags.
+forces from them, :mod:`optistate_env.logs.forces`). The gyro and accelerometer are in the log
+IMU's frame: the trunk's IMU site unless ``imu_extrinsics=`` says otherwise
+(:mod:`optistate_env.logs.extrinsics`). Joint columns follow the robot model's joint order (legs
+FL, FR, RL, RR × hip, thigh, knee) unless a header names them ``q_<joint>``, ``dq_<joint>``,
+``tau_<joint>`` (the exporter's header) or ``joints=`` gives the 12 model joint names in column
+order. Legs follow FL, FR, RL, RR for the contact flags.
 
 ``groundtruth.csv``: ``timestamp, px, py, pz, qx, qy, qz, qw, vx, vy, vz`` (the base pose in
 the world, quaternion (x, y, z, w), the base velocity world-frame unless
@@ -35,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from optistate_env.conventions import LEG_NAMES
+from optistate_env.logs.extrinsics import ImuExtrinsics, parse_imu_extrinsics
 from optistate_env.logs.importer import DEFAULT_RATE, import_streams
 from optistate_env.logs.resample import Chunk, LogImportError, Stream
 from optistate_env.rotations import quat_wxyz_to_xyzw
@@ -176,13 +178,17 @@ def import_csv(
     joints: Sequence[str] | None = None,
     progress: bool = True,
     attitude: Any = None,
+    imu_extrinsics: ImuExtrinsics | dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Import a folder holding ``sensor_data.csv`` (and, optionally, ``groundtruth.csv``), or
     the sensor file itself, into the imported-log folder ``out``; returns its meta.
+    ``imu_extrinsics``: the log IMU's pose in the trunk frame, ``{quat_xyzw: [x, y, z, w],
+    translation: [x, y, z]}`` (:mod:`optistate_env.logs.extrinsics`; None: at the IMU site).
 
     Raises:
         LogImportError: bad input, naming the file and row; nothing is left in ``out``.
     """
+    extrinsics = parse_imu_extrinsics(imu_extrinsics)
     path = Path(path)
     folder = path if path.is_dir() else path.parent
     sensor = path / SENSOR_FILE if path.is_dir() else path
@@ -204,7 +210,7 @@ def import_csv(
     size = sensor.stat().st_size
     return import_streams(
         streams, out, robot, rate=rate, meta=meta, progress=progress, attitude=attitude,
-        total_seconds=None,
+        imu_extrinsics=extrinsics, total_seconds=None,
     ) | {"bytes": size}  # fmt: skip
 
 

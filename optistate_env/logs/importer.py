@@ -6,6 +6,9 @@ one stream ends; each stream is resampled onto it (:mod:`optistate_env.logs.resa
 imported log's ``time`` is the time since that start (``meta["time_origin"]`` is the start on
 the log's clock). Then, tick by tick, in chunks:
 
+- **IMU extrinsics**, where given: the gyro and accelerometer (and the log's IMU orientation)
+  moved from the log's IMU to the trunk's IMU site (:mod:`optistate_env.logs.extrinsics`,
+  ``meta["imu_extrinsics"]``), before anything reads them;
 - **orientation**: the log's IMU orientation where it has one, else the attitude filter's
   (:mod:`optistate_env.logs.attitude`, ``meta["substitutions"]["orientation"]``);
 - **forces**: from the joint torques where the log has them, else the static split
@@ -31,6 +34,7 @@ from tqdm import tqdm
 
 from optistate_env.estimation.recording import Recording
 from optistate_env.logs.attitude import AttitudeFilter, AttitudeFilterConfig, tilt_quaternion
+from optistate_env.logs.extrinsics import ImuExtrinsics, parse_imu_extrinsics
 from optistate_env.logs.forces import TorqueForces, static_split
 from optistate_env.logs.format import LogWriter
 from optistate_env.logs.resample import Cursor, LogImportError, Stream
@@ -110,6 +114,7 @@ def import_streams(
     rate: float = DEFAULT_RATE,
     meta: dict[str, Any] | None = None,
     attitude: AttitudeFilterConfig | None = None,
+    imu_extrinsics: ImuExtrinsics | dict[str, Any] | None = None,
     progress: bool = True,
     total_seconds: float | None = None,
     on_chunk: Callable[[int], None] | None = None,
@@ -122,11 +127,15 @@ def import_streams(
     ``velocity_b`` body-frame, or neither: differentiated; ``omega_w`` world-frame, or
     ``omega_b`` body-frame, or neither: differentiated). One stream may carry several of
     these groups (a CSV row holds the IMU, the joints and the contact): pass it under each name.
+    ``imu_extrinsics``: the log IMU's pose in the trunk frame (:func:`~optistate_env.logs.
+    extrinsics.parse_imu_extrinsics`; None: the IMU is at the IMU site).
     Returns the log's ``meta`` (with ``n_ticks`` and ``import_seconds``).
 
     Raises:
         LogImportError: bad input (named by file or topic and row); nothing is left in ``out``.
+        ValueError: a bad ``rate`` or ``imu_extrinsics``, before anything is read or written.
     """
+    extrinsics = parse_imu_extrinsics(imu_extrinsics)
     if not (isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0):
         raise ValueError(f"rate: expected a positive number (Hz), got {rate!r}")
     dt = 1.0 / float(rate)
@@ -166,6 +175,7 @@ def import_streams(
     yaw_prev: float | None = None
     omega_prev: tuple | None = None
     pos_prev: np.ndarray | None = None
+    gyro_prev: np.ndarray | None = None
     n_total = 0
     total = int(total_seconds * rate) if total_seconds else None
     bar = tqdm(total=total, desc="import", unit="tick", disable=not progress, mininterval=1.0)
@@ -183,6 +193,10 @@ def import_streams(
                 vals |= c.sample(times)
             chunk: dict[str, np.ndarray] = {"time": rel, "imu_time": rel.copy()}
             chunk["gyro_b"], chunk["accel_b"] = vals["gyro_b"], vals["accel_b"]
+            if extrinsics is not None:
+                chunk["gyro_b"], chunk["accel_b"], gyro_prev = extrinsics.transform(
+                    vals["gyro_b"], vals["accel_b"], dt, gyro_prev
+                )
             chunk["joint_pos"], chunk["joint_vel"] = vals["joint_pos"], vals["joint_vel"]
             chunk["contact"] = (vals["contact"] > 0.5).astype(np.float64)
             truth = np.full((n, 12), np.nan)
@@ -212,10 +226,12 @@ def import_streams(
                 pos_prev = vals["position"][-1].copy()
             if has_orientation:
                 quat = vals["imu_quat_wxyz"]
+                if extrinsics is not None:
+                    quat = extrinsics.trunk_orientation(quat)
                 euler_imu = _euler_many(quat)
             else:
                 if att is None:
-                    q0 = vals["quat_wxyz"][0] if has_truth else tilt_quaternion(vals["accel_b"][0])
+                    q0 = vals["quat_wxyz"][0] if has_truth else tilt_quaternion(chunk["accel_b"][0])
                     att = AttitudeFilter(dt, q0, attitude)
                 quat, euler_imu = att.run(chunk["gyro_b"], chunk["accel_b"])
             chunk["imu_quat_wxyz"], chunk["imu_euler"] = quat, euler_imu
@@ -260,6 +276,7 @@ def import_streams(
                 "contacts: latest sample at or before the tick (zero-order hold)",
                 "tolerance_s": eps,
             },
+            "imu_extrinsics": None if extrinsics is None else extrinsics.as_meta(),
             "import_seconds": seconds,
             "rows_read": int(sum(c.rows for c in cursors.values())),
         }
