@@ -34,6 +34,7 @@ leg's reach ratio ``λ = L / L₀``, times with ``√λ`` (gravity sets the cloc
                          v ``1/λ``, force ``1/μ²``    scale (angle, length, 1/time, length/time,
                                                      weight), so the trade-offs stay the same
  velocity ramps          unchanged                   accelerations scale with g
+ swing settle            unchanged                   a fraction of the swing
 ======================  ==========================  =============================================
 
 ``L`` is the mean hip-to-foot reach with the leg straight
@@ -87,6 +88,11 @@ class ControllerConfig:
         )
     )
     swing_height: float = 0.07  # m
+    # fraction of the swing before touch-down from which the swing foot's horizontal target is
+    # its foothold: the joint PD lags its target, and a foot whose blend ended at touch-down
+    # landed moving forward at about the trunk's speed and slid (slippery ground, issue 14:
+    # 0.34 m/s at the first contact, 0.04 with 0.2); 0: the blend ends at touch-down
+    swing_settle: float = 0.2
     raibert_gain: float = 0.03  # s
     kp_swing: float = 40.0  # N m/rad
     kd_swing: float = 1.0  # N m s/rad
@@ -104,6 +110,7 @@ class ControllerConfig:
         checks = {
             "control_dt": (1e-4, 0.05),
             "swing_height": (0.0, 0.3),
+            "swing_settle": (0.0, 0.6),
             "raibert_gain": (0.0, 1.0),
             "kp_swing": (0.0, 1000.0),
             "kd_swing": (0.0, 100.0),

@@ -14,7 +14,8 @@ drivers execute at the physics rate, like a real quadruped's low-level interface
   (the foot pushes the ground with ``−f``), no position gain;
 - swing legs: joint-space PD to the joint targets of a swing trajectory in the world frame from
   the lift-off point to a Raibert-heuristic foothold, with a lift of ``swing_height`` that
-  leaves and reaches the ground at zero vertical speed (:func:`swing_lift`).
+  leaves and reaches the ground at zero vertical speed (:func:`swing_lift`); the foot is over
+  its foothold ``swing_settle`` of the swing before touch-down, so it lands still in the world.
 
 The MPC re-plans every ``mpc_every`` ticks (50 Hz by default); between re-plans the stance legs
 follow the plan's step for the elapsed time. Solver failures never raise here: the MPC returns a
@@ -74,7 +75,9 @@ class MotorCommand:
 
 
 # Positions in the packed parameter vector of the compiled leg kernel.
-_P_TS, _P_TSW, _P_RAIBERT, _P_FOOTHOLD, _P_HEIGHT, _P_LIFT, _P_KP, _P_KD, _P_KD_ST = range(9)
+_P_TS, _P_TSW, _P_RAIBERT, _P_FOOTHOLD, _P_HEIGHT, _P_LIFT, _P_KP, _P_KD, _P_KD_ST, _P_SETTLE = (
+    range(10)
+)
 
 
 @nb.njit(cache=True)
@@ -226,7 +229,13 @@ def swing_target_kernel(
 ):  # pragma: no cover - compiled
     """Desired world position ``p`` and velocity ``dp`` (3,) of swing leg ``i`` at swing
     progress ``s``: from its lift-off point to a Raibert foothold next to where its hip will be
-    at touch-down (commanded motion), blended smoothly, with :func:`swing_lift` on top."""
+    at touch-down (commanded motion), blended smoothly, with :func:`swing_lift` on top.
+
+    The horizontal blend ends a fraction ``prm[_P_SETTLE]`` of the swing early (the foot then
+    holds still in the world over its foothold while it descends); the vertical one, like the
+    lift, ends at touch-down. Either way the planned world velocity at touch-down is zero, so
+    the target relative to the trunk is ``−(v + ω × r)``; the settle lets the joint PD, which
+    lags its target, actually bring the foot to rest before it lands."""
     Ts, Tsw = prm[_P_TS], prm[_P_TSW]
     yaw, yaw_rate = x[2], state[2]
     cy, sy = np.cos(yaw), np.sin(yaw)
@@ -247,12 +256,16 @@ def swing_target_kernel(
         tz = liftoff_w[i, 2]
     else:  # the ground plane under the foothold (level when the slope is not followed)
         tz = state[3] + state[4] * (tx - state[6]) + state[5] * (ty - state[7])
-    b = 3 * s * s - 2 * s**3
-    db = (6 * s - 6 * s * s) / Tsw
+    span = 1.0 - prm[_P_SETTLE]  # of the swing, in which the foot moves horizontally
+    u = min(s / span, 1.0)
+    b = 3 * u * u - 2 * u**3
+    db = (6 * u - 6 * u * u) / (Tsw * span)
+    bz = 3 * s * s - 2 * s**3
+    dbz = (6 * s - 6 * s * s) / Tsw
     sx, sy_, sz = liftoff_w[i, 0], liftoff_w[i, 1], liftoff_w[i, 2]
     lift, dlift = swing_lift(s, prm[_P_LIFT], Tsw)
-    p[0], p[1], p[2] = sx + (tx - sx) * b, sy_ + (ty - sy_) * b, sz + (tz - sz) * b + lift
-    dp[0], dp[1], dp[2] = (tx - sx) * db, (ty - sy_) * db, (tz - sz) * db + dlift
+    p[0], p[1], p[2] = sx + (tx - sx) * b, sy_ + (ty - sy_) * b, sz + (tz - sz) * bz + lift
+    dp[0], dp[1], dp[2] = (tx - sx) * db, (ty - sy_) * db, (tz - sz) * dbz + dlift
 
 
 class LocomotionController:
@@ -284,11 +297,12 @@ class LocomotionController:
         self.torque_limit = np.ascontiguousarray(robot.torque_limit, dtype=float)
         self._q_lo = np.ascontiguousarray(robot.joint_range[:, 0], dtype=float)
         self._q_hi = np.ascontiguousarray(robot.joint_range[:, 1], dtype=float)
-        prm = np.empty(9)
+        prm = np.empty(10)
         prm[_P_TS], prm[_P_TSW] = self.gait.stance_time, self.gait.swing_time
         prm[_P_RAIBERT], prm[_P_FOOTHOLD] = c.raibert_gain, c.foothold_max
         prm[_P_HEIGHT], prm[_P_LIFT] = self.height, c.swing_height
         prm[_P_KP], prm[_P_KD], prm[_P_KD_ST] = c.kp_swing, c.kd_swing, c.kd_stance
+        prm[_P_SETTLE] = c.swing_settle
         self._prm = prm
         self._slope = np.array(
             [1.0 if c.follow_slope else 0.0, np.tan(np.radians(c.slope_max_deg))]

@@ -157,6 +157,10 @@ class KFConfig:
     noise: str | None = None
     p0_diag: tuple[float, ...] = (1e-4,) * 3 + (1e-6,) * 3 + (1e-2,) * 3 + (1e-2,) * 3
     innovation_gate: float | None = None  # squared Mahalanobis distance per block, or off
+    # per-leg slip gate: a stance leg whose own odometry velocity (x, y) lies further than this
+    # squared Mahalanobis distance from the prediction is left out of the velocity measurement
+    # (all legs are kept when none passes); None: off, every stance leg counts (the paper's)
+    slip_gate: float | None = 9.0
     screening: ScreeningConfig = field(default_factory=ScreeningConfig)
 
     def __post_init__(self) -> None:
@@ -167,8 +171,10 @@ class KFConfig:
         p0 = np.asarray(self.p0_diag, dtype=float)
         if p0.shape != (12,) or not np.isfinite(p0).all() or np.any(p0 <= 0):
             raise ValueError("KFConfig.p0_diag: expected 12 positive numbers")
-        if self.innovation_gate is not None and not self.innovation_gate > 0:
-            raise ValueError("KFConfig.innovation_gate: expected a positive number or None")
+        for name in ("innovation_gate", "slip_gate"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, (int, float)) and v > 0):
+                raise ValueError(f"KFConfig.{name}: expected a positive number or None, got {v!r}")
 
 
 class OptiStateKF(Estimator):
@@ -230,6 +236,7 @@ class OptiStateKF(Estimator):
         motion-capture frame); without it, from the first reading at the origin."""
         self.rejections = dict.fromkeys(self.rejection_reasons, 0)
         self.odometry_skipped = 0  # ticks without any stance leg (not a rejection)
+        self.slip_rejections = 0  # stance legs left out of the odometry by the slip gate
         self._x0 = None if x0 is None else check_state(x0)
         self._initialised = False
         self.state = np.zeros(12) if self._x0 is None else self._x0.copy()
@@ -257,6 +264,8 @@ class OptiStateKF(Estimator):
         else:
             saved = (self.state.copy(), self.cov.copy())
             self._predict()
+            if self.config.slip_gate is not None and mask[7]:
+                self._gate_slipping_legs(odo, c, z)
             self._update(z, mask)
             if not (all_finite(self.state) and all_finite(self.cov)):
                 self.state, self.cov = saved
@@ -264,6 +273,27 @@ class OptiStateKF(Estimator):
         if odo is not None:
             self._p_prev = odo.p_b
         return self.state.copy()
+
+    def _gate_slipping_legs(self, odo: OdometryReading, contact: np.ndarray, z: np.ndarray) -> None:
+        """Replace the odometry velocity ``z[7:10]`` by the mean over the stance legs whose own
+        velocity (x, y) is within ``slip_gate`` (squared Mahalanobis distance, covariance
+        ``P_v + R_v``) of the predicted one; a slipping foot's velocity is the trunk's minus
+        the foot's. Keeps ``z`` when every leg or none passes."""
+        legs = np.flatnonzero(contact > 0.5)
+        v = np.empty((len(legs), 3))
+        one, v_i = np.zeros(4), np.empty(3)
+        for k, i in enumerate(legs):  # each leg's odometry alone, by the same kernel
+            one[:] = 0.0
+            one[i] = 1.0
+            odometry_kernel(odo.p_b, odo.pdot_b, self._odo_gyro_b, self._odo_R, one, False, v_i)
+            v[k] = v_i
+        S = self.cov[9:11, 9:11] + self.R[7:9, 7:9]
+        d = v[:, :2] - self.state[9:11]
+        keep = np.einsum("ij,ij->i", d @ np.linalg.inv(S), d) <= self.config.slip_gate
+        if keep.all() or not keep.any():
+            return
+        self.slip_rejections += int((~keep).sum())
+        z[7:10] = v[keep].mean(axis=0)
 
     def _measure(
         self, reading: SensorReading, contact: np.ndarray
@@ -281,6 +311,11 @@ class OptiStateKF(Estimator):
             p_b, pdot_b, contact, self.state, self._limits, self._world_height, z, mask,
             R_imu, v_w,
         )  # fmt: skip
+        # the rotation and body rate the odometry used (the gyro, or the estimate's rate)
+        self._odo_R = R_imu
+        self._odo_gyro_b = (
+            np.asarray(imu.gyro_b, dtype=float) if mask[4] else R_imu.T @ self.state[6:9]
+        )
         odo = None
         if verdict:
             for bit, reason in _VERDICTS:

@@ -3,10 +3,13 @@ equations (the controller's earlier Python implementation), on random inputs."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from optistate_env.control.locomotion import (
+    ControllerConfig,
     LocomotionController,
     _leg_kernel,
     _tick_kernel,
@@ -40,7 +43,10 @@ def _swing_target_ref(ctrl, i, s, x, v_cmd, ground_z, liftoff_w):
         ground = z + gx * (tx - mx) + gy * (ty - my)
     target = np.array([tx, ty, ground])
     start = liftoff_w[i]
-    b, db = 3 * s * s - 2 * s**3, (6 * s - 6 * s * s) / Tsw
+    span = 1.0 - c.swing_settle  # the horizontal blend ends early, the vertical at touch-down
+    u = min(s / span, 1.0)
+    b = np.array([3 * u * u - 2 * u**3] * 2 + [3 * s * s - 2 * s**3])
+    db = np.array([(6 * u - 6 * u * u) / (Tsw * span)] * 2 + [(6 * s - 6 * s * s) / Tsw])
     p, dp = start + (target - start) * b, (target - start) * db
     lift, dlift = swing_lift(s, c.swing_height, Tsw)
     p[2] += lift
@@ -108,10 +114,63 @@ def test_leg_kernel_matches_numpy(ctrl, ground_z):
             np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9)
         i = int(rng.integers(4))
         p, dp = np.empty(3), np.empty(3)
-        swing_target_kernel(i, 0.3, x, state, liftoff_w, ctrl.p_stand_b, ctrl._prm, p, dp)
-        p_ref, dp_ref = _swing_target_ref(ctrl, i, 0.3, x, v_cmd, ground_z, liftoff_w)
-        np.testing.assert_allclose(p, p_ref, atol=1e-12)
-        np.testing.assert_allclose(dp, dp_ref, atol=1e-12)
+        for s in (0.3, 0.85):  # moving, and settled over the foothold
+            swing_target_kernel(i, s, x, state, liftoff_w, ctrl.p_stand_b, ctrl._prm, p, dp)
+            p_ref, dp_ref = _swing_target_ref(ctrl, i, s, x, v_cmd, ground_z, liftoff_w)
+            np.testing.assert_allclose(p, p_ref, atol=1e-12)
+            np.testing.assert_allclose(dp, dp_ref, atol=1e-12)
+
+
+@pytest.mark.parametrize("settle", [0.0, 0.2, 0.35])
+def test_the_swing_foot_lands_still_in_the_world(builtin_robot, settle):
+    """For a trunk moving at 0.6 m/s and turning: the swing foot's planned world velocity is
+    zero at touch-down, so the leg kernel's body-frame target velocity there is
+    ``−w_R_bᵀ (v + ω × r)``; with a settle the foot is over its foothold, still, that part of
+    the swing early (trunk moving as commanded), and without one it still moves there."""
+    ctrl = LocomotionController(builtin_robot, replace(ControllerConfig(), swing_settle=settle))
+    x = np.zeros(12)
+    x[:3] = [0.02, -0.03, 0.4]
+    x[3:6] = [0.3, -0.1, 0.28]
+    x[6:9] = [0.1, -0.2, 0.5]
+    x[9:12] = [0.6, 0.1, 0.0]
+    # the command (body frame) is the trunk's velocity: the foothold stays put in the world
+    cmd_b = rot_z(x[2]).T @ x[9:12]
+    state = np.array([cmd_b[0], cmd_b[1], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    liftoff_w = x[3:6] + ctrl.p_stand_b @ matrix_from_euler(x[:3]).T - [0.1, 0.0, 0.0]
+    liftoff_w[:, 2] = 0.0
+    p, dp = np.empty(3), np.empty(3)
+    for i in range(4):
+        swing_target_kernel(i, 1.0, x, state, liftoff_w, ctrl.p_stand_b, ctrl._prm, p, dp)
+        np.testing.assert_allclose(dp, 0.0, atol=1e-12)
+        foothold = p.copy()
+        s_early = 1.0 - 0.9 * settle if settle else 0.95
+        x_early = x.copy()  # the trunk that much earlier
+        x_early[3:6] -= x[9:12] * (1.0 - s_early) * ctrl.gait.swing_time
+        prm = ctrl._prm
+        swing_target_kernel(i, s_early, x_early, state, liftoff_w, ctrl.p_stand_b, prm, p, dp)
+        if settle:
+            np.testing.assert_allclose(dp[:2], 0.0, atol=1e-12)
+            np.testing.assert_allclose(p[:2], foothold[:2], atol=1e-12)
+        else:
+            assert np.hypot(dp[0], dp[1]) > 0.05
+    # the leg kernel turns the world-still touch-down into −(v + ω × r) relative to the trunk
+    R = matrix_from_euler(x[:3])
+    q = builtin_robot.stand_pose.copy()
+    p_b, _, J = ctrl.kin.foot_state(q, np.zeros(12))
+    contact, s_prog = np.zeros(4), np.ones(4)
+    out = [np.full(12, np.nan) for _ in range(5)]
+    _leg_kernel(
+        x, R, q, p_b, J, contact, s_prog, np.zeros((4, 3)), state, liftoff_w, ctrl.p_stand_b,
+        ctrl._prm, ctrl._q_lo, ctrl._q_hi, ctrl.torque_limit, *out,
+    )  # fmt: skip
+    for i in range(4):
+        swing_target_kernel(i, 1.0, x, state, liftoff_w, ctrl.p_stand_b, ctrl._prm, p, dp)
+        rel = p - x[3:6]
+        want_b = R.T @ -(x[9:12] + np.cross(x[6:9], rel))
+        Ji = J[i]
+        got_b = Ji @ out[1][3 * i : 3 * i + 3]
+        # the damped least-squares inverse: J (JᵀJ + 10⁻⁴ I)⁻¹ Jᵀ ≈ I at the stand pose
+        np.testing.assert_allclose(got_b, want_b, atol=2e-3)
 
 
 def test_tick_kernel_bookkeeping(ctrl):
