@@ -569,6 +569,7 @@ COLLECT_HELP: dict[str, str] = {
     "workers": "collector workers per terrain",
     "frames_per_batch": "frames per collector batch, per worker",
     "seed": "seed of the collection (trajectory k of terrain t: seed + 1000·t + k)",
+    "start_pose": "origin | random (x, y in ±5 m, yaw from the seed) | [x, y, yaw]",
     "append": "add the target as a new shard to an existing dataset",
     "resume": "collect only the trajectories of the target that the dataset lacks",
     "progress": "show a progress bar",
