@@ -12,6 +12,7 @@
 ``optistate encode``      attach a trained encoder's latents to every frame of a dataset
 ``optistate closed-loop`` estimators feeding the MPC: falls, tracking and estimation errors
 ``optistate reproduce``   the whole study in one command
+``optistate dagger``      closed-loop data aggregation rounds for the GRU (collect, train, score)
 ``optistate leaderboard`` every estimator on the versioned scenario suite, open and closed loop
 ``optistate import``      a robot's log (benchmark CSV, ROS bag) into an imported-log folder
 ``optistate export``      a dataset trajectory or an imported log as the CSV layout or a bag
@@ -444,6 +445,63 @@ def _cmd_closed_loop(overrides: dict[str, Any]) -> int:
     return 0
 
 
+DAGGER_HELP: dict[str, str] = {
+    "out": "run folder: dataset/ (the aggregate), heldout/, round_K/, rounds.json; empty or "
+    "missing, or a run to continue with resume=true",
+    "rounds": "DAgger rounds (at least 1)",
+    "beta": "β of round k is beta**k (round 0: 1, the truth alone): the MPC gets est + β·(truth "
+    "− est) per tick, angles wrapped; in [0, 1]",
+    "betas": "null, or one β per round in [0, 1] (instead of beta**k)",
+    "terrains": "comma-separated terrains, or all",
+    "trajectories": "trajectories per terrain and round (at least 2: train-gru validates on "
+    "one per terrain)",
+    "seconds": "seconds per trajectory (a fall ends it sooner)",
+    "command": "the rounds' commands: paper | random | straight",
+    "start_pose": "the rounds' start poses: origin | random | [x, y, yaw]",
+    "seed": "seed of round 0's trajectories; round k starts at seed + k·trajectories",
+    "workers": "collector workers per terrain",
+    "recipe": "train-gru settings file (trained with model.variant=no_vision over the env's "
+    "filter, from scratch each round)",
+    "steps": "training steps per round",
+    "eval_every": "steps between validations (on the aggregate's own split) and checkpoints",
+    "train_seed": "seed of each round's training",
+    "heldout_trajectories": "held-out trajectories per terrain (collected once, KF-fed MPC)",
+    "heldout_seconds": "seconds per held-out trajectory",
+    "heldout_seed": "seed of the held-out trajectories (apart from every round's seeds)",
+    "heldout_start_pose": "held-out start poses: origin | random | [x, y, yaw]",
+    "heldout_command": "held-out commands: paper | random | straight",
+    "resume": "continue the run in out after its last complete round (same settings)",
+    "progress": "show progress bars",
+}
+
+
+def _dagger_settings() -> Spec:
+    from optistate_env.study.dagger import DAGGER_DEFAULTS, DAGGER_TYPES
+
+    return _spec("DaggerSettings", DAGGER_DEFAULTS, DAGGER_HELP, DAGGER_TYPES)
+
+
+def _cmd_dagger(overrides: dict[str, Any]) -> int:
+    """Exit status 0; 130 or 143 when interrupted (the complete rounds are kept)."""
+    from optistate_env.data.collect import CollectionInterrupted
+    from optistate_env.study.dagger import dagger
+
+    cfg = resolve_config("dagger", overrides)
+    try:
+        doc = dagger(cfg)
+    except CollectionInterrupted as e:
+        log.error("dagger: interrupted; the complete rounds are kept in %s: run the same "
+                  "command with resume=true to continue", cfg["out"])  # fmt: skip
+        return 128 + int(e.signum)
+    rows = [
+        {k: r[k] for k in ("round", "beta", "policy", "falls", "checkpoint")}
+        | {"heldout_rmse_mean": r["heldout"]["rmse_mean"]}
+        for r in doc["rounds"]
+    ]
+    sys.stdout.write(json.dumps({"out": str(cfg["out"]), "rounds": rows}) + "\n")
+    return 0
+
+
 def _cmd_reproduce(overrides: dict[str, Any]) -> int:
     from optistate_env.study.reproduce import reproduce
 
@@ -562,6 +620,8 @@ COLLECT_HELP: dict[str, str] = {
     "seconds": "seconds per trajectory (the episode length)",
     "policy": "optistate_kf | truth | gru (with checkpoint=)",
     "checkpoint": "GRU checkpoint for policy=gru",
+    "beta": "null, or β in [0, 1]: the MPC gets est + β·(truth − est) per tick, angles wrapped "
+    "(DAgger's mixture; needs feedback=action, ClosedLoop-v0's default)",
     "feedback": "what the MPC sees: truth | kf | action (null: the env's default)",
     "command": "paper (straight on slippery and incline, random elsewhere) | random | straight",
     "depth": "store depth frames (60 Hz)",
@@ -582,6 +642,7 @@ REPRODUCE_HELP: dict[str, str] = {
 COLLECT_TYPES: dict[str, Any] = {
     "terrains": str | list[str],
     "checkpoint": str | None,
+    "beta": float | None,
     "feedback": str | None,
     "_timing": Any,  # internal (set by code, not by users)
     "_on_trajectory": Any,
@@ -664,6 +725,7 @@ SETTINGS: dict[str, Callable[[], Spec]] = {
     "bench": _bench_settings,
     "collect": _collect_settings,
     "reproduce": _reproduce_settings,
+    "dagger": _dagger_settings,
     "encode": _encode_settings,
     "train-gru": _train_gru_settings,
     "train-vit": _train_vit_settings,
@@ -781,6 +843,7 @@ COMMANDS: dict[str, tuple[str, Callable[[dict[str, Any]], int]]] = {
     "bench": ("benchmarks, JSON on stdout (only=physics,depth,...)", _cmd_bench),
     "collect": ("run an env with an estimator policy into a dataset on disk", _cmd_collect),
     "reproduce": ("the whole study in one command (profile=tiny|quick|paper)", _cmd_reproduce),
+    "dagger": ("closed-loop data aggregation rounds for the GRU estimator", _cmd_dagger),
     "closed-loop": ("estimators feeding the MPC: falls, tracking and errors", _cmd_closed_loop),
     "leaderboard": ("every estimator on the versioned scenario suite", _cmd_leaderboard),
     "fit-noise": ("fit the OptiState KF's Q and R from truth-fed runs", _cmd_fit_noise),

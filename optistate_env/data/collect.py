@@ -25,6 +25,11 @@ same trajectories, bit for bit, as an uninterrupted one. ``append=true`` adds th
 as a new shard and is refused if any of its trajectories is already there (a repeat would be
 bit-identical and could land in both splits).
 
+**Mixed with the truth.** ``beta=β`` (in [0, 1]; only where the action feeds the MPC, as in
+``ClosedLoop-v0``) wraps the policy in :class:`MixedWithTruth`: the MPC gets
+``est + β·(truth − est)`` each tick (DAgger's mixture, ``optistate dagger``); β is part of the
+settings key, and the stored ``action`` is what the MPC got. Unset, nothing changes.
+
 **Interrupts.** Ctrl-C (SIGINT) or SIGTERM during a collection stops it cleanly: the workers
 ignore SIGINT (the main process alone handles it), every complete trajectory is kept, the one in
 progress is dropped, the shard is closed marked interrupted, one log line says what was kept and
@@ -53,7 +58,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
-from tensordict import TensorDict
+from gymnasium.envs.registration import load_env_creator
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.data import Composite, Unbounded
 from tqdm import tqdm
@@ -70,6 +77,8 @@ from optistate_env.sim.terrain import TERRAINS, terrain_list
 __all__ = [
     "COLLECT_DEFAULTS",
     "CollectionInterrupted",
+    "MixedWithTruth",
+    "check_beta",
     "collect",
     "collect_settings",
     "trajectory_seed",
@@ -85,6 +94,9 @@ COLLECT_DEFAULTS: dict[str, Any] = {
     "seconds": 20.0,  # per trajectory (episode length)
     "policy": "optistate_kf",  # a registry name: optistate_kf | truth | gru
     "checkpoint": None,  # for policy=gru
+    # None, or β in [0, 1]: the action fed to the MPC is est + β·(truth − est), angles wrapped
+    # (est: the policy's estimate; DAgger's mixture, docs/learning.md); needs feedback=action
+    "beta": None,
     "feedback": None,  # None: the env's default
     # paper (straight on slippery/incline, random elsewhere) | random | straight
     "command": "paper",
@@ -138,7 +150,52 @@ def collect_settings(cfg: dict[str, Any]) -> dict[str, Any]:
         "checkpoint": _file_digest(cfg["checkpoint"]) if cfg["policy"] == "gru" else None,
         # only where it is not the origin: the settings keys of earlier datasets stay valid
         **({"start_pose": pose} if (pose := _start_pose(cfg["start_pose"])) is not None else {}),
+        # only where the truth is mixed in: likewise
+        **({"beta": float(cfg["beta"])} if cfg["beta"] is not None else {}),
     }
+
+
+class MixedWithTruth(TensorDictModuleBase):
+    """DAgger's mixture of an estimator policy with the truth, per tick: ``action = est +
+    β·(true_state − est)``, the angle differences (components 0:3) wrapped to (−π, π] (so the
+    result keeps the estimate's unwrapped yaw branch), in float64, written as float32. β = 0 is
+    the policy's estimate exactly, β = 1 the truth (up to 2π on the angles). The wrapped
+    policy's other outputs (the GRU's ``mu``) are kept."""
+
+    def __init__(self, policy: Any, beta: float) -> None:
+        super().__init__()
+        self.policy, self.beta = policy, float(beta)
+        self.in_keys = list(dict.fromkeys([*policy.in_keys, "true_state"]))
+        self.out_keys = list(policy.out_keys)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict = self.policy(tensordict)
+        est = tensordict.get("action").to(torch.float64)
+        d = tensordict.get("true_state").to(torch.float64) - est
+        d[..., :3] = torch.atan2(torch.sin(d[..., :3]), torch.cos(d[..., :3]))
+        return tensordict.set("action", (est + self.beta * d).to(torch.float32))
+
+
+def check_beta(cfg: dict[str, Any]) -> float | None:
+    """The ``beta`` setting, refused (``ValueError``) outside [0, 1], with ``policy=truth``, or
+    where the action does not feed the MPC (the env's ``feedback`` other than ``action``)."""
+    beta = cfg["beta"]
+    if beta is None:
+        return None
+    if isinstance(beta, bool) or not isinstance(beta, (int, float)) or not 0.0 <= beta <= 1.0:
+        raise ValueError(f"beta: expected a number in [0, 1] (or null), got {beta!r}")
+    if cfg["policy"] == "truth":
+        raise ValueError("beta: policy=truth is the truth already; mix another policy with it")
+    feedback = cfg["feedback"] or getattr(
+        load_env_creator(gym.spec(str(cfg["env"])).entry_point), "default_feedback", None
+    )
+    if feedback != "action":
+        raise ValueError(
+            f"beta: mixes the truth into what feeds the MPC, the action; env {cfg['env']} with "
+            f"feedback {feedback!r} does not feed it: use env=OptiState/ClosedLoop-v0 (or "
+            "feedback=action)"
+        )
+    return float(beta)
 
 
 def _start_pose(value: Any) -> str | list[float] | None:
@@ -465,6 +522,9 @@ def collect(cfg: dict[str, Any]) -> dict[str, Any]:
         raise ValueError(f"frames_per_batch: expected at least 1, got {cfg['frames_per_batch']}")
     # refuses unknown policies, and a GRU trained over another filter than the env's
     policy = make_policy(cfg["policy"], cfg["checkpoint"], ENV_KWARGS["estimator"])
+    beta = check_beta(cfg)
+    if beta is not None:
+        policy = MixedWithTruth(policy, beta)
     settings = collect_settings(cfg)
     todo, n_target, n_done = _plan(cfg, out, terrains, settings)
     written = {"trajectories": 0, "ticks": 0, "frames": 0, "falls": 0}
