@@ -234,3 +234,15 @@ def test_resume_refuses_other_settings(resumed_run):
         dagger({**TINY, "out": str(out), "resume": True, "beta": 0.25})
     with pytest.raises(ValueError, match=r"is not empty: pass resume=true"):
         dagger({**TINY, "out": str(out)})
+
+
+def test_falls_end_trajectories_and_do_not_abort_the_round(tmp_path, monkeypatch):
+    from optistate_env.sim.world import World
+
+    monkeypatch.setattr(World, "fallen", lambda self, state=None: self.time > 0.2 - 1e-9)
+    doc = dagger({**TINY, "rounds": 1, "out": str(tmp_path / "run")})
+    (r,) = doc["rounds"]
+    assert r["falls"] == 2 and [f["traj_id"] for f in r["fall_times"]] == r["trajectories"]
+    assert all(0.15 < f["time_s"] <= 0.2 for f in r["fall_times"])
+    assert r["ticks"] < 2 * round(TINY["seconds"] / 0.005)  # cut at the fall
+    assert (tmp_path / "run" / "round_0" / "best.pt").is_file()
