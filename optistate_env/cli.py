@@ -626,8 +626,13 @@ COLLECT_HELP: dict[str, str] = {
     "command": "paper (straight on slippery and incline, random elsewhere) | random | straight",
     "depth": "store depth frames (60 Hz)",
     "baseline": "also run the baseline filter and store its estimate (baseline_state)",
-    "workers": "collector workers per terrain",
+    "workers": "collector workers per terrain (engine=ray: trajectories run at once, and the "
+    "CPUs of a local Ray)",
     "frames_per_batch": "frames per collector batch, per worker",
+    "engine": "local (collectors on this machine) | ray (one Ray task per trajectory, the same "
+    "data; docs/scale.md)",
+    "address": "engine=ray: the Ray cluster, host:port (null: RAY_ADDRESS; neither: start a "
+    "local Ray)",
     "seed": "seed of the collection (trajectory k of terrain t: seed + 1000·t + k)",
     "start_pose": "origin | random (x, y in ±5 m, yaw from the seed) | [x, y, yaw]",
     "append": "add the target as a new shard to an existing dataset",
@@ -644,8 +649,11 @@ COLLECT_TYPES: dict[str, Any] = {
     "checkpoint": str | None,
     "beta": float | None,
     "feedback": str | None,
+    "address": str | None,
     "_timing": Any,  # internal (set by code, not by users)
     "_on_trajectory": Any,
+    "_on_batch": Any,
+    "_worker_versions": Any,
 }
 ENCODE_TYPES: dict[str, Any] = {"dataset": str | None, "checkpoint": str | None}
 

@@ -105,18 +105,26 @@ COLLECT_DEFAULTS: dict[str, Any] = {
     # origin (facing +x) | random (x, y in ±5 m, yaw in [−π, π), from the trajectory's seed);
     # from Python also a fixed (x, y, yaw)
     "start_pose": "origin",
-    "workers": 2,
+    "workers": 2,  # local: collector workers per terrain; ray: trajectories run at once
     "frames_per_batch": 400,  # per worker
+    # local (TorchRL collectors on this machine) | ray (one Ray task per trajectory,
+    # optistate_env.data.ray_engine; the same data)
+    "engine": "local",
+    "address": None,  # engine=ray: the cluster (None: RAY_ADDRESS; neither: a local Ray)
     "seed": 0,  # trajectory k of terrain t: seed + 1000·t + k (trajectory_seed)
     "append": False,  # add the target as a new shard to an existing dataset
     "resume": False,  # collect only the trajectories of the target the dataset lacks
     "progress": True,
     "_timing": None,  # a dict to receive frames_per_s after the first batch (benchmarks)
     "_on_trajectory": None,  # a callable(terrain, seed) after each trajectory is written (tests)
+    "_on_batch": None,  # a callable(terrain, rows) after each batch, in its worker (tests)
+    "_worker_versions": None,  # engine=ray: a callable(versions) -> versions in the probe (tests)
 }
 
 # Collection settings that do not change the data (how it is run or where it goes).
-_RUN_ONLY = ("out", "workers", "frames_per_batch", "append", "resume", "progress")
+_RUN_ONLY = ("out", "workers", "frames_per_batch", "append", "resume", "progress", "engine",
+             "address")  # fmt: skip
+ENGINES = ("local", "ray")
 
 
 def trajectory_seed(seed: int, terrain: str, k: int) -> int:
@@ -520,6 +528,8 @@ def collect(cfg: dict[str, Any]) -> dict[str, Any]:
         raise ValueError(f"seed: expected a non-negative integer, got {cfg['seed']}")
     if int(cfg["frames_per_batch"]) < 1:
         raise ValueError(f"frames_per_batch: expected at least 1, got {cfg['frames_per_batch']}")
+    if cfg["engine"] not in ENGINES:
+        raise ValueError(f"engine: expected one of {list(ENGINES)}, got {cfg['engine']!r}")
     # refuses unknown policies, and a GRU trained over another filter than the env's
     policy = make_policy(cfg["policy"], cfg["checkpoint"], ENV_KWARGS["estimator"])
     beta = check_beta(cfg)
@@ -533,12 +543,69 @@ def collect(cfg: dict[str, Any]) -> dict[str, Any]:
                  n_target, out)  # fmt: skip
         return {**written, "target": n_target, "complete": n_done}
 
+    if cfg["engine"] == "ray":
+        return _collect_on_ray(cfg, out, todo, policy, settings, n_target, n_done)
+    return _collect_local(cfg, out, todo, policy, settings, n_target, n_done)
+
+
+def _shard_config(cfg: dict[str, Any]) -> dict[str, Any]:
+    """The settings a shard records: the user's, without the internal ones, the address, and
+    the engine where it is the default (so local shards read as they did before engines)."""
+    skip = {"address"} | ({"engine"} if cfg["engine"] == "local" else set())
+    return {k: v for k, v in cfg.items() if not k.startswith("_") and k not in skip}
+
+
+def _collect_on_ray(
+    cfg: dict[str, Any],
+    out: Path,
+    todo: dict[str, list[int]],
+    policy: Any,
+    settings: dict[str, Any],
+    n_target: int,
+    n_done: int,
+) -> dict[str, Any]:
+    """``engine=ray``: the cluster checked before anything is written, then one Ray task per
+    trajectory (:mod:`optistate_env.data.ray_engine`), written by this process as in
+    :func:`_collect_local`."""
+    try:
+        from optistate_env.data import ray_engine  # ray is an extra: pip install ".[ray]"
+    except ImportError as e:
+        raise ValueError(
+            f"engine=ray needs Ray ({e}): pip install -c optistate_env/constraints.txt "
+            '"optistate-env[ray]"'
+        ) from None
+    session = ray_engine.connect(cfg["address"], int(cfg["workers"]))
+    try:
+        nodes = ray_engine.preflight(out, cfg["_worker_versions"])
+        log.info("collect engine=ray: %s, %d node(s)", session, nodes)
+        run = functools.partial(ray_engine.collect_on_ray, cfg)
+        return _collect_local(cfg, out, todo, policy, settings, n_target, n_done, run=run)
+    finally:
+        session.close()
+
+
+def _collect_local(
+    cfg: dict[str, Any],
+    out: Path,
+    todo: dict[str, list[int]],
+    policy: Any,
+    settings: dict[str, Any],
+    n_target: int,
+    n_done: int,
+    run: Any = None,
+) -> dict[str, Any]:
+    """Write the trajectories of ``todo`` into a new shard of ``out``: by ``run(todo, policy,
+    writer, settings, signals, written, bar)`` (the Ray engine), or, by default, one TorchRL
+    collector per terrain on this machine."""
+    written = {"trajectories": 0, "ticks": 0, "frames": 0, "falls": 0}
+    workers = int(cfg["workers"])
+    seconds = float(cfg["seconds"])
     dt = ENV_KWARGS["dt"]
     n_todo = sum(len(s) for s in todo.values())
     depth, baseline = bool(cfg["depth"]), bool(cfg["baseline"])
     writer = DatasetWriter(
         out,
-        {k: v for k, v in cfg.items() if not k.startswith("_")},
+        _shard_config(cfg),
         n_todo * round(seconds / dt),
         n_todo * (int(seconds * 60.0) + 2) if depth else 0,  # the frame at reset, then 60 Hz
         optional=("baseline_state",) if baseline else (),
@@ -547,9 +614,12 @@ def collect(cfg: dict[str, Any]) -> dict[str, Any]:
     bar = tqdm(total=n_todo, unit="traj", desc="collect", disable=not cfg["progress"])
     with signals.installed():
         try:
-            for terrain, seeds in todo.items():
-                _collect_terrain(cfg, terrain, seeds, policy, workers, writer, settings,
-                                 signals, written, bar)  # fmt: skip
+            if run is not None:
+                run(todo, policy, writer, settings, signals, written, bar)
+            else:
+                for terrain, seeds in todo.items():
+                    _collect_terrain(cfg, terrain, seeds, policy, workers, writer, settings,
+                                     signals, written, bar)  # fmt: skip
         except KeyboardInterrupt as e:
             signals.stopping = True  # a second Ctrl-C does not cut this short
             bar.close()
@@ -683,6 +753,8 @@ def _collect_terrain(
                             buf.frames.append((mm, float(sel["time"][i]), buf.n + i))
                     buf.ticks.append(rows)
                     buf.n += rows.shape[0]
+                    if cfg["_on_batch"] is not None:
+                        cfg["_on_batch"](terrain, buf.n)
                     if bool(rows["done"][-1]):
                         flush(seed)
             if not remaining:
