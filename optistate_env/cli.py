@@ -573,7 +573,7 @@ def _cmd_leaderboard(overrides: dict[str, Any]) -> int:
 
 BENCH_HELP: dict[str, str] = {
     "only": "comma-separated sections (physics,depth,mpc,closed_loop,kf,env,pipeline,vit,gru,"
-    "online; soak and endurance run only when named); null: all but soak and endurance",
+    "online; soak, endurance and scale run only when named); null: all but those three",
     "endurance.seconds": "simulated seconds per endurance cell (terrain x feedback x robot)",
     "endurance.terrains": "endurance terrains: comma-separated, or all",
     "endurance.feedbacks": "what feeds the MPC in each cell: truth and estimator instances",

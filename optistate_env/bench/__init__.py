@@ -25,6 +25,8 @@ Sections (select with ``only=physics,depth``):
 - ``endurance`` (opt-in: 16 simulated hours by default, ``endurance.seconds=`` shortens each
   cell): falls per simulated hour, their causes and velocity tracking per terrain × feedback ×
   robot (:mod:`optistate_env.study.endurance`).
+- ``scale`` (opt-in, needs the ``ray`` extra; about a minute): collection frames per second with
+  ``engine=ray`` against ``engine=local``, 1 and 2 workers, in the same run (:mod:`.scale`).
 
 The bench wing holds all the project's timing code, one module per subject: :mod:`.sim`
 (physics, depth, closed loop), :mod:`.mpc`, :mod:`.kf`, :mod:`.env` (env and pipeline),
@@ -91,8 +93,9 @@ SECTIONS: dict[str, Callable[[], dict[str, Any]]] = {
     "vit": _Section("vit:bench_vit"),
     "soak": _Section("soak:bench_soak"),
     "endurance": _Section("endurance:bench_endurance"),
+    "scale": _Section("scale:bench_scale"),
 }
-OPT_IN = ("soak", "endurance")  # run only when named in ``only=``
+OPT_IN = ("soak", "endurance", "scale")  # run only when named in ``only=``
 
 
 def run_bench(

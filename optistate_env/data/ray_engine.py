@@ -287,16 +287,21 @@ def collect_on_ray(
     running: dict[Any, tuple[str, int, Path]] = {}
     done: list[dict[str, Any]] = []
     workers = int(cfg["workers"])
+
+    def submit() -> None:
+        while queue and len(running) < workers:
+            terrain, seed = queue.popleft()
+            path = staging / f"{terrain}_{seed}.pt"
+            ref = _trajectory.remote(task_cfg, terrain, seed, policy_ref, settings, str(path))
+            running[ref] = (terrain, seed, path)
+
     try:
-        while queue or running:
-            while queue and len(running) < workers:
-                terrain, seed = queue.popleft()
-                path = staging / f"{terrain}_{seed}.pt"
-                ref = _trajectory.remote(task_cfg, terrain, seed, policy_ref, settings, str(path))
-                running[ref] = (terrain, seed, path)
+        submit()
+        while running:
             ready, _ = ray.wait(list(running), num_returns=1, timeout=0.5)
-            for ref in ready:
-                terrain, seed, path = running.pop(ref)
+            finished = [(ref, running.pop(ref)) for ref in ready]
+            submit()  # the next trajectories run while this process writes the finished ones
+            for ref, (terrain, seed, path) in finished:
                 try:
                     result = ray.get(ref)
                 except ray.exceptions.RayError as e:

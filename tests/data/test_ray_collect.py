@@ -162,3 +162,14 @@ def test_the_cli_starts_a_local_ray_when_no_address_is_given(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "a local Ray" in proc.stderr
     _one_shard_complete(out)
+
+
+def test_the_scale_bench_reports_both_engines_at_1_and_2_workers(ray_session):
+    from optistate_env.bench.scale import bench_scale
+
+    out = bench_scale(seconds=0.3, per_worker=1, repeats=1, frames_per_batch=20)
+    for w in (1, 2):
+        for key in (f"local_{w}w_frames_per_s", f"local_{w}w_steady_frames_per_s",
+                    f"ray_{w}w_frames_per_s", f"ray_over_local_steady_{w}w"):  # fmt: skip
+            assert out[key] > 0, key
+    assert ray.is_initialized()  # the bench leaves a Ray it did not start running
