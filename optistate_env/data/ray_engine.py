@@ -30,6 +30,7 @@ import logging
 import os
 import shutil
 import socket
+import time
 import uuid
 from collections import deque
 from pathlib import Path
@@ -127,20 +128,47 @@ def connect(address: str | None, workers: int) -> RaySession:
     return RaySession(str(address), started=False)
 
 
+# HTTP/2's client preface and an empty SETTINGS frame: a gRPC server (Ray's GCS is one)
+# answers with its own SETTINGS frame (type 4) before anything else.
+_H2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
+
+
 def _check_reachable(address: str) -> None:
     """Refuses (``ValueError`` naming it) an address whose port does not accept a TCP
-    connection within :data:`CONNECT_TIMEOUT_S`."""
+    connection, or does not answer as a gRPC server (Ray's GCS), within
+    :data:`CONNECT_TIMEOUT_S` (``ray.init`` would wait for minutes on a port that answers but
+    is not Ray's). A TLS cluster (``RAY_USE_TLS=1``) is checked for the TCP connection only."""
     hp = _host_port(address)
     if hp is None:
         return
+    hint = ("nothing written. Start one with `ray start --head` and pass the address it "
+            "prints, or leave address unset (and RAY_ADDRESS empty) for a local Ray")  # fmt: skip
     try:
-        socket.create_connection(hp, timeout=CONNECT_TIMEOUT_S).close()
+        conn = socket.create_connection(hp, timeout=CONNECT_TIMEOUT_S)
     except OSError as e:
         raise ValueError(
-            f"engine=ray: cannot reach the Ray cluster at address {address!r} ({e}); "
-            "nothing written. Start one with `ray start --head` and pass the address it "
-            "prints, or leave address unset (and RAY_ADDRESS empty) for a local Ray"
+            f"engine=ray: cannot reach the Ray cluster at address {address!r} ({e}); {hint}"
         ) from None
+    with conn:
+        if os.environ.get("RAY_USE_TLS", "0") not in ("", "0"):
+            return
+        deadline = time.monotonic() + CONNECT_TIMEOUT_S
+        try:
+            conn.sendall(_H2_PREFACE)
+            head = b""
+            while len(head) < 9:
+                conn.settimeout(max(deadline - time.monotonic(), 1e-3))
+                chunk = conn.recv(9 - len(head))
+                if not chunk:
+                    break
+                head += chunk
+        except OSError as e:
+            head = f"{type(e).__name__}: {e}".encode()
+        if len(head) != 9 or head[3] != 4:
+            raise ValueError(
+                f"engine=ray: the address {address!r} answers but not as a Ray cluster's GCS "
+                f"(no gRPC reply within {CONNECT_TIMEOUT_S:g} s: {head[:60]!r}); {hint}"
+            )
 
 
 def _local_versions() -> dict[str, str | None]:

@@ -99,6 +99,26 @@ def test_a_killed_worker_s_trajectory_runs_again_elsewhere(tmp_path, ray_session
     assert_same_trajectories(ds, local_ds)
 
 
+def test_an_interrupted_ray_collection_keeps_what_it_wrote_and_resumes(
+    tmp_path, ray_session, local_ds
+):
+    from optistate_env.data.collect import CollectionInterrupted
+
+    def stop(terrain: str, seed: int) -> None:
+        raise KeyboardInterrupt
+
+    out = tmp_path / "ds"
+    with pytest.raises(CollectionInterrupted) as e:
+        collect({**TINY, "out": str(out), "engine": "ray", "_on_trajectory": stop})
+    assert e.value.written["trajectories"] == 1
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["shards"][0]["interrupted"] and len(meta["trajectories"]) == 1
+    assert sorted(p.name for p in out.iterdir()) == ["meta.json", "shard_000"]  # no staging
+    written = collect({**TINY, "out": str(out), "engine": "ray", "resume": True})
+    assert written["trajectories"] == 1 and written["complete"] == 2
+    assert_same_trajectories(open_dataset(out), local_ds)
+
+
 @pytest.mark.parametrize("address", ["127.0.0.1:1", "no-such-host.invalid:6379"])
 def test_an_unreachable_address_is_refused_quickly_and_nothing_written(tmp_path, address):
     out = tmp_path / "ds"
@@ -110,14 +130,31 @@ def test_an_unreachable_address_is_refused_quickly_and_nothing_written(tmp_path,
     assert not out.exists()
 
 
-def test_an_address_other_than_the_joined_cluster_is_refused(tmp_path, ray_session):
-    # a port that answers, but is not the cluster this process joined
+def test_a_port_that_answers_but_is_not_ray_is_refused_quickly(tmp_path, monkeypatch):
+    # ray.init would wait for minutes on it
     import socket
 
+    monkeypatch.setattr(ray_engine, "CONNECT_TIMEOUT_S", 2.0)
+    out = tmp_path / "ds"
     with socket.create_server(("127.0.0.1", 0)) as server:
         address = f"127.0.0.1:{server.getsockname()[1]}"
-        with pytest.raises(ValueError, match="another"):
-            collect({**TINY, "out": str(tmp_path / "ds"), "engine": "ray", "address": address})
+        t0 = time.monotonic()
+        with pytest.raises(ValueError, match="answers but not as a Ray cluster") as e:
+            collect({**TINY, "out": str(out), "engine": "ray", "address": address})
+    assert time.monotonic() - t0 < 30 and repr(address) in str(e.value)
+    assert not out.exists()
+
+
+def test_the_running_cluster_s_address_is_checked_and_another_refused(
+    tmp_path, ray_session, monkeypatch
+):
+    gcs = ray.get_runtime_context().gcs_address
+    ray_engine._check_reachable(gcs)  # Ray's GCS answers the check
+    session = ray_engine.connect(gcs, 2)
+    assert not session.started  # the running session, kept
+    monkeypatch.setattr(ray_engine, "_check_reachable", lambda address: None)
+    with pytest.raises(ValueError, match="another"):
+        collect({**TINY, "out": str(tmp_path / "ds"), "engine": "ray", "address": "10.0.0.9:1"})
     assert not (tmp_path / "ds").exists()
 
 
