@@ -284,7 +284,8 @@ IMPORT_DEFAULTS: dict[str, Any] = {
     "rate": 200.0,  # Hz, the estimator rate the log is resampled to
     "gt_velocity_frame": "world",  # world | body (CSV ground truth)
     "joints": None,  # CSV: the 12 model joint names in column order
-    "imu_extrinsics": None,  # {quat_xyzw: [4], translation: [3] m}: the log IMU's pose in the trunk
+    # the log IMU's pose in the trunk: quat_xyzw [4], translation [3] m; both null: at the site
+    "imu_extrinsics": {"quat_xyzw": None, "translation": None},
     "progress": True,
 }
 IMPORT_HELP: dict[str, str] = {
@@ -299,8 +300,10 @@ IMPORT_HELP: dict[str, str] = {
     "gt_velocity_frame": "csv: the frame of groundtruth.csv's velocity, world or body",
     "joints": "csv: the 12 model joint names in the file's column order (null: the model's "
     "order, or the header's q_<joint> names)",
-    "imu_extrinsics": "the log's IMU pose in the trunk (IMU-site) frame, {quat_xyzw: [x, y, z, w], "
-    "translation: [x, y, z] m}; null: the IMU is at the IMU site (docs/logs.md)",
+    "imu_extrinsics.quat_xyzw": "the log IMU frame's orientation in the trunk (IMU-site) frame, "
+    "[x, y, z, w] (docs/logs.md); both null: the IMU is at the IMU site",
+    "imu_extrinsics.translation": "the IMU's position from the IMU site, trunk frame, [x, y, z] m "
+    "(null: 0)",
     "progress": "show a progress bar",
 }
 IMPORT_TYPES: dict[str, Any] = {
@@ -308,7 +311,8 @@ IMPORT_TYPES: dict[str, Any] = {
     "out": str | None,
     "topics": str | None,
     "joints": str | list[str] | None,
-    "imu_extrinsics": Any,  # a mapping or null, checked by logs.extrinsics
+    "imu_extrinsics.quat_xyzw": list[float] | None,  # checked by logs.extrinsics
+    "imu_extrinsics.translation": list[float] | None,
 }
 
 

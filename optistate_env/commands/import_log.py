@@ -44,7 +44,7 @@ def import_log(cfg: dict[str, Any]) -> dict[str, Any]:
             raise ValueError(f"import: {key}= is required")
     robot = _robot(cfg["robot"])
     joints = cfg.get("joints")
-    extrinsics = parse_imu_extrinsics(cfg.get("imu_extrinsics"))
+    extrinsics = parse_imu_extrinsics(_extrinsics_setting(cfg.get("imu_extrinsics")))
     if isinstance(joints, str):
         joints = [j for j in joints.split(",") if j]
     started = time.perf_counter()
@@ -190,3 +190,15 @@ def evaluate_log(cfg: dict[str, Any]) -> dict[str, Any]:
     (out / "report.md").write_text("\n".join([*report[:2], *extra, *report[2:]]) + "\n")
     (out / "metrics.json").write_text(json.dumps(metrics | {"config": config}, indent=1))
     return metrics
+
+
+def _extrinsics_setting(value: Any) -> Any:
+    """The command's ``imu_extrinsics`` group as :func:`parse_imu_extrinsics` takes it: None when
+    neither key is set, the identity rotation when only the translation is."""
+    if not isinstance(value, dict) or set(value) - {"quat_xyzw", "translation"}:
+        return value  # refused there, with the reason
+    quat, translation = value.get("quat_xyzw"), value.get("translation")
+    if quat is None and translation is None:
+        return None
+    return {"quat_xyzw": [0.0, 0.0, 0.0, 1.0] if quat is None else quat,
+            "translation": [0.0, 0.0, 0.0] if translation is None else translation}  # fmt: skip
