@@ -104,21 +104,13 @@ def test_robot_check_reports_the_loader_and_trots(tmp_path, capsys):
     assert main(["robot-check", "robot=/no/such.xml", "seconds=1"]) == 2
 
 
-_KNOWN_FALL = pytest.mark.xfail(
-    reason="the 50 kg robot with the KF fell on slippery ground in 1 of 3 seeds (docs/robots.md)",
-    strict=False,
-)
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ROBOTS)
 @pytest.mark.parametrize("feedback", ["truth", "kf"])
 @pytest.mark.parametrize("terrain", TERRAINS)
-def test_test_robots_walk_30_s_on_every_terrain(name, feedback, terrain, request):
+def test_test_robots_walk_30_s_on_every_terrain(name, feedback, terrain):
     """No fall in 30 s, seeds 0-2, Froude-scaled paper commands (the measured table and the
     tracking against the built-in robot: docs/robots.md)."""
-    if (name, feedback, terrain) == ("heavy_50kg.xml", "kf", "slippery"):
-        request.applymarker(_KNOWN_FALL)
     robot = _load(name)
     cmd = CommandConfig(mode=paper_command_mode(terrain)).froude_scaled(robot_scale(robot).time)
     for seed in (0, 1, 2):
