@@ -187,6 +187,21 @@ def _bounded(a: np.ndarray, lo: float, hi: float) -> np.ndarray:
     return np.minimum(out, hi, out=out)
 
 
+def estimation_spaces(n: int) -> dict[str, spaces.Box]:
+    """The observation entries every estimation env shares (a window of ``n`` feature rows):
+    the filter's state and covariance diagonal, the feature window and the raw readings."""
+    obs = {
+        "kf_state": spaces.Box(-OBS_BOUND, OBS_BOUND, (12,), np.float32),
+        "kf_cov": spaces.Box(0.0, OBS_BOUND, (12,), np.float32),
+        "sensor_window": spaces.Box(-OBS_BOUND, OBS_BOUND, (n, N_FEATURES), np.float32),
+    }
+    for key, (_, size) in READING_KEYS.items():
+        lo = 0.0 if key == "readings_valid" else -OBS_BOUND
+        hi = 1.0 if key == "readings_valid" else OBS_BOUND
+        obs[key] = spaces.Box(lo, hi, (size,), np.float32)
+    return obs
+
+
 class ActionSubstitutedWarning(UserWarning):
     """An action that would feed the MPC was outside the action ``Box`` or non-finite; the MPC
     got the env's own filter estimate for that tick instead (``info["action_fallbacks"]``
@@ -264,15 +279,7 @@ class OptiStateBaseEnv(gym.Env):
         self._viewer: HumanViewer | None = None
 
         n, dc = self.window.n, self.world.config.depth
-        obs = {
-            "kf_state": spaces.Box(-OBS_BOUND, OBS_BOUND, (12,), np.float32),
-            "kf_cov": spaces.Box(0.0, OBS_BOUND, (12,), np.float32),
-            "sensor_window": spaces.Box(-OBS_BOUND, OBS_BOUND, (n, N_FEATURES), np.float32),
-        }
-        for key, (_, size) in READING_KEYS.items():
-            lo = 0.0 if key == "readings_valid" else -OBS_BOUND
-            hi = 1.0 if key == "readings_valid" else OBS_BOUND
-            obs[key] = spaces.Box(lo, hi, (size,), np.float32)
+        obs = estimation_spaces(n)
         if self.encoder is not None:
             obs["depth_latent"] = spaces.Box(
                 -OBS_BOUND, OBS_BOUND, (n, self.encoder.latent_dim), np.float32

@@ -39,9 +39,14 @@ import numpy as np
 from gymnasium import spaces
 
 from optistate_env import estimators
-from optistate_env.conventions import N_FEATURES
-from optistate_env.envs.base import _ACTION_BOUND, OBS_BOUND, REWARD_TERMS, _reward_kernel
-from optistate_env.envs.readings import READING_KEYS, RawReadings
+from optistate_env.envs.base import (
+    _ACTION_BOUND,
+    OBS_BOUND,
+    REWARD_TERMS,
+    _reward_kernel,
+    estimation_spaces,
+)
+from optistate_env.envs.readings import RawReadings
 from optistate_env.estimation.recording import Recording
 from optistate_env.features import FeatureRows, FeatureWindow
 from optistate_env.logs.format import is_log, open_log
@@ -126,16 +131,7 @@ class ReplayEnv(gym.Env):
         self.readings = RawReadings(OBS_BOUND)
         self._reward_w = np.asarray(cfg["reward_weights"], dtype=float)
         n = self.window.n
-        obs = {
-            "kf_state": spaces.Box(-OBS_BOUND, OBS_BOUND, (12,), np.float32),
-            "kf_cov": spaces.Box(0.0, OBS_BOUND, (12,), np.float32),
-            "sensor_window": spaces.Box(-OBS_BOUND, OBS_BOUND, (n, N_FEATURES), np.float32),
-        }
-        for key, (_, size) in READING_KEYS.items():
-            lo = 0.0 if key == "readings_valid" else -OBS_BOUND
-            hi = 1.0 if key == "readings_valid" else OBS_BOUND
-            obs[key] = spaces.Box(lo, hi, (size,), np.float32)
-        self.observation_space = spaces.Dict(obs)
+        self.observation_space = spaces.Dict(estimation_spaces(n))
         self.action_space = spaces.Box(-_ACTION_BOUND, _ACTION_BOUND, dtype=np.float32)
         self._needs_reset = True
 
