@@ -66,7 +66,7 @@ COMPARED_PACKAGES = ("optistate-env", "ray", "torch", "torchrl", "tensordict", "
 
 
 class RaySession:
-    """The Ray the collection runs on; :meth:`close` shuts down only a Ray it started."""
+    """The Ray a command runs on; :meth:`close` shuts down only a Ray it started."""
 
     def __init__(self, address: str | None, started: bool) -> None:
         self.address, self.started = address, started
@@ -74,6 +74,15 @@ class RaySession:
     def close(self) -> None:
         if self.started and ray.is_initialized():
             ray.shutdown()
+
+    @property
+    def gcs_address(self) -> str:
+        """The address of the cluster joined (``host:port`` of its GCS)."""
+        return str(ray.get_runtime_context().gcs_address)
+
+    def cpus(self) -> int:
+        """The cluster's CPUs (all nodes), at least 1."""
+        return max(1, int(ray.cluster_resources().get("CPU", 1)))
 
     def __str__(self) -> str:
         if self.address is None:
@@ -201,25 +210,31 @@ def _probe_dir(out: Path) -> str | None:
 
 
 @ray.remote(num_cpus=0)
-def _probe(out: str, alter_versions: Any) -> dict[str, Any]:
+def _probe(out: str | None, alter_versions: Any) -> dict[str, Any]:
     versions = _local_versions()
     if alter_versions is not None:  # a test's seam: what a worker with other packages reports
         versions = alter_versions(versions)
-    return {"versions": versions, "write": _probe_dir(Path(out)), "host": socket.gethostname()}
+    write = None if out is None else _probe_dir(Path(out))
+    return {"versions": versions, "write": write, "host": socket.gethostname()}
 
 
-def preflight(out: Path, alter_versions: Any = None) -> int:
+def preflight(
+    out: Path | None, alter_versions: Any = None, what: str = "the dataset folder"
+) -> int:
     """Check every alive node before any work: its worker's package versions against the
-    driver's, then that it can write ``out``. Returns the number of nodes.
+    driver's, then that it can write ``out`` (None: the versions only, for work whose
+    workers write nothing; ``what``: the folder's name in the refusal). Returns the number of
+    nodes.
 
     Raises:
         ValueError: a node runs other versions (both named), or cannot write ``out``.
     """
     nodes = [n for n in ray.nodes() if n.get("Alive")]
+    where = None if out is None else str(Path(out).absolute())
     refs = [
         _probe.options(
             scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False)
-        ).remote(str(out.absolute()), alter_versions)
+        ).remote(where, alter_versions)
         for n in nodes
     ]
     reports = ray.get(refs)
@@ -240,7 +255,7 @@ def preflight(out: Path, alter_versions: Any = None) -> int:
         if rep["write"] is not None:
             raise ValueError(
                 f"engine=ray: the worker on node {rep['host']} ({node['NodeManagerAddress']}) "
-                f"cannot write the dataset folder {out} ({rep['write']}): out must be a folder "
+                f"cannot write {what} {out} ({rep['write']}): it must be a folder "
                 "every node can write (a shared file system); nothing written"
             )
     return len(nodes)
