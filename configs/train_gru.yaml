@@ -5,6 +5,8 @@
 # every setting; configs/train_gru_tuned.yaml is the CPU-budget variant.
 seed: 0
 threads: 1            # torch intra-op threads (null: torch's default)
+workers: 1            # data-parallel workers on Ray Train (1: this process alone)
+address: null         # workers>1: Ray cluster (null: RAY_ADDRESS; neither: a local Ray)
 data:
   dataset: runs/gru_ds
   window: 10          # N ticks (5 ms each)

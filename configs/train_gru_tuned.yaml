@@ -21,6 +21,8 @@
 #   held-out RMSE 0.107 with min/max, 0.040 standardised, after 2000 steps).
 seed: 0
 threads: 1            # torch intra-op threads (null: torch's default)
+workers: 1            # data-parallel workers on Ray Train (1: this process alone)
+address: null         # workers>1: Ray cluster (null: RAY_ADDRESS; neither: a local Ray)
 data:
   dataset: runs/gru_ds
   window: 10          # N ticks (5 ms each)

@@ -52,7 +52,7 @@ def test_command_line_spellings_are_read_as_before():
         ({"seed": None}, "seed: expected an integer, got None"),
         ({"model.variant": [1]}, "model.variant: expected a string, got [1]"),
         ({"optim": 3}, "optim: expected a group of settings (optim.lr, optim.weight_decay,"),
-        ({"optim.nope": 1}, "unknown setting 'optim.nope': expected one of ['checkpoint.dir',"),
+        ({"optim.nope": 1}, "unknown setting 'optim.nope': expected one of ['address', 'check"),
     ],
 )
 def test_a_bad_key_or_type_is_one_line_naming_the_key_and_the_type(over, message):

@@ -123,6 +123,8 @@ class GRURecipe:
 
     seed: int = MISSING
     threads: int | None = MISSING
+    workers: int = MISSING
+    address: str | None = MISSING
     data: GRUData = field(default_factory=GRUData)
     model: GRUModel = field(default_factory=GRUModel)
     optim: GRUOptim = field(default_factory=GRUOptim)

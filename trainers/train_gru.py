@@ -20,6 +20,8 @@ trajectory per terrain). Writes ``{checkpoint.dir or out}/{best,last}.pt``, the 
 vision variant's checkpoints also record the encoder that made the dataset's latents
 (``encoder``: its checkpoint path and sha256). Settings out of range (``optim.steps=-1``) are
 refused before any work (:func:`check_config`); :data:`SETTINGS_HELP` says what each one means.
+``workers=N`` (N > 1) trains the same recipe data-parallel on Ray Train
+(:mod:`trainers.distributed`).
 """
 
 from __future__ import annotations
@@ -98,7 +100,11 @@ DEFAULTS: dict[str, Any] = load_recipe_file(GRURecipe, "train_gru.yaml")
 # One line per setting: `optistate train-gru --help` prints these beside the defaults.
 SETTINGS_HELP: dict[str, str] = {
     "seed": "seed of the weights' initialisation and of the window sampling",
-    "threads": "torch intra-op threads (null: torch's default)",
+    "threads": "torch intra-op threads (null: torch's default; per Ray worker with workers>1, "
+    "null: 1)",
+    "workers": "data-parallel workers (Ray Train, gloo on CPU); 1: this process alone",
+    "address": "workers>1: the Ray cluster, host:port (null: RAY_ADDRESS; neither: a local Ray "
+    "of workers CPUs, started and shut down by the run)",
     "data.dataset": "dataset folder (optistate collect; vision variants need optistate encode)",
     "data.window": "N ticks per input window (the paper: 10)",
     "data.test_per_terrain": "held-out trajectories per terrain (the paper: 1)",
@@ -154,6 +160,12 @@ def check_config(cfg: dict[str, Any]) -> None:
     o, ck = cfg["optim"], cfg["checkpoint"]
     check_range("optim.steps", o["steps"], at_least=1)
     check_range("optim.batch_size", o["batch_size"], at_least=1)
+    check_range("workers", cfg["workers"], at_least=1)
+    if o["batch_size"] % cfg["workers"]:
+        raise ValueError(
+            f"optim.batch_size: expected a multiple of workers={cfg['workers']} (each worker "
+            f"takes an equal share of the global batch), got {o['batch_size']}"
+        )
     check_range("optim.lr", o["lr"], above=0.0)
     check_range("optim.weight_decay", o["weight_decay"], at_least=0.0)
     check_range("optim.grad_clip", o["grad_clip"], above=0.0, nullable=True)
@@ -309,6 +321,7 @@ def gru_loss(
     mu_weight: float = 1.0,
     mu_loss: str = "mse",
     mu_only: torch.Tensor | None = None,
+    shares: tuple[float, float] | None = None,
 ) -> tuple[torch.Tensor, dict[str, float]]:
     """MSE(x̄, x) + mu_weight · (μ term), in normalised output units, with ``e = |y − t_n|``
     detached (the μ term never pulls x̄):
@@ -319,7 +332,9 @@ def gru_loss(
     Both are minimised by ``μ_n = E[e | window]`` (the paper's μ ≈ |x̄ − x|); the NLL weighs
     every error by its own scale, so small-error windows and components count as much as large
     ones. ``mu_only`` (B,) bool: windows that enter only the μ term (the others only the state
-    term); None: every window enters both.
+    term); None: every window enters both. ``shares`` (state, μ): factors on the two means,
+    a data-parallel worker's share of the global batch's means
+    (:class:`trainers.distributed.GradientShard`); the loss and ``parts`` are then that share.
     """
     check_mu_loss(mu_loss)
     y, mu_n = model.forward_normalised(features, latents)
@@ -335,6 +350,8 @@ def gru_loss(
         est, mu = per_est.mean(), per_mu.mean()
     else:
         est, mu = _masked_mean(per_est, ~mu_only), _masked_mean(per_mu, mu_only)
+    if shares is not None:
+        est, mu = shares[0] * est, shares[1] * mu
     return est + mu_weight * mu, {"loss_state": est.item(), "loss_mu": mu.item()}
 
 
@@ -413,7 +430,13 @@ def _evaluate(model: GRUEstimator, w: dict[str, torch.Tensor]) -> dict[str, Any]
 
 
 def train(cfg: dict[str, Any]) -> dict[str, Any]:
-    """Run the recipe; returns a JSON-ready summary (also written to ``{out}/metrics.json``)."""
+    """Run the recipe; returns a JSON-ready summary (also written to ``{out}/metrics.json``).
+    ``workers > 1``: data-parallel on Ray Train (:func:`trainers.distributed.train_on_ray`)."""
+    if cfg["workers"] != 1:
+        check_config(cfg)  # before Ray starts
+        from trainers.distributed import train_on_ray  # ray is an extra: imported only here
+
+        return train_on_ray(cfg)
     threads = torch.get_num_threads()
     if cfg["threads"]:
         torch.set_num_threads(int(cfg["threads"]))
@@ -423,7 +446,21 @@ def train(cfg: dict[str, Any]) -> dict[str, Any]:
         torch.set_num_threads(threads)
 
 
-def _train(cfg: dict[str, Any]) -> dict[str, Any]:
+def _batch_inputs(
+    td: Any, mcfg: GRUConfig, rows: slice = slice(None)
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+    """:func:`gru_loss`'s inputs from a batch of windows ``td`` (B, N), its rows ``rows``:
+    features, the truth at the last tick, the latents (vision variants) and ``mu_only``."""
+    lat = td[LATENT_KEY][rows] if mcfg.uses_vision else None
+    mu_only = td[MU_ONLY_KEY][rows, -1] if MU_ONLY_KEY in td.keys() else None
+    return td["features"][rows], td["true_state"][rows, -1], lat, mu_only
+
+
+def _train(cfg: dict[str, Any], shard: Any = None) -> dict[str, Any]:
+    """The recipe in this process; with ``shard`` (a :class:`trainers.distributed.GradientShard`)
+    as one data-parallel worker: every worker builds the same model and draws the same global
+    batches, each step's gradients are summed over the workers' shares, and only rank 0
+    validates, logs and writes (the other ranks return ``{}``)."""
     check_config(cfg)  # before any work
     mu_loss = check_mu_loss(cfg["loss"]["mu"])
     torch.manual_seed(int(cfg["seed"]))
@@ -451,56 +488,63 @@ def _train(cfg: dict[str, Any]) -> dict[str, Any]:
                 f"{ck['resume']}, got {cfg['optim']['steps']}"
             )
         log.info("resumed from %s at step %d", ck["resume"], start)
-    logger = make_logger(cfg)
-    encoder_record = trained_with_encoder(ds) if mcfg.uses_vision else {}
-    val_w = split_windows(split_rows(ds, test_ids), mcfg.window, ck["eval_max_windows"])
-    train_w = split_windows(split_rows(ds, train_ids), mcfg.window, 4096)
+    main = shard is None or shard.rank == 0
+    if shard is not None:
+        shard.broadcast(model)  # rank 0's weights (equal already: the same seed and code)
     mu_w = float(cfg["loss"]["mu_weight"])
     steps, every = int(cfg["optim"]["steps"]), int(ck["eval_every"])
     log_every, clip = int(cfg["logger"]["log_every"]), cfg["optim"]["grad_clip"]
-    log.info(
-        "GRU %s: %d inputs, %d train / %d held-out trajectories, %d held-out windows, %d steps",
-        mcfg.variant,
-        len(model.input_names),
-        len(train_ids),
-        len(test_ids),
-        val_w["features"].shape[0],
-        steps,
-    )
-    initial_train_loss = _window_loss(model, train_w, mu_w, mu_loss)
+    if main:
+        logger = make_logger(cfg)
+        encoder_record = trained_with_encoder(ds) if mcfg.uses_vision else {}
+        val_w = split_windows(split_rows(ds, test_ids), mcfg.window, ck["eval_max_windows"])
+        train_w = split_windows(split_rows(ds, train_ids), mcfg.window, 4096)
+        log.info(
+            "GRU %s: %d inputs, %d train / %d held-out trajectories, %d held-out windows, %d steps",
+            mcfg.variant,
+            len(model.input_names),
+            len(train_ids),
+            len(test_ids),
+            val_w["features"].shape[0],
+            steps,
+        )
+        initial_train_loss = _window_loss(model, train_w, mu_w, mu_loss)
     batches = make_batches(cfg, ds, mcfg)
     bar = tqdm(
         range(start, steps),
         desc="train-gru",
         unit="step",
         file=sys.stderr,
-        disable=not cfg["logger"]["progress"],
+        disable=not (cfg["logger"]["progress"] and main),
         initial=start,
         total=steps,
     )
     running, t0, val_loss = [], time.perf_counter(), math.nan
     for step in bar:
         td = next(batches)
-        lat = td[LATENT_KEY] if mcfg.uses_vision else None
-        mu_only = td[MU_ONLY_KEY][:, -1] if MU_ONLY_KEY in td.keys() else None
-        loss, parts = gru_loss(
-            model, td["features"], td["true_state"][:, -1], lat, mu_w, mu_loss, mu_only
-        )
         opt.zero_grad()
-        loss.backward()
+        if shard is None:
+            features, truth_last, lat, mu_only = _batch_inputs(td, mcfg)
+            loss, parts = gru_loss(model, features, truth_last, lat, mu_w, mu_loss, mu_only)
+            loss.backward()
+            loss_value, loss_mu = loss.item(), parts["loss_mu"]
+        else:  # this worker's rows; the gradients and both losses summed over the workers
+            loss_value, loss_mu = shard.backward(model, td, mcfg, mu_w, mu_loss)
         if clip:
             torch.nn.utils.clip_grad_norm_(model.parameters(), float(clip))
         opt.step()
         if sched is not None:
             sched.step()
-        running.append(loss.item())
+        if not main:
+            continue
+        running.append(loss_value)
+        last = step + 1 == steps
         if (step + 1) % log_every == 0:
             logger.log_scalar("train/loss", sum(running) / len(running), step + 1)
-            logger.log_scalar("train/loss_mu", parts["loss_mu"], step + 1)
+            logger.log_scalar("train/loss_mu", loss_mu, step + 1)
             logger.log_scalar("train/lr", opt.param_groups[0]["lr"], step + 1)
             bar.set_postfix(loss=f"{sum(running) / len(running):.4g}", val=f"{val_loss:.4g}")
             running = []
-        last = step + 1 == steps
         if (step + 1) % every == 0 or last:
             val_loss = _window_loss(model, val_w, mu_w, mu_loss)
             m = _evaluate(model, val_w)
@@ -523,6 +567,8 @@ def _train(cfg: dict[str, Any]) -> dict[str, Any]:
             save_checkpoint(
                 ckdir / "last.pt", model, cfg, step + 1, {**metrics, "best_val_loss": best}, state
             )
+    if not main:
+        return {}
     wall = time.perf_counter() - t0
     final_train_loss = _window_loss(model, train_w, mu_w, mu_loss)
     result: dict[str, Any] = {
