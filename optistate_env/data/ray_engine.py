@@ -6,7 +6,8 @@ trajectory depends on its seed and the settings only and is bit for bit the one
 ``engine=local`` writes. A task stages its finished trajectory as one file in
 ``<out>/.staging_<shard>/`` (written to a temporary name, then renamed: a half-written file never
 carries the final name); the driver is the shard's one writer: it moves each staged trajectory
-into the shard as its task completes and rewrites the index (``meta.json``) after it, so the
+into the shard, in the order of ``engine=local`` with one worker (terrain by terrain, seed by
+seed) whichever task finished first, and rewrites the index (``meta.json``) after it, so the
 dataset never shows a half-written trajectory. The dataset has the schema and shard layout of
 ``engine=local`` (one shard per run).
 
@@ -315,8 +316,11 @@ def collect_on_ray(
     bar: Any,
 ) -> list[dict[str, Any]]:
     """Run the trajectories of ``todo`` as Ray tasks, at most ``workers`` at once, and write
-    each into ``writer``'s shard as its task completes. Returns, per trajectory, the pid of
-    the worker that finished it (``{"terrain", "seed", "pid"}``).
+    them into ``writer``'s shard in the order of ``todo`` (terrain by terrain, seed by seed:
+    the order of ``engine=local`` with one worker), each as soon as it and those before it have
+    completed (one that completes early waits, staged, for them), so the dataset does not
+    depend on which task finished first. Returns, per trajectory, the pid of the worker that
+    finished it (``{"terrain", "seed", "pid"}``).
 
     Raises:
         RuntimeError: a trajectory failed after :data:`MAX_RETRIES` retries (or with an error
@@ -326,8 +330,10 @@ def collect_on_ray(
     staging.mkdir(exist_ok=True)
     policy_ref = ray.put(policy)
     task_cfg = {k: v for k, v in cfg.items() if k not in ("_on_trajectory", "_timing")}
-    queue = deque((t, s) for t, seeds in todo.items() for s in seeds)
+    order = [(t, s) for t, seeds in todo.items() for s in seeds]
+    queue = deque(order)
     running: dict[Any, tuple[str, int, Path]] = {}
+    arrived: dict[tuple[str, int], tuple[Path, dict[str, Any]]] = {}  # staged, not yet written
     done: list[dict[str, Any]] = []
     workers = int(cfg["workers"])
 
@@ -338,6 +344,22 @@ def collect_on_ray(
             ref = _trajectory.remote(task_cfg, terrain, seed, policy_ref, settings, str(path))
             running[ref] = (terrain, seed, path)
 
+    def write(terrain: str, seed: int, path: Path, result: dict[str, Any]) -> None:
+        ticks, frames = _load(path)
+        with signals.critical():
+            writer.add_trajectory(
+                ticks, frames, seed=seed, policy=str(cfg["policy"]), settings=settings
+            )
+            written["trajectories"] += 1
+            written["ticks"] += ticks.shape[0]
+            written["frames"] += 0 if frames is None else frames.shape[0]
+            written["falls"] += int(ticks["fell"].any())
+        path.unlink()
+        done.append({"terrain": terrain, "seed": seed, "pid": result["pid"]})
+        bar.update(1)
+        if cfg["_on_trajectory"] is not None:
+            cfg["_on_trajectory"](terrain, seed)
+
     try:
         submit()
         while running:
@@ -346,7 +368,7 @@ def collect_on_ray(
             submit()  # the next trajectories run while this process writes the finished ones
             for ref, (terrain, seed, path) in finished:
                 try:
-                    result = ray.get(ref)
+                    arrived[(terrain, seed)] = (path, ray.get(ref))
                 except ray.exceptions.RayError as e:
                     raise RuntimeError(
                         f"collect engine=ray: trajectory seed {seed} on {terrain} failed "
@@ -354,20 +376,9 @@ def collect_on_ray(
                         f"{written['trajectories']} trajectories written so far are kept: run "
                         "the same command with resume=true to collect the rest"
                     ) from None
-                ticks, frames = _load(path)
-                with signals.critical():
-                    writer.add_trajectory(
-                        ticks, frames, seed=seed, policy=str(cfg["policy"]), settings=settings
-                    )
-                    written["trajectories"] += 1
-                    written["ticks"] += ticks.shape[0]
-                    written["frames"] += 0 if frames is None else frames.shape[0]
-                    written["falls"] += int(ticks["fell"].any())
-                path.unlink()
-                done.append({"terrain": terrain, "seed": seed, "pid": result["pid"]})
-                bar.update(1)
-                if cfg["_on_trajectory"] is not None:
-                    cfg["_on_trajectory"](terrain, seed)
+            while len(done) < len(order) and order[len(done)] in arrived:
+                terrain, seed = order[len(done)]
+                write(terrain, seed, *arrived.pop((terrain, seed)))
     finally:
         for ref in running:
             ray.cancel(ref, force=True)

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 
 ray = pytest.importorskip("ray")
 
@@ -50,6 +51,16 @@ def _one_shard_complete(out: Path) -> dict:
     return meta
 
 
+def assert_in_the_local_order(ds, local_ds) -> None:
+    """The same rows in the same order, ``traj_id`` included, whichever task finished first."""
+    seeds = [r["seed"] for r in ds.trajectory_records().values()]
+    assert seeds == [r["seed"] for r in local_ds.trajectory_records().values()]
+    a, b = ds.ticks.to_tensordict(), local_ds.ticks.to_tensordict()
+    assert sorted(a.keys()) == sorted(b.keys())
+    for key in a.keys():
+        assert torch.equal(a[key], b[key]), key
+
+
 def test_ray_gives_the_local_trajectories_bit_for_bit(tmp_path, ray_session, local_ds):
     out = tmp_path / "ds"
     written = collect({**TINY, "out": str(out), "engine": "ray"})
@@ -60,6 +71,7 @@ def test_ray_gives_the_local_trajectories_bit_for_bit(tmp_path, ray_session, loc
         "engine" not in json.loads((local_ds.root / "meta.json").read_text())["shards"][0]["config"]
     )  # a local shard records what it recorded before engines
     assert_same_trajectories(open_dataset(out), local_ds)
+    assert_in_the_local_order(open_dataset(out), local_ds)
 
 
 def _kill_on_first_batch(marks: str):
@@ -97,6 +109,7 @@ def test_a_killed_worker_s_trajectory_runs_again_elsewhere(tmp_path, ray_session
     seeds = sorted(r["seed"] for r in ds.trajectory_records().values())
     assert seeds == [5, 6]  # nothing lost, nothing duplicated
     assert_same_trajectories(ds, local_ds)
+    assert_in_the_local_order(ds, local_ds)  # the retried trajectory in its place
 
 
 def test_an_interrupted_ray_collection_keeps_what_it_wrote_and_resumes(
