@@ -410,6 +410,11 @@ CLOSED_LOOP_DEFAULTS: dict[str, Any] = {
     "robot": None,
     "feedback": "action",  # what the MPC acts on: action | kf | truth
     "out": "runs/closed_loop",
+    "workers": 1,  # trials at once (1: one after another in this process)
+    "engine": "local",  # local | ray
+    "address": None,  # engine=ray: the cluster (None: RAY_ADDRESS; neither: a local Ray)
+    "fresh": False,  # run again the trials out/cache holds
+    "progress": True,
 }
 CLOSED_LOOP_HELP: dict[str, str] = {
     "estimators": "comma-separated estimator instances, name[:label][:key=value]... (truth, "
@@ -422,7 +427,16 @@ CLOSED_LOOP_HELP: dict[str, str] = {
     "robot": "null (the built-in robot), or a path to an MJCF quadruped",
     "feedback": "what the MPC acts on: action (the estimate as the env's action, float32), kf "
     "(the env's own estimator, float64) or truth (docs/study.md)",
-    "out": "folder: closed_loop.json, closed_loop.md, closed_loop.png",
+    "out": "folder: closed_loop.json, closed_loop.md, closed_loop.png, and cache/ (one JSON a "
+    "finished trial: a rerun does only the trials it lacks)",
+    "workers": "trials at once (engine=local: 1 runs them one after another in this process, "
+    "more in that many processes; engine=ray: Ray tasks in flight, and the CPUs of a local Ray)",
+    "engine": "local (this machine) | ray (one Ray task per trial, the same metrics; "
+    "docs/scale.md)",
+    "address": "engine=ray: the Ray cluster, host:port (null: RAY_ADDRESS; neither: start a "
+    "local Ray)",
+    "fresh": "run again the trials that out/cache holds",
+    "progress": "show a progress bar",
 }
 CLOSED_LOOP_TYPES: dict[str, Any] = {
     "estimators": str | list[Any],  # a config file's list of names or {name, label, options}
@@ -430,6 +444,7 @@ CLOSED_LOOP_TYPES: dict[str, Any] = {
     "checkpoint": str | None,
     "encoder": str | None,
     "robot": str | None,
+    "address": str | None,
 }
 
 
@@ -439,13 +454,16 @@ def _cmd_closed_loop(overrides: dict[str, Any]) -> int:
     cfg = resolve_config("closed-loop", overrides)
     seeds = list(cfg["seeds"])
     # run_trials refuses unknown names and bad GRU checkpoints before any trial runs
+    out = Path(cfg["out"])
     metrics, rows = run_trials(
         cfg["estimators"], _terrain_list(cfg["terrain"]), seeds, float(cfg["seconds"]),
-        cfg["checkpoint"], cfg["encoder"], cfg["robot"], feedback=str(cfg["feedback"]),
+        cfg["checkpoint"], cfg["encoder"], cfg["robot"], bool(cfg["progress"]),
+        feedback=str(cfg["feedback"]), engine=str(cfg["engine"]), workers=int(cfg["workers"]),
+        address=cfg["address"], cache=out / "cache", fresh=bool(cfg["fresh"]),
     )  # fmt: skip
-    lines = write_trials(Path(cfg["out"]), metrics, rows)
+    lines = write_trials(out, metrics, rows)
     sys.stdout.write("\n".join(lines) + "\n")
-    log.info("wrote %s", Path(cfg["out"]) / "closed_loop.json")
+    log.info("wrote %s", out / "closed_loop.json")
     return 0
 
 
@@ -463,7 +481,12 @@ DAGGER_HELP: dict[str, str] = {
     "command": "the rounds' commands: paper | random | straight",
     "start_pose": "the rounds' start poses: origin | random | [x, y, yaw]",
     "seed": "seed of round 0's trajectories; round k starts at seed + k·trajectories",
-    "workers": "collector workers per terrain",
+    "workers": "collector workers per terrain (engine=ray: trajectories run at once, and the "
+    "CPUs of a local Ray)",
+    "engine": "local | ray: the collections as optistate collect engine=ray (the same data; "
+    "training stays here; not a recorded setting, so a run resumes on either; docs/scale.md)",
+    "address": "engine=ray: the Ray cluster, host:port (null: RAY_ADDRESS; neither: start a "
+    "local Ray)",
     "recipe": "train-gru settings file (trained with model.variant=no_vision over the env's "
     "filter, from scratch each round)",
     "steps": "training steps per round",
@@ -530,6 +553,8 @@ LEADERBOARD_DEFAULTS: dict[str, Any] = {
     "fresh": False,
     "plots": True,
     "progress": True,
+    "engine": "local",  # local | ray
+    "address": None,  # engine=ray: the cluster (None: RAY_ADDRESS; neither: a local Ray)
 }
 LEADERBOARD_HELP: dict[str, str] = {
     "suite": "the scenario suite: a folder with suite.yaml and one YAML a scenario "
@@ -538,7 +563,8 @@ LEADERBOARD_HELP: dict[str, str] = {
     "comma-separated instances name[:label][:key=value]...",
     "out": "folder: leaderboard.md, leaderboard.json, plots/ (results of another suite version "
     "there are refused)",
-    "workers": "processes running the scenarios (null: one per CPU)",
+    "workers": "processes running the scenarios (null: one per CPU); engine=ray: Ray tasks in "
+    "flight (and the CPUs of a local Ray)",
     "scenarios": "null (the whole suite) or comma-separated scenario names",
     "seeds": "null (each scenario's own) or comma-separated seeds for every scenario",
     "duration": "null (each scenario's own) or the longest scenario, s",
@@ -547,6 +573,10 @@ LEADERBOARD_HELP: dict[str, str] = {
     "fresh": "re-run what the cache holds",
     "plots": "write plots/ (top-down trajectories, drift over distance, error over time)",
     "progress": "show a progress bar",
+    "engine": "local (processes on this machine) | ray (one Ray task per job, the same "
+    "results; the cache a folder every node can write; docs/scale.md)",
+    "address": "engine=ray: the Ray cluster, host:port (null: RAY_ADDRESS; neither: start a "
+    "local Ray)",
 }
 LEADERBOARD_TYPES: dict[str, Any] = {
     "estimators": str | list[Any],
@@ -556,6 +586,7 @@ LEADERBOARD_TYPES: dict[str, Any] = {
     "duration": float | None,
     "checkpoint": str | None,
     "cache": str | None,
+    "address": str | None,
 }
 
 
@@ -567,7 +598,7 @@ def _cmd_leaderboard(overrides: dict[str, Any]) -> int:
     run_leaderboard(
         suite, cfg["estimators"], cfg["out"], workers=cfg["workers"], cache=cfg["cache"],
         checkpoint=cfg["checkpoint"], fresh=cfg["fresh"], progress=cfg["progress"],
-        plots=cfg["plots"], settings=cfg,
+        plots=cfg["plots"], settings=cfg, engine=cfg["engine"], address=cfg["address"],
     )  # fmt: skip
     out = Path(cfg["out"])
     sys.stdout.write((out / "leaderboard.md").read_text())
@@ -647,6 +678,11 @@ REPRODUCE_HELP: dict[str, str] = {
     "profile": "tiny | quick | paper (data sizes: optistate_env/study/reproduce.py, PROFILES)",
     "out": "study folder: empty, missing, or a study of the same profile and settings (resumed)",
     "seed": "seed of the whole study",
+    "engine": "local (this machine) | ray (collect, the three GRU trainings and the closed-loop "
+    "trials as Ray tasks, the same report; not part of the study's settings, so a study resumes "
+    "on either; docs/scale.md)",
+    "address": "engine=ray: the Ray cluster, host:port (null: RAY_ADDRESS; neither: start a "
+    "local Ray with a CPU per core)",
 }
 COLLECT_TYPES: dict[str, Any] = {
     "terrains": str | list[str],
@@ -698,7 +734,7 @@ def _collect_settings() -> Spec:
 def _reproduce_settings() -> Spec:
     from optistate_env.study.reproduce import REPRODUCE_DEFAULTS
 
-    return _spec("ReproduceSettings", REPRODUCE_DEFAULTS, REPRODUCE_HELP, {})
+    return _spec("ReproduceSettings", REPRODUCE_DEFAULTS, REPRODUCE_HELP, {"address": str | None})
 
 
 def _encode_settings() -> Spec:

@@ -33,6 +33,13 @@ the round goes on with the next seed. ``rounds.json`` counts them per round, wit
 written; ``resume=true`` (same settings; ``rounds`` may grow) continues after the last complete
 round: trajectories of the failed round already in the dataset are kept, not collected again
 (``optistate collect resume=true``), and its training starts again from scratch.
+
+**Engines** (``engine=local|ray``, ``address``): where the collections run. ``ray``: the
+held-out collection and every round's run as ``optistate collect engine=ray`` (one Ray task
+per trajectory, ``workers`` at once; the same trajectories) on one Ray session for the whole
+run (the cluster at ``address``, else ``RAY_ADDRESS``, else a local Ray with ``workers``
+CPUs); the training and the evaluation run in this process. The engine and the address are not
+among the settings ``rounds.json`` records, so a run resumes with either engine.
 """
 
 from __future__ import annotations
@@ -52,6 +59,7 @@ import torch
 from optistate_env import estimators
 from optistate_env.data.collect import collect, collect_settings
 from optistate_env.data.dataset import open_dataset, settings_key
+from optistate_env.data.fanout import check_engine, ray_session
 from optistate_env.data.loaders import window_starts
 from optistate_env.envs.base import ENV_KWARGS
 from optistate_env.learning.policy import LearnedEstimator
@@ -75,7 +83,9 @@ DAGGER_DEFAULTS: dict[str, Any] = {
     "command": "paper",
     "start_pose": "origin",
     "seed": 0,  # round k: seed + k·trajectories (collection's trajectory_seed)
-    "workers": 1,
+    "workers": 1,  # local: collector workers per terrain; ray: trajectories at once
+    "engine": "local",  # local | ray (the collections; docs/scale.md)
+    "address": None,  # engine=ray: the cluster (None: RAY_ADDRESS; neither: a local Ray)
     "recipe": "configs/train_gru_tuned.yaml",  # train-gru settings (no vision, the env's base)
     "steps": 1500,
     "eval_every": 500,
@@ -96,10 +106,12 @@ DAGGER_TYPES: dict[str, Any] = {
     "start_pose": str | list[float],
     "heldout_start_pose": str | list[float],
     "heldout_command": str | list[float],
+    "address": str | None,
     "_on_stage": Any,
 }
 # settings that do not change what a run computes (a resume may change them)
-_RUN_ONLY = ("out", "resume", "progress", "workers", "rounds", "beta", "betas")
+_RUN_ONLY = ("out", "resume", "progress", "workers", "engine", "address", "rounds", "beta",
+             "betas")  # fmt: skip
 _WINDOW = ENV_KWARGS["window"]
 
 
@@ -165,6 +177,7 @@ def _check(cfg: dict[str, Any]) -> list[float]:
         )
     betas = beta_schedule(cfg["rounds"], cfg["beta"], cfg["betas"])
     terrain_list(cfg["terrains"])
+    check_engine(cfg["engine"])
     for key, least in (("trajectories", 2), ("heldout_trajectories", 1), ("workers", 1),
                        ("steps", 1), ("eval_every", 1)):  # fmt: skip
         v = cfg[key]
@@ -242,6 +255,8 @@ def _collect_config(cfg: dict[str, Any], k: int, beta: float, previous: Path | N
         "baseline": True,
         "seed": int(cfg["seed"]) + k * int(cfg["trajectories"]),
         "workers": int(cfg["workers"]),
+        "engine": cfg["engine"],
+        "address": cfg["address"],
         "progress": bool(cfg["progress"]),
     }
     if previous is None:  # round 0: the base filter's estimate, or the truth alone
@@ -362,8 +377,19 @@ def dagger(cfg: dict[str, Any]) -> dict[str, Any]:
     cfg = {**DAGGER_DEFAULTS, **cfg}
     betas = _check(cfg)
     out = Path(cfg["out"])
+    _train_config(cfg, out / "dataset", out / "round_0")  # refuses a recipe that cannot run
+    if cfg["engine"] == "ray":  # one session for every collection, joined before any write
+        with ray_session(cfg["address"], int(cfg["workers"])) as session:
+            # out: the path every node writes at (a Ray worker's working folder is its own)
+            ray_cfg = {**cfg, "address": session.gcs_address, "out": str(out.absolute())}
+            return _rounds(ray_cfg, betas)
+    return _rounds(cfg, betas)
+
+
+def _rounds(cfg: dict[str, Any], betas: list[float]) -> dict[str, Any]:
+    """The held-out collection (once), then the rounds not complete yet."""
+    out = Path(cfg["out"])
     dataset, heldout = out / "dataset", out / "heldout"
-    _train_config(cfg, dataset, out / "round_0")  # refuses a recipe that cannot run
     doc = _start(cfg, out, betas)
     held = {
         "out": str(heldout),
@@ -377,6 +403,8 @@ def dagger(cfg: dict[str, Any]) -> dict[str, Any]:
         "depth": False,
         "baseline": True,
         "workers": int(cfg["workers"]),
+        "engine": cfg["engine"],
+        "address": cfg["address"],
         "progress": bool(cfg["progress"]),
         "resume": (heldout / "meta.json").exists(),
     }

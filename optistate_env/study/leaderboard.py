@@ -42,9 +42,13 @@ name and options (not its label), so a second run with one more estimator runs o
 folder holding results of another version is refused (:func:`check_comparable`), and so are two
 result files of different versions (:func:`load_results`).
 
-Work is fanned out to ``workers`` processes (``concurrent.futures`` with the spawn context):
-one job per scenario × seed for the recording and the open loop, one per scenario × seed ×
-estimator for the closed loop, the longest first, with a progress bar.
+Work is fanned out (:func:`optistate_env.data.fanout.fan_out`) to ``workers`` processes
+(``engine="local"``: ``concurrent.futures`` with the spawn context, or this process alone for
+one worker) or Ray tasks (``engine="ray"``, ``address``; a task whose worker was lost runs
+again): one job per scenario × seed for the recording and the open loop, one per scenario ×
+seed × estimator for the closed loop, the longest first, with a progress bar. Each job writes
+its results into the cache as it finishes, so an interrupted run resumes with the jobs it had
+not finished.
 
 >>> from optistate_env.study.leaderboard import load_suite, run_leaderboard
 >>> suite = load_suite().select(scenarios=["flat"], seeds=[0], duration=10.0)
@@ -56,21 +60,20 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import multiprocessing as mp
 import os
 import subprocess
 import time
 from collections.abc import Iterable, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from contextlib import closing
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from omegaconf import MISSING
-from tqdm import tqdm
 
 from optistate_env import estimators
+from optistate_env.data.fanout import check_engine, fan_out
 from optistate_env.estimation.recording import RECORDING_COLUMNS, Recording, replay
 from optistate_env.estimators import EstimatorSpec, attach_truth, parse_specs
 from optistate_env.metrics import trajectory_metrics
@@ -92,6 +95,7 @@ __all__ = [
     "SuiteSchema",
     "check_comparable",
     "code_version",
+    "digest",
     "load_results",
     "load_scenario",
     "load_suite",
@@ -530,14 +534,15 @@ def code_version() -> str:
     return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
-def _digest(obj: Any) -> str:
+def digest(obj: Any) -> str:
+    """A cache key: 20 hex digits of the SHA-256 of ``obj`` as JSON (keys sorted)."""
     text = json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
 def recording_key(version: str, robot: str | None, scenario: Scenario, seed: int) -> str:
     """The recorded inputs' key: suite version, robot, the scenario's settings, the seed."""
-    return _digest(
+    return digest(
         {
             "version": version,
             "robot": robot,
@@ -550,7 +555,7 @@ def recording_key(version: str, robot: str | None, scenario: Scenario, seed: int
 
 def result_key(rec_key: str, mode: str, spec: EstimatorSpec) -> str:
     """One result's key: the recording's, the mode, the estimator's name and options."""
-    return _digest({"recording": rec_key, "mode": mode, "name": spec.name, "options": spec.options})
+    return digest({"recording": rec_key, "mode": mode, "name": spec.name, "options": spec.options})
 
 
 def _save_recording(path: Path, rec: Recording) -> None:
@@ -871,54 +876,54 @@ def _jobs(
     return jobs, found
 
 
-def _run_jobs(jobs: list[_Job], workers: int, progress: bool) -> list[dict[str, Any]]:
-    results: list[dict[str, Any]] = []
-    bar = tqdm(total=len(jobs), unit="job", desc="leaderboard", disable=not progress)
+def _run_jobs(
+    jobs: list[_Job],
+    workers: int,
+    progress: bool,
+    engine: str = "local",
+    address: str | None = None,
+    cache: Path | None = None,
+) -> list[dict[str, Any]]:
+    """Every job through :func:`~optistate_env.data.fanout.fan_out` (each writes its results
+    into the cache as it finishes); the rows in the jobs' order, whatever order they finished
+    in. A job that raised (or whose worker was lost) is a failure of each of its runs."""
+    if not jobs:
+        return []  # all cached: no engine to start
+    rows_of: dict[int, list[dict[str, Any]]] = {}
+    items = list(enumerate(jobs))
+    results = fan_out(_run_item, items, engine=engine, workers=workers, address=address,
+                      out=cache, desc="leaderboard", unit="job", progress=progress)  # fmt: skip
+    with closing(results):
+        for (i, job), rows in results:
+            if isinstance(rows, BaseException):  # it raised, or its worker was lost
+                rows = [
+                    {
+                        "scenario": job.scenario.name,
+                        "seed": job.seed,
+                        "mode": job.kind,
+                        "estimator": s.label,
+                        "name": s.name,
+                        "options": s.options,
+                        "status": "failed",
+                        "reason": f"the job failed: {_error(rows)}",
+                    }
+                    for s in job.specs
+                ]
+            rows_of[i] = rows
+            failed = [r["estimator"] for r in rows if r["status"] != "ok"]
+            log.info(
+                "leaderboard %s seed %d %s %s%s",
+                job.scenario.name,
+                job.seed,
+                job.kind,
+                ",".join(s.label for s in job.specs),
+                f" (failed: {','.join(failed)})" if failed else "",
+            )
+    return [r for i in sorted(rows_of) for r in rows_of[i]]
 
-    def done(job: _Job, rows: list[dict[str, Any]]) -> None:
-        results.extend(rows)
-        bar.update(1)
-        failed = [r["estimator"] for r in rows if r["status"] != "ok"]
-        log.info(
-            "leaderboard %s seed %d %s %s%s",
-            job.scenario.name,
-            job.seed,
-            job.kind,
-            ",".join(s.label for s in job.specs),
-            f" (failed: {','.join(failed)})" if failed else "",
-        )
 
-    try:
-        if workers <= 1:
-            for job in jobs:
-                done(job, _run_job(job))
-            return results
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-            pending: dict[Future, _Job] = {pool.submit(_run_job, j): j for j in jobs}
-            while pending:
-                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    job = pending.pop(fut)
-                    try:
-                        rows = fut.result()
-                    except Exception as exc:  # a worker that died: its job's runs fail
-                        rows = [
-                            {
-                                "scenario": job.scenario.name,
-                                "seed": job.seed,
-                                "mode": job.kind,
-                                "estimator": s.label,
-                                "name": s.name,
-                                "options": s.options,
-                                "status": "failed",
-                                "reason": f"worker failed: {_error(exc)}",
-                            }
-                            for s in job.specs
-                        ]
-                    done(job, rows)
-    finally:
-        bar.close()
-    return results
+def _run_item(item: tuple[int, _Job]) -> list[dict[str, Any]]:
+    return _run_job(item[1])
 
 
 def run_leaderboard(
@@ -933,6 +938,8 @@ def run_leaderboard(
     progress: bool = True,
     plots: bool = True,
     settings: dict[str, Any] | None = None,
+    engine: str = "local",
+    address: str | None = None,
 ) -> dict[str, Any]:
     """Run (or complete from the cache) the leaderboard of ``estimators_`` on ``suite`` and
     write ``leaderboard.md``, ``leaderboard.json`` and ``plots/`` into ``out``; returns the
@@ -940,12 +947,17 @@ def run_leaderboard(
 
     ``suite``: a :class:`Suite` (e.g. ``load_suite().select(...)``) or its folder (None:
     ``configs/leaderboard``); ``cache``: the cache folder (None: ``out/cache``); ``fresh``:
-    re-run what the cache holds; ``settings``: the command line's, recorded with the results.
+    re-run what the cache holds; ``settings``: the command line's, recorded with the results;
+    ``engine``, ``address``: where the jobs run (:func:`~optistate_env.data.fanout.fan_out`;
+    ``engine="ray"``: one Ray task per job, ``workers`` at once, the cache a folder every node
+    can write).
 
     Raises:
         ValueError: a bad suite or estimator, an ``out`` folder holding results of another
-            suite version.
+            suite version; with ``engine="ray"``, an unreachable ``address``, a node with other
+            package versions or one that cannot write the cache (before any job runs).
     """
+    check_engine(engine)
     if not isinstance(suite, Suite):
         suite = load_suite(suite)
     specs = resolve_estimators(estimators_, checkpoint)
@@ -956,7 +968,9 @@ def run_leaderboard(
     n = max(1, int(workers or os.cpu_count() or 1))
     t0 = time.perf_counter()
     code = code_version()
-    jobs, found = _jobs(suite, specs, cache_dir, fresh, code)
+    # the path every node writes the results at (a Ray worker's working folder is its own)
+    jobs_cache = cache_dir.absolute() if engine == "ray" else cache_dir
+    jobs, found = _jobs(suite, specs, jobs_cache, fresh, code)
     other = sorted({str(r.get("code", "")) for r in found} - {code})
     if other:
         log.warning("leaderboard: %d cached results were made by other code (%s; this is %s): "
@@ -971,11 +985,12 @@ def run_leaderboard(
         len(jobs),
         len(found),
     )
-    ran = _run_jobs(jobs, min(n, max(len(jobs), 1)), progress)
+    ran = _run_jobs(jobs, min(n, max(len(jobs), 1)), progress, engine, address, cache_dir)
     wall = time.perf_counter() - t0
     doc = leaderboard_doc(suite, specs, found + ran, cache_dir)
     doc["run"] = {
         "settings": dict(settings or {}),
+        "engine": engine,
         "workers": n,
         "code": code,
         "cached_code": other,

@@ -18,11 +18,25 @@ random commands except straight runs on slippery and incline).
 
 A folder given to resume must be a study folder of the same profile and settings; anything else
 is refused with the reason and nothing is overwritten.
+
+**Engines** (``engine=local|ray``, ``address``: how the study runs, not part of its settings,
+so a study begun with one engine resumes with the other). ``local``: every stage in this
+process (and the collectors' worker processes). ``ray``: one Ray session for the whole run (the
+cluster at ``address``, else ``RAY_ADDRESS``, else a local Ray with a CPU per core): ``collect``
+runs ``optistate collect engine=ray`` (one task per trajectory, as many at once as the
+cluster has CPUs), ``train_gru`` trains the three variants as three Ray tasks, and
+``closed_loop`` fans its trials out as Ray tasks; the other stages run in this process. The
+results (``study.json``, ``report.md``, ``metrics.json``) are gathered as with ``local``; the
+study folder must be one every node can write at the same path. The closed loop's finished
+trials are kept in ``closed_loop_trials/`` (:func:`~optistate_env.study.closed_loop.run_trials`),
+so an interrupted ``closed_loop`` stage resumes with the trials it had not finished.
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import functools
 import hashlib
 import json
 import logging
@@ -35,6 +49,7 @@ from typing import Any
 
 from optistate_env.data.collect import collect
 from optistate_env.data.encode import encode_dataset
+from optistate_env.data.fanout import check_engine, fan_out, ray_session
 from optistate_env.sim.terrain import terrain_list
 from optistate_env.study.closed_loop import run_trials, write_trials
 from optistate_env.study.heldout import evaluate_heldout
@@ -93,7 +108,14 @@ PROFILES: dict[str, dict[str, Any]] = {
     },
 }
 
-REPRODUCE_DEFAULTS: dict[str, Any] = {"profile": "quick", "out": "runs/study", "seed": 0}
+REPRODUCE_DEFAULTS: dict[str, Any] = {
+    "profile": "quick",
+    "out": "runs/study",
+    "seed": 0,
+    "engine": "local",  # local | ray: how it runs, not part of the study's settings
+    "address": None,  # engine=ray: the cluster (None: RAY_ADDRESS; neither: a local Ray)
+}
+LOCAL_RUN: dict[str, Any] = {"engine": "local", "address": None, "workers": 1}
 
 
 def _hash(obj: Any) -> str:
@@ -101,10 +123,15 @@ def _hash(obj: Any) -> str:
 
 
 class Study:
-    """The study folder: ``study.json`` records the profile, the settings and done stages."""
+    """The study folder: ``study.json`` records the profile, the settings and done stages.
+    ``run``: how this run's stages run (``engine``, ``address``, ``workers``: the Ray tasks at
+    once), not recorded with the settings."""
 
-    def __init__(self, out: Path, profile: str, settings: dict[str, Any]) -> None:
+    def __init__(
+        self, out: Path, profile: str, settings: dict[str, Any], run: dict[str, Any] | None = None
+    ) -> None:
         self.out = out
+        self.run = dict(LOCAL_RUN if run is None else run)
         self.path = out / "study.json"
         key = _hash(settings)
         if self.path.exists():
@@ -168,6 +195,8 @@ def _stage_collect(study: Study, s: dict[str, Any]) -> Any:
         "baseline": True,
         "progress": True,
     }
+    if study.run["engine"] == "ray":  # the same data, one Ray task per trajectory
+        cfg |= {"engine": "ray", "address": study.run["address"], "workers": study.run["workers"]}
     ds = study.out / "dataset"
     if (ds / "meta.json").exists():  # an interrupted collection: start it again, cleanly
         shutil.rmtree(ds)
@@ -231,8 +260,26 @@ def _gru_checkpoint(study: Study, variant: str) -> str:
     return str(study.out / "gru" / variant / "last.pt")
 
 
+def _train_variant(train: Callable[[dict], Any], cfgs: dict[str, dict], variant: str) -> Any:
+    """One variant's training (a Ray task with ``engine=ray``)."""
+    return train(cfgs[variant])
+
+
 def _stage_train_gru(study: Study, s: dict[str, Any]) -> Any:
-    return {v: train_gru.train(_gru_cfg(study, s, v)) for v in VARIANTS}
+    cfgs = {v: _gru_cfg(study, s, v) for v in VARIANTS}
+    if study.run["engine"] == "local":
+        return {v: train_gru.train(cfgs[v]) for v in VARIANTS}
+    results: dict[str, Any] = {}
+    runs = fan_out(functools.partial(_train_variant, train_gru.train, cfgs), VARIANTS,
+                   engine="ray", workers=study.run["workers"], address=study.run["address"],
+                   out=study.out, desc="train_gru", unit="variant")  # fmt: skip
+    with contextlib.closing(runs):
+        for variant, result in runs:
+            if isinstance(result, BaseException):
+                result.add_note(f"reproduce stage train_gru: variant {variant}")
+                raise result
+            results[variant] = result
+    return {v: results[v] for v in VARIANTS}  # in the order engine=local gives
 
 
 def _stage_evaluate(study: Study, s: dict[str, Any]) -> Any:
@@ -251,6 +298,10 @@ def _stage_closed_loop(study: Study, s: dict[str, Any]) -> Any:
         float(c["seconds"]),
         checkpoint=_gru_checkpoint(study, "full"),
         encoder=_vit_checkpoint(study),
+        engine=study.run["engine"],
+        workers=study.run["workers"],
+        address=study.run["address"],
+        cache=study.out / "closed_loop_trials",
     )
     write_trials(study.out, metrics, rows)
     return metrics
@@ -301,16 +352,25 @@ def reproduce(cfg: dict[str, Any]) -> dict[str, Any]:
             f"reproduce: unknown setting(s) {unknown}: expected {list(REPRODUCE_DEFAULTS)}"
         )
     cfg = {**REPRODUCE_DEFAULTS, **cfg}
+    engine = check_engine(str(cfg["engine"]))
     settings = settings_for(str(cfg["profile"]), int(cfg["seed"]))
-    study = Study(Path(cfg["out"]), settings["profile"], settings)
-    warn_if_untested(f"reproduce profile={settings['profile']}")
-    for name, fn in STAGES.items():
-        if study.done(name):
-            log.info("stage %s: done before, skipped", name)
-            continue
-        log.info("stage %s ...", name)
-        t0 = time.perf_counter()
-        result = fn(study, settings)
-        study.record(name, result, time.perf_counter() - t0)
-        log.info("stage %s: done in %.0f s", name, time.perf_counter() - t0)
+    with contextlib.ExitStack() as stack:
+        run = None
+        if engine == "ray":  # one session for every stage, joined before anything is written
+            session = stack.enter_context(ray_session(cfg["address"], os.cpu_count() or 1))
+            run = {"engine": "ray", "address": session.gcs_address, "workers": session.cpus()}
+            log.info("reproduce engine=ray: %s, %d CPUs", session, run["workers"])
+        out = Path(cfg["out"])
+        # with Ray, the path every node writes at (a Ray worker's working folder is its own)
+        study = Study(out if run is None else out.absolute(), settings["profile"], settings, run)
+        warn_if_untested(f"reproduce profile={settings['profile']}")
+        for name, fn in STAGES.items():
+            if study.done(name):
+                log.info("stage %s: done before, skipped", name)
+                continue
+            log.info("stage %s ...", name)
+            t0 = time.perf_counter()
+            result = fn(study, settings)
+            study.record(name, result, time.perf_counter() - t0)
+            log.info("stage %s: done in %.0f s", name, time.perf_counter() - t0)
     return study.doc
