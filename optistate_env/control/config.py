@@ -15,6 +15,8 @@ leg's reach ratio ``λ = L / L₀``, times with ``√λ`` (gravity sets the cloc
  swing height            ``h₀ λ``, ≤ 0.3 m           a length
  foothold clamp          ``c₀ λ``                    a length
  Raibert gain (s)        ``k₀ √λ``                   a time
+ velocity integral       ``k₀ / √λ``                 a rate
+ its bound               ``b₀ √λ``                   a speed
  swing ``kp``            ``kp₀ (I / I₀) / λ``        ``I ω²`` with ``ω² ∝ 1/λ``; ``I`` the leg's
                                                      joint-space inertia (pinocchio's CRBA at the
                                                      stand pose, plus the motors' reflected
@@ -35,6 +37,8 @@ leg's reach ratio ``λ = L / L₀``, times with ``√λ`` (gravity sets the cloc
                                                      weight), so the trade-offs stay the same
  velocity ramps          unchanged                   accelerations scale with g
  swing settle            unchanged                   a fraction of the swing
+ stance compensation     the robot's own joint       ``damping`` and ``frictionloss`` of the model
+                         losses                      at the still foot's joint rates
 ======================  ==========================  =============================================
 
 ``L`` is the mean hip-to-foot reach with the leg straight
@@ -94,6 +98,18 @@ class ControllerConfig:
     # 0.34 m/s at the first contact, 0.04 with 0.2); 0: the blend ends at touch-down
     swing_settle: float = 0.2
     raibert_gain: float = 0.03  # s
+    # stance legs: damping towards the joint rates of a foot still in the world under the
+    # commanded motion, and the model's joint damping and friction loss at those rates fed
+    # forward (False: damping towards rate 0, nothing fed forward): the losses otherwise took
+    # 0.09 m g of the MPC's planned forward force (built-in robot, slippery, truth fed), which
+    # the OptiState KF, predicting with the planned force, read as acceleration (issue 14)
+    stance_compensation: bool = True
+    # 1/s: the MPC's reference velocity is the ramped command less this times the integral of
+    # the fed state's velocity error (heading frame, vx and vy); 0: none. Offset-free tracking
+    # of whatever force the single rigid body does not model (issue 14: the 9 kg test robot
+    # ran 0.07 m/s over its command on slippery ground, truth fed)
+    velocity_integral: float = 1.0
+    velocity_integral_max: float = 0.15  # m/s, bound of that correction
     kp_swing: float = 40.0  # N m/rad
     kd_swing: float = 1.0  # N m s/rad
     kd_stance: float = 0.3  # N m s/rad
@@ -112,6 +128,8 @@ class ControllerConfig:
             "swing_height": (0.0, 0.3),
             "swing_settle": (0.0, 0.6),
             "raibert_gain": (0.0, 1.0),
+            "velocity_integral": (0.0, 100.0),
+            "velocity_integral_max": (0.0, 3.0),
             "kp_swing": (0.0, 1000.0),
             "kd_swing": (0.0, 100.0),
             "kd_stance": (0.0, 100.0),
@@ -124,8 +142,9 @@ class ControllerConfig:
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
                 raise ValueError(f"controller {name}: expected a number in [{lo}, {hi}], got {v!r}")
-        if not isinstance(self.follow_slope, bool):
-            raise ValueError(f"controller follow_slope: expected a bool, got {self.follow_slope!r}")
+        for name in ("follow_slope", "stance_compensation"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"controller {name}: expected a bool, got {getattr(self, name)!r}")
         h = self.height
         if h is not None and not (
             isinstance(h, (int, float)) and math.isfinite(h) and 0.02 <= h <= 2.0
@@ -219,6 +238,8 @@ def controller_config(robot: Robot, base: ControllerConfig | None = None) -> Con
         swing_height=float(min(base.swing_height * lam, 0.3)),
         foothold_max=float(min(base.foothold_max * lam, 1.0)),
         raibert_gain=float(base.raibert_gain * tau),
+        velocity_integral=float(base.velocity_integral / tau),
+        velocity_integral_max=float(base.velocity_integral_max * tau),
         kp_swing=float(base.kp_swing * s.leg_inertia / lam),
         kd_swing=float(base.kd_swing * max(mu * lam**1.5, s.leg_inertia / tau)),
         kd_stance=float(base.kd_stance * mu * lam**1.5),

@@ -11,20 +11,28 @@ and returns a :class:`MotorCommand` ``(q_des, q̇_des, kp, kd, τ_ff)`` that the
 drivers execute at the physics rate, like a real quadruped's low-level interface:
 
 - stance legs: ``τ_ff = Jᵀ (−w_R_bᵀ f)`` with ``f`` the MPC's world-frame ground reaction force
-  (the foot pushes the ground with ``−f``), no position gain;
+  (the foot pushes the ground with ``−f``), no position gain; with ``stance_compensation``
+  (default) their damping aims at the joint rates ``q̇ₙ`` of a foot still in the world while the
+  trunk moves as commanded, and the model's own joint losses at those rates are fed forward
+  (``+ b q̇ₙ + c tanh(q̇ₙ / 0.1)``, ``b`` the joints' damping, ``c`` their friction loss), so the
+  contacts deliver the planned force instead of dragging the trunk;
 - swing legs: joint-space PD to the joint targets of a swing trajectory in the world frame from
   the lift-off point to a Raibert-heuristic foothold, with a lift of ``swing_height`` that
   leaves and reaches the ground at zero vertical speed (:func:`swing_lift`); the foot is over
   its foothold ``swing_settle`` of the swing before touch-down, so it lands still in the world.
 
 The MPC re-plans every ``mpc_every`` ticks (50 Hz by default); between re-plans the stance legs
-follow the plan's step for the elapsed time. Solver failures never raise here: the MPC returns a
-fallback plan and counts it. A non-finite state or command raises ``ValueError`` from
-:meth:`act` unless ``strict=False``, in which case the last good input is reused and counted.
+follow the plan's step for the elapsed time. The reference velocity the MPC plans for is the
+ramped command less a bounded integral of the fed state's velocity error
+(``velocity_integral``), so an unmodelled force does not leave a steady tracking error. Solver
+failures never raise here: the MPC returns a fallback plan and counts it. A non-finite state or
+command raises ``ValueError`` from :meth:`act` unless ``strict=False``, in which case the last
+good input is reused and counted.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numba as nb
@@ -75,9 +83,10 @@ class MotorCommand:
 
 
 # Positions in the packed parameter vector of the compiled leg kernel.
-_P_TS, _P_TSW, _P_RAIBERT, _P_FOOTHOLD, _P_HEIGHT, _P_LIFT, _P_KP, _P_KD, _P_KD_ST, _P_SETTLE = (
-    range(10)
-)
+(
+    _P_TS, _P_TSW, _P_RAIBERT, _P_FOOTHOLD, _P_HEIGHT, _P_LIFT, _P_KP, _P_KD, _P_KD_ST, _P_SETTLE,
+    _P_COMP,
+) = range(11)  # fmt: skip
 
 
 @nb.njit(cache=True)
@@ -160,6 +169,8 @@ def _leg_kernel(
     lo,
     hi,
     tau_lim,
+    damping,
+    friction,
     q_des,
     dq_des,
     kp,
@@ -167,14 +178,18 @@ def _leg_kernel(
     tau,
 ):  # pragma: no cover - compiled
     """Joint commands of one tick (see :meth:`LocomotionController.act`), written into
-    ``q_des, dq_des, kp, kd, tau`` (12,): stance legs ``τ = Jᵀ(−w_R_bᵀ f)``; swing legs
-    joint-space PD towards the swing trajectory (:func:`swing_target_kernel`)
-    through the damped least-squares inverse ``(JᵀJ + 10⁻⁴ I)⁻¹ Jᵀ``."""
+    ``q_des, dq_des, kp, kd, tau`` (12,): stance legs ``τ = Jᵀ(−w_R_bᵀ f)``, damped towards
+    rate 0, or, with ``prm[_P_COMP]``, towards the rates ``q̇ₙ`` of a foot still in the world
+    under the commanded motion (:func:`still_foot_rates_kernel`) with the joint losses there fed
+    forward, ``+ damping q̇ₙ + friction tanh(q̇ₙ / 0.1)``; swing legs joint-space PD towards the
+    swing trajectory (:func:`swing_target_kernel`) through the damped least-squares inverse
+    ``(JᵀJ + 10⁻⁴ I)⁻¹ Jᵀ``."""
     r0, r1, r2 = x[3], x[4], x[5]
     w0, w1, w2 = x[6], x[7], x[8]
     v0, v1, v2 = x[9], x[10], x[11]
     p_des = np.empty(3)
     v_des = np.empty(3)
+    dq_n = np.zeros(3)
     for i in range(4):
         b = 3 * i
         if contact[i] > 0.5:
@@ -182,11 +197,15 @@ def _leg_kernel(
             g0 = -(R[0, 0] * f[i, 0] + R[1, 0] * f[i, 1] + R[2, 0] * f[i, 2])
             g1 = -(R[0, 1] * f[i, 0] + R[1, 1] * f[i, 1] + R[2, 1] * f[i, 2])
             g2 = -(R[0, 2] * f[i, 0] + R[1, 2] * f[i, 1] + R[2, 2] * f[i, 2])
+            if prm[_P_COMP] > 0.5:
+                still_foot_rates_kernel(i, x, R, p_b, J, state, dq_n)
             for k in range(3):
                 t = J[i, 0, k] * g0 + J[i, 1, k] * g1 + J[i, 2, k] * g2
+                if prm[_P_COMP] > 0.5:
+                    t += damping[b + k] * dq_n[k] + friction[b + k] * np.tanh(dq_n[k] / 0.1)
                 tau[b + k] = min(max(t, -tau_lim[b + k]), tau_lim[b + k])
                 q_des[b + k] = min(max(q[b + k], lo[b + k]), hi[b + k])
-                dq_des[b + k] = 0.0
+                dq_des[b + k] = dq_n[k]
                 kp[b + k] = 0.0
                 kd[b + k] = prm[_P_KD_ST]
             continue
@@ -221,6 +240,38 @@ def _leg_kernel(
             kp[b + k] = prm[_P_KP]
             kd[b + k] = prm[_P_KD]
             tau[b + k] = 0.0
+
+
+@nb.njit(cache=True)
+def still_foot_rates_kernel(i, x, R, p_b, J, state, dq):  # pragma: no cover - compiled
+    """Joint rates ``dq`` (3,) of leg ``i`` whose foot stays still in the world while the trunk
+    moves as commanded: the commanded (heading-frame) velocity ``state[0:2]`` and yaw rate
+    ``state[2]``, along the ground plane's slope ``state[4:6]``, at the fed orientation ``R``
+    (``w_R_b``) and yaw ``x[2]``. The foot's velocity relative to the trunk is then
+    ``ṗ_b = w_R_bᵀ (−v − ω × w_R_b p_b)``, and ``dq = (JᵀJ + 10⁻⁴ I)⁻¹ Jᵀ ṗ_b``. The command,
+    not the fed velocity: a stance leg is damped against the trunk's deviation from it (a
+    slipping foot included) but does not drag the trunk at the commanded speed."""
+    cy, sy = np.cos(x[2]), np.sin(x[2])
+    v0 = cy * state[0] - sy * state[1]
+    v1 = sy * state[0] + cy * state[1]
+    v2 = state[4] * v0 + state[5] * v1  # along the ground plane
+    wz = state[2]
+    r0 = R[0, 0] * p_b[i, 0] + R[0, 1] * p_b[i, 1] + R[0, 2] * p_b[i, 2]
+    r1 = R[1, 0] * p_b[i, 0] + R[1, 1] * p_b[i, 1] + R[1, 2] * p_b[i, 2]
+    u0, u1, u2 = -v0 + wz * r1, -v1 - wz * r0, -v2  # −v − (0, 0, ωz) × r
+    d = np.empty(3)
+    for k in range(3):
+        d[k] = R[0, k] * u0 + R[1, k] * u1 + R[2, k] * u2
+    A = np.empty((3, 3))
+    jd = np.empty(3)
+    for m in range(3):
+        for n in range(3):
+            A[m, n] = J[i, 0, m] * J[i, 0, n] + J[i, 1, m] * J[i, 1, n] + J[i, 2, m] * J[i, 2, n]
+        A[m, m] += 1e-4
+        jd[m] = J[i, 0, m] * d[0] + J[i, 1, m] * d[1] + J[i, 2, m] * d[2]
+    y = np.linalg.solve(A, jd)
+    for k in range(3):
+        dq[k] = y[k]
 
 
 @nb.njit(cache=True)
@@ -297,13 +348,16 @@ class LocomotionController:
         self.torque_limit = np.ascontiguousarray(robot.torque_limit, dtype=float)
         self._q_lo = np.ascontiguousarray(robot.joint_range[:, 0], dtype=float)
         self._q_hi = np.ascontiguousarray(robot.joint_range[:, 1], dtype=float)
-        prm = np.empty(10)
+        prm = np.empty(11)
         prm[_P_TS], prm[_P_TSW] = self.gait.stance_time, self.gait.swing_time
         prm[_P_RAIBERT], prm[_P_FOOTHOLD] = c.raibert_gain, c.foothold_max
         prm[_P_HEIGHT], prm[_P_LIFT] = self.height, c.swing_height
         prm[_P_KP], prm[_P_KD], prm[_P_KD_ST] = c.kp_swing, c.kd_swing, c.kd_stance
         prm[_P_SETTLE] = c.swing_settle
+        prm[_P_COMP] = 1.0 if c.stance_compensation else 0.0
         self._prm = prm
+        self._damping = np.ascontiguousarray(robot.joint_damping, dtype=float)
+        self._friction = np.ascontiguousarray(robot.joint_friction, dtype=float)
         self._slope = np.array(
             [1.0 if c.follow_slope else 0.0, np.tan(np.radians(c.slope_max_deg))]
         )
@@ -324,6 +378,8 @@ class LocomotionController:
         #  ground slope ∂z/∂x, ∂z/∂y, low-pass stance centroid x, y]
         self._cmd_state = np.array([0.0, 0.0, 0.0, np.nan, 0.0, 0.0, 0.0, 0.0])
         self._footholds = np.full((4, 3), np.nan)
+        # integral of the fed state's velocity error (heading frame, vx and vy; m), bounded
+        self._velocity_integral = np.zeros(2)
         self._last_x: np.ndarray | None = None
         self._last_cmd = np.zeros(3)
         self.input_fallbacks = 0  # ticks with a non-finite state, command or joint reading
@@ -400,15 +456,36 @@ class LocomotionController:
         _leg_kernel(
             x, R, q, p_b, J, contact, self.gait.swing_progress(t), f, self._cmd_state,
             self._liftoff_w, self.p_stand_b, self._prm, self._q_lo, self._q_hi,
-            self.torque_limit, *out,
+            self.torque_limit, self._damping, self._friction, *out,
         )  # fmt: skip
         self.last_forces = f.ravel().copy()
         self.last_contact = contact
         return MotorCommand(*out)
 
+    def _reference_velocity(self, x: np.ndarray) -> tuple[float, float]:
+        """The MPC's reference velocity (heading frame, m/s): the ramped command less
+        ``velocity_integral`` times the integral of the fed state's velocity error, that
+        correction bounded by ``velocity_integral_max``. The integral holds while the command
+        ramps (a step in the command is the ramp's to follow, not an error to integrate) and
+        stops growing at the bound."""
+        c = self.config
+        vx, vy = float(self._cmd_state[0]), float(self._cmd_state[1])
+        if c.velocity_integral <= 0.0:
+            return vx, vy
+        acc = self._velocity_integral
+        if abs(self._last_cmd[0] - vx) < 1e-9 and abs(self._last_cmd[1] - vy) < 1e-9:
+            cy, sy = math.cos(x[2]), math.sin(x[2])
+            dt = c.mpc_every * c.control_dt  # since the last re-plan
+            acc[0] += (cy * x[9] + sy * x[10] - vx) * dt
+            acc[1] += (-sy * x[9] + cy * x[10] - vy) * dt
+        lim = c.velocity_integral_max / c.velocity_integral
+        np.clip(acc, -lim, lim, out=acc)
+        return vx - c.velocity_integral * acc[0], vy - c.velocity_integral * acc[1]
+
     def _replan(self, t: float, x: np.ndarray, R: np.ndarray, p_b: np.ndarray) -> None:
         H, dt = self.config.mpc.horizon, self.config.mpc.dt
-        vx, vy, yaw_rate, ground, gx, gy, mx, my = self._cmd_state
+        _, _, yaw_rate, ground, gx, gy, mx, my = self._cmd_state
+        vx, vy = self._reference_velocity(x)
         if np.isnan(ground):
             ground = x[5] - self.height
         else:  # the ground plane under the trunk

@@ -98,6 +98,8 @@ class Robot:
         joint_names: (12,) hinge names, legs FL, FR, RL, RR × (hip, thigh, knee).
         torque_limit: (12,) N m, symmetric limits of the torque motors.
         joint_range: (12, 2) rad, (lower, upper); ±inf where the joint is unlimited.
+        joint_damping: (12,) N m s/rad, the model's viscous joint damping (MJCF ``damping``).
+        joint_friction: (12,) N m, the model's dry joint friction (MJCF ``frictionloss``).
         mass: total mass, kg.
         stand_pose: (12,) joint angles of the nominal standing pose, rad
             (:mod:`optistate_env.robots.stand`).
@@ -134,6 +136,9 @@ class Robot:
         self._xml = spec.to_xml()
         model = self.compile()
         self.mass = float(np.sum(model.body_mass))
+        dofs = [model.jnt_dofadr[model.joint(n).id] for n in self.joint_names]
+        self.joint_damping = model.dof_damping[dofs].copy()
+        self.joint_friction = model.dof_frictionloss[dofs].copy()
         self._kinematics = None
         kin = self.kinematics
         if stand_pose is not None:

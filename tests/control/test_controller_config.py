@@ -54,6 +54,9 @@ def test_every_setting_follows_its_scaling_rule(name, builtin_robot):
     assert c.swing_height == pytest.approx(base.swing_height * lam)
     assert c.foothold_max == pytest.approx(base.foothold_max * lam)
     assert c.raibert_gain == pytest.approx(base.raibert_gain * tau)
+    assert c.velocity_integral == pytest.approx(base.velocity_integral / tau)
+    assert c.velocity_integral_max == pytest.approx(base.velocity_integral_max * tau)
+    assert c.stance_compensation == base.stance_compensation
     assert c.kp_swing == pytest.approx(base.kp_swing * inertia / lam)
     assert c.kd_swing == pytest.approx(base.kd_swing * max(mu * lam**1.5, inertia / tau))
     assert c.kd_stance == pytest.approx(base.kd_stance * mu * lam**1.5)
@@ -85,6 +88,10 @@ def test_bad_controller_settings_are_refused():
         ControllerConfig(gait_period=0.0)
     with pytest.raises(ValueError, match=r"height: expected None or a number in \[0.02, 2\] m"):
         ControllerConfig(height=float("nan"))
+    with pytest.raises(ValueError, match=r"velocity_integral: expected a number in \[0.0, 100.0\]"):
+        ControllerConfig(velocity_integral=-1.0)
+    with pytest.raises(ValueError, match="stance_compensation: expected a bool, got 1"):
+        ControllerConfig(stance_compensation=1)
 
 
 def test_robot_check_reports_the_loader_and_trots(tmp_path, capsys):

@@ -54,16 +54,30 @@ def _swing_target_ref(ctrl, i, s, x, v_cmd, ground_z, liftoff_w):
     return p, dp
 
 
+def _still_foot_rates_ref(x, R, p_b_i, J_i, v_cmd, slope):
+    """The joint rates of a foot still in the world while the trunk moves as commanded (along
+    the ground plane's slope)."""
+    v = rot_z(x[2]) @ np.array([v_cmd[0], v_cmd[1], 0.0])
+    v[2] = slope[0] * v[0] + slope[1] * v[1]
+    pdot_b = R.T @ -(v + np.cross([0.0, 0.0, v_cmd[2]], R @ p_b_i))
+    return np.linalg.solve(J_i.T @ J_i + 1e-4 * np.eye(3), J_i.T @ pdot_b)
+
+
 def _legs_ref(ctrl, x, q, p_b, J, contact, s_prog, f, v_cmd, ground_z, liftoff_w):
     c = ctrl.config
     R = matrix_from_euler(x[:3])
     r, w, v = x[3:6], x[6:9], x[9:12]
     q_des, dq_des = q.copy(), np.zeros(12)
     kp, kd, tau = np.zeros(12), np.full(12, c.kd_stance), np.zeros(12)
+    slope = (0.0, 0.0) if ground_z is None else ground_z[1:3]
     for i in range(4):
         sl = slice(3 * i, 3 * i + 3)
         if contact[i] > 0.5:
             tau[sl] = J[i].T @ (-(R.T @ f[i]))
+            if c.stance_compensation:
+                dq_des[sl] = _still_foot_rates_ref(x, R, p_b[i], J[i], v_cmd, slope)
+                tau[sl] += ctrl.robot.joint_damping[sl] * dq_des[sl]
+                tau[sl] += ctrl.robot.joint_friction[sl] * np.tanh(dq_des[sl] / 0.1)
             continue
         p_des_w, v_des_w = _swing_target_ref(ctrl, i, s_prog[i], x, v_cmd, ground_z, liftoff_w)
         rel = p_des_w - r
@@ -81,6 +95,13 @@ def ctrl(builtin_robot):
     return LocomotionController(builtin_robot)
 
 
+@pytest.fixture(scope="module")
+def ctrl_uncompensated(builtin_robot):
+    return LocomotionController(
+        builtin_robot, replace(ControllerConfig(), stance_compensation=False)
+    )
+
+
 def _random_inputs(ctrl, rng):
     x = np.concatenate(
         [rng.normal(0, 0.2, 2), rng.uniform(-3, 3, 1), rng.normal(0, 1, 3), rng.normal(0, 1, 6)]
@@ -95,10 +116,13 @@ def _random_inputs(ctrl, rng):
     return x, q, p_b, J, contact, s_prog, f, v_cmd, liftoff_w
 
 
+@pytest.mark.parametrize("compensated", [True, False])
 @pytest.mark.parametrize(
     "ground_z", [None, (0.05, 0.0, 0.0, 0.0, 0.0), (0.05, 0.17, -0.05, 0.3, -0.1)]
 )
-def test_leg_kernel_matches_numpy(ctrl, ground_z):
+def test_leg_kernel_matches_numpy(ctrl, ctrl_uncompensated, ground_z, compensated):
+    ctrl = ctrl if compensated else ctrl_uncompensated
+    assert ctrl.config.stance_compensation is compensated
     rng = np.random.default_rng(3)
     for _ in range(200):
         x, q, p_b, J, contact, s_prog, f, v_cmd, liftoff_w = _random_inputs(ctrl, rng)
@@ -107,7 +131,8 @@ def test_leg_kernel_matches_numpy(ctrl, ground_z):
         out = [np.full(12, np.nan) for _ in range(5)]
         _leg_kernel(
             x, matrix_from_euler(x[:3]), q, p_b, J, contact, s_prog, f, state, liftoff_w,
-            ctrl.p_stand_b, ctrl._prm, ctrl._q_lo, ctrl._q_hi, ctrl.torque_limit, *out,
+            ctrl.p_stand_b, ctrl._prm, ctrl._q_lo, ctrl._q_hi, ctrl.torque_limit,
+            ctrl._damping, ctrl._friction, *out,
         )  # fmt: skip
         ref = _legs_ref(ctrl, x, q, p_b, J, contact, s_prog, f, v_cmd, ground_z, liftoff_w)
         for a, b in zip(out, ref, strict=True):
@@ -161,7 +186,8 @@ def test_the_swing_foot_lands_still_in_the_world(builtin_robot, settle):
     out = [np.full(12, np.nan) for _ in range(5)]
     _leg_kernel(
         x, R, q, p_b, J, contact, s_prog, np.zeros((4, 3)), state, liftoff_w, ctrl.p_stand_b,
-        ctrl._prm, ctrl._q_lo, ctrl._q_hi, ctrl.torque_limit, *out,
+        ctrl._prm, ctrl._q_lo, ctrl._q_hi, ctrl.torque_limit, ctrl._damping, ctrl._friction,
+        *out,
     )  # fmt: skip
     for i in range(4):
         swing_target_kernel(i, 1.0, x, state, liftoff_w, ctrl.p_stand_b, ctrl._prm, p, dp)
@@ -171,6 +197,64 @@ def test_the_swing_foot_lands_still_in_the_world(builtin_robot, settle):
         got_b = Ji @ out[1][3 * i : 3 * i + 3]
         # the damped least-squares inverse: J (JᵀJ + 10⁻⁴ I)⁻¹ Jᵀ ≈ I at the stand pose
         np.testing.assert_allclose(got_b, want_b, atol=2e-3)
+
+
+def test_stance_feet_are_damped_towards_standing_still_under_the_command(ctrl):
+    """The stance legs' damping target: the joint rates that keep each foot still in the world
+    while the trunk moves as commanded (turning, on a slope), and the joints' own losses at
+    those rates fed forward on top of ``Jᵀ(−w_R_bᵀ f)``."""
+    x = np.zeros(12)
+    x[:3] = [0.03, -0.12, 0.7]
+    x[3:6] = [0.2, 0.1, 0.3]
+    x[9:12] = [5.0, -3.0, 1.0]  # the fed velocity plays no part
+    v_cmd, slope = np.array([0.5, 0.1, 0.4]), np.array([0.15, -0.05])
+    state = np.array([*v_cmd, 0.0, *slope, 0.0, 0.0])
+    R = matrix_from_euler(x[:3])
+    q = ctrl.robot.stand_pose.copy()
+    p_b, _, J = ctrl.kin.foot_state(q, np.zeros(12))
+    out = [np.full(12, np.nan) for _ in range(5)]
+    _leg_kernel(
+        x, R, q, p_b, J, np.ones(4), np.zeros(4), np.zeros((4, 3)), state, np.zeros((4, 3)),
+        ctrl.p_stand_b, ctrl._prm, ctrl._q_lo, ctrl._q_hi, ctrl.torque_limit, ctrl._damping,
+        ctrl._friction, *out,
+    )  # fmt: skip
+    v_w = rot_z(x[2]) @ np.array([v_cmd[0], v_cmd[1], 0.0])
+    v_w[2] = slope @ v_w[:2]  # along the ground plane
+    dq_n = out[1]
+    for i in range(4):
+        sl = slice(3 * i, 3 * i + 3)
+        foot_w = v_w + R @ (J[i] @ dq_n[sl]) + np.cross([0.0, 0.0, v_cmd[2]], R @ p_b[i])
+        np.testing.assert_allclose(foot_w, 0.0, atol=2e-3)  # damped least squares
+    loss = ctrl.robot.joint_damping * dq_n + ctrl.robot.joint_friction * np.tanh(dq_n / 0.1)
+    np.testing.assert_allclose(out[4], loss, atol=1e-12)  # no force planned
+    assert np.abs(loss).max() > 0.1  # the built-in robot's losses matter
+    np.testing.assert_array_equal(out[3], ctrl.config.kd_stance)
+
+
+def test_the_velocity_integral_removes_a_steady_error_within_its_bound(builtin_robot):
+    """A fed velocity 0.1 m/s over the command (heading frame, yawed trunk): the MPC's reference
+    falls by ``k ∫ e dt`` per re-plan, never by more than the bound, and not while the command
+    ramps; with no gain the reference is the command."""
+    ctl = LocomotionController(builtin_robot)
+    c = ctl.config
+    x = np.zeros(12)
+    x[2] = 0.8
+    x[9:11] = rot_z(x[2])[:2, :2] @ np.array([0.4, -0.05])  # 0.1 over, 0.05 to the right
+    ctl._cmd_state[:2] = ctl._last_cmd[:2] = [0.3, 0.0]
+    dt = c.mpc_every * c.control_dt
+    assert ctl._reference_velocity(x) == pytest.approx(
+        (0.3 - c.velocity_integral * 0.1 * dt, 0.0 + c.velocity_integral * 0.05 * dt)
+    )
+    for _ in range(2000):
+        vx, vy = ctl._reference_velocity(x)
+    assert (vx, vy) == pytest.approx((0.3 - c.velocity_integral_max, c.velocity_integral_max))
+    ctl._last_cmd[:2] = [0.8, 0.0]  # the command stepped: the ramp is following it
+    assert ctl._reference_velocity(x) == pytest.approx((vx, vy))
+    ctl.reset()
+    assert np.all(ctl._velocity_integral == 0.0)
+    off = LocomotionController(builtin_robot, replace(c, velocity_integral=0.0))
+    off._cmd_state[:2] = off._last_cmd[:2] = [0.3, 0.0]
+    assert off._reference_velocity(x) == (0.3, 0.0)
 
 
 def test_tick_kernel_bookkeeping(ctrl):
