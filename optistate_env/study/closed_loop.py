@@ -3,8 +3,9 @@ seed; falls, velocity-tracking RMSE and estimation RMSE.
 
 Estimators: instances of the registry (:mod:`optistate_env.estimators`, labelled; the tables
 and keys show the labels): ``truth`` (a reference, it reads the truth), ``optistate_kf`` (the
-paper's filter), ``linear_kf`` (the Cheetah-style baseline), ``gru`` (a GRU checkpoint; with a
-vision variant the env also runs the ViT ``encoder``) and any plugin (the env's own estimator,
+paper's filter), ``linear_kf`` (the Cheetah-style baseline), ``gru`` (a GRU checkpoint, over
+any base filter: the env runs that filter, whose windows the model reads; with a vision variant
+the env also runs the ViT ``encoder``) and any plugin (the env's own estimator,
 ``estimator=``). Every trial uses the paper's commands (straight runs on slippery and incline,
 random elsewhere) and the same seeds for every estimator.
 

@@ -3,7 +3,10 @@
 On the held-out trajectories (one per terrain, :func:`split_trajectories`), at the last tick of
 every full window, against ``true_state`` (angle errors wrapped): ``optistate_kf`` (the stored
 ``features[:, :12]``), ``linear_kf`` (the stored ``baseline_state``, when collected), each GRU
-instance (x̄, μ of its checkpoint on the stored windows) and any other estimator instance of the
+instance (x̄, μ of its checkpoint on windows over its base filter, ``model.base``: the stored
+windows where the trajectory was collected with that filter, else windows rebuilt over it,
+:func:`~optistate_env.data.rebase.base_features`, on the same ticks) and any other estimator
+instance of the
 registry (:mod:`optistate_env.estimators`, plugins included), replayed on each held-out
 trajectory's recorded float64 inputs (:meth:`~optistate_env.data.dataset.Dataset.recording`,
 :func:`~optistate_env.estimation.recording.replay`; a replay equals the filter run live).
@@ -16,6 +19,7 @@ Tables and keys use the instances' labels.
      "improvement_over_baseline_pct": {...},
      "mu": {gru label: {"spearman": {component: rho, "mean": ...},
                         "within_mu": {component: fraction, "mean": ...}}},
+     "base": {gru label: the base filter its windows' x̂ came from},
      "ticks": {terrain: n}}
 """
 
@@ -33,13 +37,16 @@ from optistate_env.conventions import STATE_NAMES
 from optistate_env.data.dataset import Dataset, open_dataset
 from optistate_env.data.loaders import split_trajectories, window_starts
 from optistate_env.data.metrics import mu_spearman
+from optistate_env.data.rebase import base_features, stored_base
 from optistate_env.estimation.recording import replay
 from optistate_env.estimators import EstimatorSpec, parse_specs
+from optistate_env.learning.checkpoint import load_checkpoint
+from optistate_env.learning.gru import GRUConfig
 from optistate_env.learning.policy import LearnedEstimator
 from optistate_env.metrics import per_component, state_error, state_rmse
 from optistate_env.robots.robot import load_robot
 
-__all__ = ["evaluate_heldout", "plot_bars", "plot_mu_band", "plot_timeseries"]
+__all__ = ["evaluate_heldout", "features_over", "plot_bars", "plot_mu_band", "plot_timeseries"]
 
 # the stored columns: (registry name, where the dataset keeps its estimate)
 _STORED = ("optistate_kf", "linear_kf")
@@ -66,6 +73,19 @@ def _replayed(ds: Dataset, ticks: Any, specs: list[EstimatorSpec]) -> dict[str, 
     return out
 
 
+def features_over(ds: Dataset, ticks: Any, base: str) -> torch.Tensor:
+    """The feature rows (n_ticks, 58) of ``ticks`` (whole trajectories of ``ds``, in its tick
+    order) with x̂ from the filter ``base``: a trajectory collected with ``base`` keeps its
+    stored rows, the others are rebuilt over it
+    (:func:`~optistate_env.data.rebase.base_features`; columns 12: checked equal)."""
+    feats = ticks["features"].clone()
+    ids = [int(t) for t in torch.unique(ticks["traj_id"]).tolist()]
+    todo = [t for t in ids if stored_base(ds, t) != base]
+    for tid, (f, _) in base_features(ds, base, todo).items():
+        feats[ticks["traj_id"] == tid] = f  # whole trajectories, in the dataset's tick order
+    return feats
+
+
 def evaluate_heldout(
     dataset: str | Path,
     checkpoints: dict[str, str] | None,
@@ -84,6 +104,8 @@ def evaluate_heldout(
     (when the dataset stores ``baseline_state``) are always scored, from the stored columns.
     ``split``: ``"heldout"`` (the held-out trajectories, one per terrain, of the split of
     ``seed``) or ``"all"`` (every trajectory of the dataset, e.g. one collected for scoring).
+    A GRU checkpoint reads windows over its own base filter (``model.base``), on the same
+    ticks and against the same truth as the others; the filters' rows are unchanged.
     """
     specs = [
         EstimatorSpec("gru", label, {"checkpoint": path})
@@ -110,7 +132,7 @@ def evaluate_heldout(
     starts = window_starts(ticks["traj_id"], window)
     idx = starts[:, None] + torch.arange(window)
     last = idx[:, -1]
-    feats = ticks["features"][idx].numpy()
+    feats: dict[str, np.ndarray] = {}  # the windows (n, window, 58) over each GRU's base
     truth = ticks["true_state"][last].numpy()
     names = ds.meta["terrains"]
     terrain = np.array([names[int(t)] for t in ticks["terrain"][last]])
@@ -119,6 +141,7 @@ def evaluate_heldout(
         stored["linear_kf"] = ticks["baseline_state"][last].numpy()
     est: dict[str, np.ndarray] = dict(stored)
     mus: dict[str, np.ndarray] = {}
+    bases: dict[str, str] = {}
     again = []
     for spec in specs:
         if spec.name in stored and not spec.options:  # the stored estimate, maybe relabelled
@@ -133,7 +156,12 @@ def evaluate_heldout(
                 raise ValueError(
                     f"estimator {spec.label!r} (gru): expected its checkpoint=PATH option"
                 )
-            model = LearnedEstimator.load(spec.options["checkpoint"])
+            doc = load_checkpoint(spec.options["checkpoint"])
+            base = GRUConfig.from_dict(doc["model_config"]).base
+            model = LearnedEstimator.load(doc, base)
+            bases[spec.label] = base
+            if base not in feats:
+                feats[base] = features_over(ds, ticks, base)[idx].numpy()
             lat = None
             if model.config.uses_vision:
                 if lat_all is None:
@@ -141,7 +169,7 @@ def evaluate_heldout(
                         f"{spec.label}: a vision GRU needs latents: encode the dataset first"
                     )
                 lat = lat_all[idx].numpy()
-            est[spec.label], mus[spec.label] = model.estimate(feats, lat)
+            est[spec.label], mus[spec.label] = model.estimate(feats[base], lat)
         elif spec.name == "truth":
             est[spec.label] = truth.astype(np.float64)
         else:
@@ -155,6 +183,7 @@ def evaluate_heldout(
         "improvement_over_kf_pct": {},
         "improvement_over_baseline_pct": {},
         "mu": {},
+        "base": bases,
         "ticks": {t: int((terrain == t).sum()) for t in np.unique(terrain)},
     }
     for name, x in est.items():

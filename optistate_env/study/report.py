@@ -6,6 +6,8 @@
      "heldout": <heldout.json: rmse / improvement_over_kf_pct / improvement_over_baseline_pct /
                  mu / ticks>,
      "closed_loop": {estimator: {terrain: {falls, trials, seconds, vel_rmse, est_rmse}}},
+     "models": {"paper" | "best_base": {label, variant, base, checkpoint, trained}},
+     "base_choice": {base, rmse: {filter: {component, "mean"}}, trajectories, ticks},
      "dataset": {trajectories, ticks, frames, falls},
      "stage_seconds": {stage: s},
      "versions": {"running": {package: version}, "untested": [[package, tested, running]]}}
@@ -21,6 +23,7 @@ from optistate_env.versions import mismatches, running_versions
 
 __all__ = [
     "heldout_section",
+    "models_section",
     "versions_doc",
     "versions_section",
     "write_heldout_report",
@@ -91,6 +94,70 @@ def heldout_section(heldout: dict[str, Any]) -> list[str]:
     return L
 
 
+def _models(study) -> dict[str, Any]:
+    """The paper-faithful model and the best-base one (``choose_base``'s result)."""
+    choice = study.doc["stages"].get("choose_base", {}).get("result")
+    models = {"paper": {"label": "gru", "variant": "full", "base": "optistate_kf",
+                        "checkpoint": "gru/full/last.pt", "trained": True}}  # fmt: skip
+    if choice:
+        models["best_base"] = {"label": choice["label"], "variant": choice["variant"],
+                               "base": choice["base"], "trained": choice["trained"],
+                               "checkpoint": f"gru/{choice['gru']}/last.pt"}  # fmt: skip
+    return models
+
+
+def models_section(
+    models: dict[str, Any], choice: dict[str, Any] | None, heldout: dict[str, Any]
+) -> list[str]:
+    """Markdown: the paper-faithful model and the best-base model, each against its base filter
+    on the held-out trajectories, and how the base was chosen (training split only)."""
+    rmse = heldout.get("rmse", {})
+    L = [
+        "## The learned models and their base filters",
+        "",
+        "The paper-faithful model reads the paper's KF (`model.base=optistate_kf`); the "
+        "best-base model reads the classical filter with the lowest mean RMSE on the training "
+        "trajectories.",
+        "",
+        "| model | label | variant | base filter | held-out mean RMSE | base's held-out mean "
+        "RMSE | mean of model / base per component | components better |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for kind, m in models.items():
+        name = "paper-faithful" if kind == "paper" else "best base"
+        mine, ref = rmse.get(m["label"], {}).get("all"), rmse.get(m["base"], {}).get("all")
+        if mine is None or ref is None:
+            L.append(f"| {name} | {m['label']} | {m['variant']} | {m['base']} | – | – | – | – |")
+            continue
+        ratios = [mine[c] / max(ref[c], 1e-12) for c in STATE_NAMES]
+        better = sum(r < 1.0 for r in ratios)
+        L.append(
+            f"| {name} | {m['label']} | {m['variant']} | {m['base']} | {_fmt(mine['mean'])} | "
+            f"{_fmt(ref['mean'])} | {sum(ratios) / len(ratios):.3f} | {better} / 12 |"
+        )
+    L.append("")
+    if choice:
+        L += [
+            f"Base chosen on the training split only ({len(choice['trajectories'])} "
+            f"trajectories, {choice['ticks']} ticks, every tick; the held-out ones never "
+            f"enter): **{choice['base']}**"
+            + (
+                f", so the best-base model is the paper's `{choice['variant']}` model "
+                f"(`{choice['label']}`), not trained twice."
+                if not choice["trained"]
+                else f"; the `{choice['variant']}` model over it is `{choice['label']}`."
+            ),
+            "",
+            "| filter | training-split mean RMSE |",
+            "|---|---|",
+        ]
+        for b, r in choice["rmse"].items():
+            mark = " (chosen)" if b == choice["base"] else ""
+            L.append(f"| {b}{mark} | {_fmt(r['mean'])} |")
+        L.append("")
+    return L
+
+
 def versions_doc() -> dict[str, Any]:
     """The running version of every package of the tested set, and those that differ."""
     return {"running": running_versions(), "untested": [list(m) for m in mismatches()]}
@@ -135,6 +202,8 @@ def write_report(study) -> dict[str, Any]:
         "seed": study.doc["settings"]["seed"],
         "heldout": {k: v for k, v in heldout.items() if k != "plots"},
         "closed_loop": closed,
+        "models": _models(study),
+        "base_choice": st.get("choose_base", {}).get("result"),
         "dataset": st.get("collect", {}).get("result", {}),
         "stage_seconds": {k: v["seconds"] for k, v in st.items()},
         "versions": versions_doc(),
@@ -151,6 +220,7 @@ def write_report(study) -> dict[str, Any]:
         + ".",
         "",
     ]
+    L += models_section(metrics["models"], metrics["base_choice"], heldout)
     if heldout:
         L += heldout_section(heldout)
     if closed:

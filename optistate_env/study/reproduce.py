@@ -5,12 +5,17 @@ Stages, in order (each records itself in ``study.json`` when done; a rerun skips
 1. ``collect``     TorchRL collectors write the dataset (depth frames, KF and baseline estimates)
 2. ``train_vit``   the ViT depth autoencoder
 3. ``encode``      latents for every depth frame
-4. ``train_gru``   the GRU variants: full, no_kf, no_vision (the paper's ablation)
-5. ``evaluate``    held-out trajectories (one per terrain): RMSE per component for every
+4. ``choose_base`` the best classical filter (``optistate_kf``, ``linear_kf``, ``inekf``: the
+                   lowest mean RMSE over the 12 components) on the training trajectories only
+5. ``train_gru``   the GRU variants over the paper's KF: full, no_kf, no_vision (the paper's
+                   ablation), and the best-base model: the profile's ``best_base`` variant over
+                   the chosen filter (``model.base``; not trained again when that filter is the
+                   paper's KF: the paper model of that variant is it)
+6. ``evaluate``    held-out trajectories (one per terrain): RMSE per component for every
                    estimator, % improvement over the KF and the baseline KF, μ calibration, plots
-6. ``closed_loop`` each estimator feeding the MPC on each terrain and seed
-7. ``video``       a GIF per terrain
-8. ``report``      ``report.md`` (tables and figures inline) and ``metrics.json``
+7. ``closed_loop`` each estimator feeding the MPC on each terrain and seed
+8. ``video``       a GIF per terrain
+9. ``report``      ``report.md`` (tables and figures inline) and ``metrics.json``
 
 Profiles: ``tiny`` (CI smoke test, about two minutes), ``quick`` (minutes on 2 cores), ``paper``
 (16 training trajectories of 90 s across the four terrains plus 4 held-out, one per terrain;
@@ -24,7 +29,7 @@ so a study begun with one engine resumes with the other). ``local``: every stage
 process (and the collectors' worker processes). ``ray``: one Ray session for the whole run (the
 cluster at ``address``, else ``RAY_ADDRESS``, else a local Ray with a CPU per core): ``collect``
 runs ``optistate collect engine=ray`` (one task per trajectory, as many at once as the
-cluster has CPUs), ``train_gru`` trains the three variants as three Ray tasks, and
+cluster has CPUs), ``train_gru`` trains each GRU as a Ray task, and
 ``closed_loop`` fans its trials out as Ray tasks; the other stages run in this process. The
 results (``study.json``, ``report.md``, ``metrics.json``) are gathered as with ``local``; the
 study folder must be one every node can write at the same path. The closed loop's finished
@@ -47,24 +52,34 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import torch
+
 from optistate_env.data.collect import collect
+from optistate_env.data.dataset import open_dataset
 from optistate_env.data.encode import encode_dataset
 from optistate_env.data.fanout import check_engine, fan_out, ray_session
+from optistate_env.data.loaders import split_trajectories
+from optistate_env.estimators import EstimatorSpec
+from optistate_env.metrics import per_component, state_rmse
 from optistate_env.sim.terrain import terrain_list
 from optistate_env.study.closed_loop import run_trials, write_trials
-from optistate_env.study.heldout import evaluate_heldout
+from optistate_env.study.heldout import evaluate_heldout, features_over
 from optistate_env.study.report import write_report
 from optistate_env.study.video import record_gif
 from optistate_env.versions import warn_if_untested
 from trainers import train_gru, train_vit
 from trainers.config import config_path
 
-__all__ = ["PROFILES", "STAGES", "STUDY_SCHEMA", "reproduce"]
+__all__ = ["BASE_CANDIDATES", "PROFILES", "STAGES", "STUDY_SCHEMA", "choose_base", "reproduce"]
 
 log = logging.getLogger(__name__)
 
 STUDY_SCHEMA = "optistate-study/1"
 VARIANTS = ("full", "no_kf", "no_vision")
+PAPER_BASE = "optistate_kf"  # the paper's KF: the base of the three paper variants
+BASE_CANDIDATES = ("optistate_kf", "linear_kf", "inekf")  # the classical filters compared
+BEST_BASE_LABEL = "gru_best_base"
 
 PROFILES: dict[str, dict[str, Any]] = {
     "tiny": {
@@ -77,6 +92,7 @@ PROFILES: dict[str, dict[str, Any]] = {
         },
         "train_vit": {"epochs": 1, "max_steps": 2, "batch_size": 8},
         "train_gru": {"steps": 30, "batch_size": 16, "eval_every": 30, "lr": 1e-3},
+        "best_base": {"variant": "no_vision"},
         "closed_loop": {"seconds": 1.0, "seeds": [0]},
         "video": {"terrains": ["flat"], "seconds": 0.5},
     },
@@ -90,6 +106,7 @@ PROFILES: dict[str, dict[str, Any]] = {
         },
         "train_vit": {"epochs": 1, "max_steps": 60, "batch_size": 16},
         "train_gru": {"steps": 1500, "batch_size": 64, "eval_every": 500, "lr": 1e-3},
+        "best_base": {"variant": "full"},
         "closed_loop": {"seconds": 8.0, "seeds": [0, 1]},
         "video": {"terrains": ["flat", "slippery", "incline", "rough"], "seconds": 2.0},
     },
@@ -103,6 +120,7 @@ PROFILES: dict[str, dict[str, Any]] = {
         },
         "train_vit": {"epochs": 10, "max_steps": None, "batch_size": 32},
         "train_gru": {"steps": 20000, "batch_size": 64, "eval_every": 2000, "lr": 1e-3},
+        "best_base": {"variant": "full"},
         "closed_loop": {"seconds": 30.0, "seeds": [0, 1, 2]},
         "video": {"terrains": ["flat", "slippery", "incline", "rough"], "seconds": 4.0},
     },
@@ -232,18 +250,67 @@ def _stage_encode(study: Study, s: dict[str, Any]) -> Any:
     )
 
 
-def _gru_cfg(study: Study, s: dict[str, Any], variant: str) -> dict[str, Any]:
+def choose_base(
+    dataset: str | Path, traj_ids: list[int], bases: tuple[str, ...] = BASE_CANDIDATES
+) -> dict[str, Any]:
+    """The filter of ``bases`` with the lowest mean RMSE over the 12 components on the
+    trajectories ``traj_ids`` of ``dataset`` (every tick; each filter replayed on the recorded
+    inputs from the first true state, :func:`~optistate_env.study.heldout.features_over`, or
+    its stored rows). Returns ``{"base", "rmse": {filter: {component, "mean"}},
+    "trajectories", "ticks"}``; a tie goes to the first of ``bases``."""
+    ds = open_dataset(dataset)
+    mask = torch.isin(ds.ticks["traj_id"], torch.tensor([int(i) for i in traj_ids]))
+    ticks = ds.ticks[mask].to_tensordict()
+    truth = ticks["true_state"].numpy()
+    rmse = {}
+    for b in bases:
+        x = features_over(ds, ticks, b)[:, :12].numpy().astype(np.float64)
+        rmse[b] = per_component(state_rmse(x, truth))
+    best = min(bases, key=lambda b: rmse[b]["mean"])
+    return {"base": best, "rmse": rmse, "trajectories": sorted(int(i) for i in traj_ids),
+            "ticks": len(truth)}  # fmt: skip
+
+
+def _stage_choose_base(study: Study, s: dict[str, Any]) -> Any:
+    """The best classical filter on the GRUs' training trajectories (never a held-out one: the
+    trainer's split less the evaluation's), and the model trained over it."""
+    ds = open_dataset(study.out / "dataset")
+    train_ids, _ = train_gru.make_splits(_gru_cfg(study, s, "full"), ds)
+    _, heldout = split_trajectories(ds, test_per_terrain=1, seed=s["seed"])
+    doc = choose_base(ds.root, [i for i in train_ids if i not in set(heldout)])
+    variant = s["best_base"]["variant"]
+    if doc["base"] == PAPER_BASE:  # the paper's model of that variant is the best-base one
+        doc |= {"variant": variant, "trained": False, "label": _label(variant), "gru": variant}
+    else:
+        doc |= {"variant": variant, "trained": True, "label": BEST_BASE_LABEL,
+                "gru": f"{variant}_{doc['base']}"}  # fmt: skip
+    log.info("choose_base: %s (training-split mean RMSE %s)", doc["base"],
+             {b: round(r["mean"], 5) for b, r in doc["rmse"].items()})  # fmt: skip
+    return doc
+
+
+def _label(variant: str) -> str:
+    """A paper variant's label: the full one is "gru", as in the closed-loop table."""
+    return "gru" if variant == "full" else f"gru_{variant}"
+
+
+def _gru_cfg(
+    study: Study, s: dict[str, Any], variant: str, base: str = PAPER_BASE
+) -> dict[str, Any]:
     """The tuned recipe, ``configs/train_gru_tuned.yaml`` (docs/learning.md), with what the study
-    sets: its dataset and folders, seed, one thread, the profile's steps, batch, lr and
-    validation interval, and the variant."""
+    sets: its dataset and folders (``gru/<variant>``, ``gru/<variant>_<base>`` over another
+    base than the paper's KF), seed, one thread, the profile's steps, batch, lr and validation
+    interval, the variant and the base filter."""
     g = s["train_gru"]
+    name = variant if base == PAPER_BASE else f"{variant}_{base}"
     over: dict[str, Any] = {
         "config": str(config_path("train_gru_tuned.yaml")),
         "seed": s["seed"],
         "threads": 1,
         "data.dataset": str(study.out / "dataset"),
-        "logger.out": str(study.out / "gru" / variant),
+        "logger.out": str(study.out / "gru" / name),
         "model.variant": variant,
+        "model.base": base,
         "optim.steps": g["steps"],
         "optim.batch_size": g["batch_size"],
         "optim.lr": g["lr"],
@@ -255,22 +322,26 @@ def _gru_cfg(study: Study, s: dict[str, Any], variant: str) -> dict[str, Any]:
     return train_gru.make_config(over)
 
 
-def _gru_checkpoint(study: Study, variant: str) -> str:
+def _gru_checkpoint(study: Study, name: str) -> str:
     # last.pt, not best.pt: best is chosen on the held-out split, so its scores would be biased
-    return str(study.out / "gru" / variant / "last.pt")
+    return str(study.out / "gru" / name / "last.pt")
 
 
 def _train_variant(train: Callable[[dict], Any], cfgs: dict[str, dict], variant: str) -> Any:
-    """One variant's training (a Ray task with ``engine=ray``)."""
+    """One GRU's training (a Ray task with ``engine=ray``)."""
     return train(cfgs[variant])
 
 
 def _stage_train_gru(study: Study, s: dict[str, Any]) -> Any:
     cfgs = {v: _gru_cfg(study, s, v) for v in VARIANTS}
+    best = study.result("choose_base")
+    if best["trained"]:  # the best-base model: one more item of the same fan-out
+        cfgs[best["gru"]] = _gru_cfg(study, s, best["variant"], best["base"])
+    names = list(cfgs)
     if study.run["engine"] == "local":
-        return {v: train_gru.train(cfgs[v]) for v in VARIANTS}
+        return {v: train_gru.train(cfgs[v]) for v in names}
     results: dict[str, Any] = {}
-    runs = fan_out(functools.partial(_train_variant, train_gru.train, cfgs), VARIANTS,
+    runs = fan_out(functools.partial(_train_variant, train_gru.train, cfgs), names,
                    engine="ray", workers=study.run["workers"], address=study.run["address"],
                    out=study.out, desc="train_gru", unit="variant")  # fmt: skip
     with contextlib.closing(runs):
@@ -279,20 +350,24 @@ def _stage_train_gru(study: Study, s: dict[str, Any]) -> Any:
                 result.add_note(f"reproduce stage train_gru: variant {variant}")
                 raise result
             results[variant] = result
-    return {v: results[v] for v in VARIANTS}  # in the order engine=local gives
+    return {v: results[v] for v in names}  # in the order engine=local gives
 
 
 def _stage_evaluate(study: Study, s: dict[str, Any]) -> Any:
-    # labels of the three gru instances: the full one is "gru", as in the closed-loop table
-    ckpts = {f"gru_{v}" if v != "full" else "gru": _gru_checkpoint(study, v) for v in VARIANTS}
-    return evaluate_heldout(study.out / "dataset", ckpts, study.out, seed=s["seed"])
+    # the paper's three gru instances, the best-base one, and its filter where not stored
+    ckpts = {_label(v): _gru_checkpoint(study, v) for v in VARIANTS}
+    best = study.result("choose_base")
+    ckpts[best["label"]] = _gru_checkpoint(study, best["gru"])
+    extra = [best["base"]] if best["base"] not in ("optistate_kf", "linear_kf") else None
+    return evaluate_heldout(study.out / "dataset", ckpts, study.out, seed=s["seed"],
+                            estimators=extra)  # fmt: skip
 
 
 def _stage_closed_loop(study: Study, s: dict[str, Any]) -> Any:
     c = s["closed_loop"]
     terrains = _terrains(s)
     metrics, rows = run_trials(
-        ["truth", "optistate_kf", "linear_kf", "gru"],
+        ["truth", "optistate_kf", "linear_kf", "gru", *_best_base_trials(study)],
         terrains,
         list(c["seeds"]),
         float(c["seconds"]),
@@ -305,6 +380,16 @@ def _stage_closed_loop(study: Study, s: dict[str, Any]) -> Any:
     )
     write_trials(study.out, metrics, rows)
     return metrics
+
+
+def _best_base_trials(study: Study) -> list[EstimatorSpec]:
+    """The best-base model in the closed loop, where it is not the full paper model."""
+    best = study.result("choose_base")
+    if best["label"] == "gru":
+        return []
+    return [
+        EstimatorSpec("gru", best["label"], {"checkpoint": _gru_checkpoint(study, best["gru"])})
+    ]
 
 
 def _stage_video(study: Study, s: dict[str, Any]) -> Any:
@@ -329,6 +414,7 @@ STAGES: dict[str, Callable[[Study, dict[str, Any]], Any]] = {
     "collect": _stage_collect,
     "train_vit": _stage_train_vit,
     "encode": _stage_encode,
+    "choose_base": _stage_choose_base,
     "train_gru": _stage_train_gru,
     "evaluate": _stage_evaluate,
     "closed_loop": _stage_closed_loop,

@@ -10,8 +10,10 @@ loop).
 **Feedback** (what the MPC acts on), the env's ``feedback``:
 
 - ``"action"``: the action, the Gymnasium way (float32, inside the action ``Box``): ``truth``
-  acts with the true state, ``gru`` with its checkpoint's estimate on the observation, every
-  other estimator is the env's own (``estimator=``) and acts with ``obs["kf_state"]``;
+  acts with the true state, ``gru`` with its checkpoint's estimate on the observation of an env
+  whose own filter is the checkpoint's base (``model.base``: the filter its training windows'
+  x̂ came from, so the windows are that filter's; it also stands in for a substituted tick),
+  every other estimator is the env's own (``estimator=``) and acts with ``obs["kf_state"]``;
 - ``"kf"``: the env's own estimator feeds the MPC in float64 (``truth`` through the registry's
   truth attachment, ``gru`` as its per-tick estimator: variants without vision only);
 - ``"truth"``: the true state feeds the MPC; the estimator runs beside it (a truth-fed run).
@@ -78,9 +80,10 @@ def gru_checkpoint(spec: EstimatorSpec, checkpoint: str | None) -> str:
     return str(ckpt)
 
 
-def _gru_policy(checkpoint: str) -> Policy:
-    """The GRU checkpoint acting on the observation's window (and depth latents)."""
-    module = learned_policy(checkpoint)
+def _gru_policy(checkpoint: str, base: str) -> Policy:
+    """The GRU checkpoint acting on the observation's window (and depth latents) of an env whose
+    estimator is ``base``."""
+    module = learned_policy(checkpoint, base)
     keys = [k for k in module.in_keys if isinstance(k, str)]
 
     def act(obs: dict[str, np.ndarray], info: dict[str, Any]) -> np.ndarray:
@@ -150,8 +153,11 @@ def _setup(spec: EstimatorSpec, feedback: str, checkpoint: str | None) -> tuple[
     if spec.name == "truth":
         return "optistate_kf", lambda obs, info: np.asarray(info["true_state"], dtype=np.float32)
     if spec.name == "gru":
-        # acts from the observation of the env's optistate_kf, as its training data was made
-        return "optistate_kf", _gru_policy(gru_checkpoint(spec, checkpoint))
+        # acts from the observation of an env whose own filter is the checkpoint's base (the
+        # estimator whose x̂ its training windows held): its windows are that filter's
+        ckpt = gru_checkpoint(spec, checkpoint)
+        base = GRUConfig.from_dict(load_checkpoint(ckpt)["model_config"]).base
+        return base, _gru_policy(ckpt, base)
     return (spec if spec.options else spec.name), lambda obs, info: obs["kf_state"]
 
 

@@ -232,21 +232,39 @@ def test_the_gru_variants_train_as_ray_tasks_into_the_same_results(
     from trainers import train_gru
 
     def fake_train(cfg):  # a stand-in for the training: what it was given, and where it ran
-        return {"variant": cfg["model"]["variant"], "out": cfg["logger"]["out"],
-                "steps": cfg["optim"]["steps"], "pid": os.getpid()}  # fmt: skip
+        return {"variant": cfg["model"]["variant"], "base": cfg["model"]["base"],
+                "out": cfg["logger"]["out"], "steps": cfg["optim"]["steps"],
+                "pid": os.getpid()}  # fmt: skip
 
     monkeypatch.setattr(train_gru, "train", fake_train)
     settings = rp.settings_for("tiny")
-    local = rp._stage_train_gru(rp.Study(tmp_path / "a", "tiny", settings), settings)
+    # the best-base model (choose_base's result): one more item of the same fan-out
+    choice = {"base": "linear_kf", "variant": "no_vision", "trained": True,
+              "label": "gru_best_base", "gru": "no_vision_linear_kf"}  # fmt: skip
+    local_study = rp.Study(tmp_path / "a", "tiny", settings)
+    local_study.record("choose_base", choice, 0.0)
+    local = rp._stage_train_gru(local_study, settings)
     study = rp.Study(tmp_path / "b", "tiny", settings, {"engine": "ray", "address": None,
                                                           "workers": 2})  # fmt: skip
+    study.record("choose_base", choice, 0.0)
     on_ray = rp._stage_train_gru(study, settings)
-    assert list(on_ray) == list(local) == list(rp.VARIANTS)
-    strip = {v: {k: r[k] for k in ("variant", "steps")} for v, r in local.items()}
-    assert {v: {k: r[k] for k in ("variant", "steps")} for v, r in on_ray.items()} == strip
+    assert list(on_ray) == list(local) == [*rp.VARIANTS, "no_vision_linear_kf"]
+    keys = ("variant", "base", "steps")
+    strip = {v: {k: r[k] for k in keys} for v, r in local.items()}
+    assert {v: {k: r[k] for k in keys} for v, r in on_ray.items()} == strip
     assert {r["pid"] for r in local.values()} == {os.getpid()}
-    assert os.getpid() not in {r["pid"] for r in on_ray.values()}  # three Ray tasks
+    assert os.getpid() not in {r["pid"] for r in on_ray.values()}  # four Ray tasks
     assert on_ray["no_kf"]["out"] == str(tmp_path / "b" / "gru" / "no_kf")
+    assert {v: r["base"] for v, r in on_ray.items()} == {
+        "full": "optistate_kf", "no_kf": "optistate_kf", "no_vision": "optistate_kf",
+        "no_vision_linear_kf": "linear_kf"}  # fmt: skip
+    assert on_ray["no_vision_linear_kf"]["out"] == str(
+        tmp_path / "b" / "gru" / "no_vision_linear_kf"
+    )
+    choice["trained"], choice["base"], choice["gru"] = False, "optistate_kf", "no_vision"
+    again = rp.Study(tmp_path / "c", "tiny", settings)
+    again.record("choose_base", choice, 0.0)
+    assert list(rp._stage_train_gru(again, settings)) == list(rp.VARIANTS)  # not twice
 
 
 def test_reproduce_refuses_an_unreachable_address_and_writes_nothing(tmp_path):

@@ -53,9 +53,29 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
         "gru_no_vision",
     } <= set(rmse)
     assert set(rmse["optistate_kf"]) == {"flat", "rough", "all"}
-    assert set(metrics["closed_loop"]) == {"truth", "optistate_kf", "linear_kf", "gru"}
+    # the best classical filter, chosen on the training split, and the model over it
+    choice = metrics["base_choice"]
+    assert set(choice["rmse"]) == {"optistate_kf", "linear_kf", "inekf"}
+    assert choice["base"] == min(choice["rmse"], key=lambda b: choice["rmse"][b]["mean"])
+    assert len(choice["trajectories"]) == 2  # one a terrain: the held-out ones never enter
+    best = metrics["models"]["best_base"]
+    assert metrics["models"]["paper"] == {"label": "gru", "variant": "full",
+                                          "base": "optistate_kf", "trained": True,
+                                          "checkpoint": "gru/full/last.pt"}  # fmt: skip
+    assert best["base"] == choice["base"] and best["variant"] == "no_vision"
+    assert best["label"] in rmse and (out / best["checkpoint"]).exists()
+    assert metrics["heldout"]["base"][best["label"]] == best["base"]
+    if best["trained"]:
+        assert best["label"] == "gru_best_base"
+        assert best["checkpoint"] == f"gru/no_vision_{best['base']}/last.pt"
+        assert best["base"] in rmse  # its filter is scored beside it
+    else:
+        assert best["base"] == "optistate_kf" and best["label"] == "gru_no_vision"
+    assert set(metrics["closed_loop"]) == {"truth", "optistate_kf", "linear_kf", "gru",
+                                           best["label"]}  # fmt: skip
     report = (out / "report.md").read_text()
-    for needle in ("Held-out", "Closed loop", "heldout_estimates.png", "robot_flat.gif"):
+    for needle in ("Held-out", "Closed loop", "heldout_estimates.png", "robot_flat.gif",
+                   "best base", "Base chosen on the training split only"):  # fmt: skip
         assert needle in report
     for f in ("heldout_estimates.png", "heldout_rmse.png", "heldout_mu.png", "closed_loop.png",
               "robot_flat.gif", "vit/best.pt", "gru/full/last.pt"):  # fmt: skip
