@@ -258,7 +258,7 @@ def test_a_vision_gru_without_an_encoder_is_refused_naming_it(datasets, tmp_path
     assert "encoder: expected a ViT checkpoint file, got '/nope/vit.pt'" in caplog.text
 
     # the policy itself refuses an observation without latents (no KeyError)
-    act = _gru_policy(str(ckpt))
+    act = _gru_policy(str(ckpt), "optistate_kf")
     obs = {"sensor_window": torch.zeros(10, 58).numpy()}
     with pytest.raises(ValueError, match="encoder=PATH"):
         act(obs, {})
