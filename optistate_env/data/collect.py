@@ -567,13 +567,9 @@ def _collect_on_ray(
     """``engine=ray``: the cluster checked before anything is written, then one Ray task per
     trajectory (:mod:`optistate_env.data.ray_engine`), written by this process as in
     :func:`_collect_local`."""
-    try:
-        from optistate_env.data import ray_engine  # ray is an extra: pip install ".[ray]"
-    except ImportError as e:
-        raise ValueError(
-            f"engine=ray needs Ray ({e}): pip install -c optistate_env/constraints.txt "
-            '"optistate-env[ray]"'
-        ) from None
+    from optistate_env.data.fanout import ray_engine as _ray_engine  # Ray is an extra
+
+    ray_engine = _ray_engine()
     session = ray_engine.connect(cfg["address"], int(cfg["workers"]))
     try:
         nodes = ray_engine.preflight(out, cfg["_worker_versions"])
