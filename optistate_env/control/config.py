@@ -103,7 +103,7 @@ class ControllerConfig:
     # forward (False: damping towards rate 0, nothing fed forward): the losses otherwise took
     # 0.09 m g of the MPC's planned forward force (built-in robot, slippery, truth fed), which
     # the OptiState KF, predicting with the planned force, read as acceleration (issue 14)
-    stance_compensation: bool = True
+    stance_compensation: bool = False
     # 1/s: the MPC's reference velocity is the ramped command less this times the integral of
     # the fed state's velocity error (heading frame, vx and vy); 0: none. Offset-free tracking
     # of whatever force the single rigid body does not model (issue 14: the 9 kg test robot

@@ -92,7 +92,9 @@ def _legs_ref(ctrl, x, q, p_b, J, contact, s_prog, f, v_cmd, ground_z, liftoff_w
 
 @pytest.fixture(scope="module")
 def ctrl(builtin_robot):
-    return LocomotionController(builtin_robot)
+    return LocomotionController(
+        builtin_robot, replace(ControllerConfig(), stance_compensation=True)
+    )
 
 
 @pytest.fixture(scope="module")
