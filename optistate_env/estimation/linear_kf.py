@@ -31,6 +31,22 @@ model assumes. On 4 s flat-trot logs (seeds 0–2, default noise) the velocity R
 and 0.013 m. A gait whose stance is shorter than the ramp gets almost no leg updates: shorten it
 for such gaits.
 
+Slip gate (``slip_gate``, default 9; None: off). After the prediction, a leg in contact whose
+own odometry velocity (x, y) lies further than ``slip_gate`` (squared Mahalanobis distance,
+covariance ``P_v + R_v`` at the leg's trust) from the predicted velocity is taken as out of
+contact for that tick: its rows get the swing scale and its foot the swing process noise, so
+the foot may move and re-anchors where it stops (counted in :attr:`slip_rejections`). The still
+foot the measurement assumes is exactly what a slipping foot is not: on slippery ground
+(μ ≈ 0.2) a foot that lands sliding at 1 m/s dragged the velocity estimate 0.4–0.5 m/s off
+within 0.1 s, and the MPC fed this estimate fell (issue 19: 2 falls in a simulated hour with
+the gate off, ``docs/study.md``). It gates every leg that fails, all of them if need be (the
+filter then coasts on the accelerometer for that tick), unlike the OptiState KF's gate, which
+keeps the measurement when no leg passes: this filter has no force model to coast on, but its
+accelerometer prediction is good for the tenths of a second a slip lasts, and a gated leg's
+innovation covariance grows with ``P_v`` until it passes again. On 60 s truth-fed walks (seed 1)
+the velocity RMSE on slippery ground fell from 0.064 / 0.067 m/s (x / y) to 0.057 / 0.059, and
+was unchanged to the millimetre per second on flat, incline and rough ground.
+
 Output in the paper's 12-state layout (DESIGN §3): θ = the IMU's Euler angles with the yaw
 unwrapped continuously, r and v from the filter, ω_w = w_R_b ω_gyro. :attr:`cov` maps ``P``'s
 (r, v) block onto it; θ and ω get the fixed variances ``theta_var`` and ``omega_var`` of the
@@ -115,7 +131,7 @@ _N_MATS, _N_VECS = 9, 7
 _HP, _S, _L, _KRT, _AT, _T, _APA, _KRK, _P_SAVED = range(_N_MATS)
 _S_SAVED, _A_W, _TRUST, _Q_SCALE, _R_SCALE, _Y, _DS = range(_N_VECS)
 # The compiled tick's settings (``prm``): the config's and its screening's.
-_DT, _Q_SWING, _R_SWING, _RAMP, _TILT, _GYRO_LIM, _ACCEL_LIM, _V_LIM, _H_LIM = range(9)
+_DT, _Q_SWING, _R_SWING, _RAMP, _TILT, _GYRO_LIM, _ACCEL_LIM, _V_LIM, _H_LIM, _SLIP = range(10)
 
 
 def _measurement_matrix() -> np.ndarray:
@@ -331,6 +347,44 @@ def _update(s, P, z, rows, m, R, r_scale, mats, vecs):  # pragma: no cover - com
 
 
 @nb.njit(cache=True)
+def _gate_slips(s, P, Q, R, trust, mask, kin_w, r_scale, q_scale, prm):  # pragma: no cover
+    """The slip gate, after the prediction: a leg in contact (``trust`` > 0, its rows in
+    ``mask``) whose odometry velocity (x, y) lies further than ``prm[_SLIP]`` (squared
+    Mahalanobis distance, covariance ``P_v + R_v`` at the leg's scale) from the predicted one is
+    taken as out of contact for this tick: its rows get the swing scale and its foot the swing
+    process noise (the foot may move). Off when ``prm[_SLIP]`` <= 0. Returns the legs gated."""
+    gate, q_swing, r_swing = prm[_SLIP], prm[_Q_SWING], prm[_R_SWING]
+    if gate <= 0.0:
+        return 0
+    n = 0
+    for i in range(4):
+        a = 12 + 3 * i
+        if trust[i] <= 0.0 or not mask[a]:
+            continue
+        k2 = r_scale[a] * r_scale[a]
+        s00 = P[3, 3] + R[a, a] * k2
+        s01 = P[3, 4] + R[a, a + 1] * k2
+        s11 = P[4, 4] + R[a + 1, a + 1] * k2
+        det = s00 * s11 - s01 * s01
+        if not det > 0.0:
+            continue
+        dx, dy = kin_w[1, i, 0] - s[3], kin_w[1, i, 1] - s[4]
+        if (s11 * dx * dx - 2.0 * s01 * dx * dy + s00 * dy * dy) / det <= gate:
+            continue
+        n += 1
+        r_sw = np.sqrt(r_swing)
+        for r in range(3):
+            r_scale[3 * i + r] = r_sw
+            r_scale[12 + 3 * i + r] = r_sw
+        r_scale[24 + i] = r_sw
+        f = 6 + 3 * i
+        for r in range(3):
+            for c in range(3):
+                P[f + r, f + c] += Q[f + r, f + c] * (q_swing - q_scale[f + r] * q_scale[f + c])
+    return n
+
+
+@nb.njit(cache=True)
 def _tick(s, P, initialised, aligned, fk_ok, euler, gyro, accel, contact, p_b, pdot_b, held,
           w_R_b, legs, feet, base_mask, Q, R, prm, z, mask, rows, mats, vecs, kin_w, x,
           cov):  # fmt: skip  # pragma: no cover - compiled
@@ -340,7 +394,7 @@ def _tick(s, P, initialised, aligned, fk_ok, euler, gyro, accel, contact, p_b, p
     ``cov``'s (r, v) blocks. ``held`` (2, 3): θ and the gyro rate last taken; ``legs`` (2, 4):
     each leg's clipped reference contact and time since touchdown; ``feet`` (2, 4): foot radii
     and foot-height measurements. ``z``, ``mask`` (28,) are written when the update runs.
-    Returns (rejection bits, legs left out as absurd)."""
+    Returns (rejection bits, legs left out as absurd, stance legs gated as slipping)."""
     dt, q_swing, r_swing = prm[_DT], prm[_Q_SWING], prm[_R_SWING]
     v_lim, h_lim = prm[_V_LIM], prm[_H_LIM]
     theta, gyro_b, in_contact = held[0], held[1], legs[0]
@@ -348,7 +402,7 @@ def _tick(s, P, initialised, aligned, fk_ok, euler, gyro, accel, contact, p_b, p
     bits = _screen_imu(euler, gyro, accel, prm, theta, w_R_b, gyro_b, vecs[_A_W])
     _trust(contact, in_contact, legs[1], initialised, prm, trust)
     _legs_world(p_b, pdot_b, w_R_b, gyro_b, kin_w)
-    n_bad = 0
+    n_bad, n_slip = 0, 0
     if not initialised:
         if not aligned:  # height over the stance feet (all four if none is in stance)
             n, acc = 0, 0.0
@@ -397,6 +451,7 @@ def _tick(s, P, initialised, aligned, fk_ok, euler, gyro, accel, contact, p_b, p
                         mask[3 * i + r] = False
                         mask[12 + 3 * i + r] = False
                     mask[24 + i] = False
+            n_slip = _gate_slips(s, P, Q, R, trust, mask, kin_w, r_scale, q_scale, prm)
             m = 0
             for a in range(_NZ):
                 if mask[a]:
@@ -427,7 +482,7 @@ def _tick(s, P, initialised, aligned, fk_ok, euler, gyro, accel, contact, p_b, p
             cov[3 + r, 9 + c] = P[r, 3 + c]
             cov[9 + r, 3 + c] = P[3 + r, c]
             cov[9 + r, 9 + c] = P[3 + r, 3 + c]
-    return bits, n_bad
+    return bits, n_bad, n_slip
 
 
 def default_linear_kf_noise(dt: float = 0.005) -> NoiseModel:
@@ -474,6 +529,7 @@ class LinearKFConfig:
     swing_q_scale: float = 1e3  # foot process noise factor out of contact
     swing_r_scale: float = 1e3  # leg measurement noise factor out of contact
     touchdown_ramp: float = 0.1  # s, trust rises linearly over this after a touchdown; 0: off
+    slip_gate: float | None = 9.0  # squared Mahalanobis distance of a leg's velocity; None: off
     p0_position: float = 1e-6  # m², initial variance of r
     p0_velocity: float = 1e-2  # (m/s)², of v
     p0_foot: float = 1e-4  # m², of the feet
@@ -494,6 +550,12 @@ class LinearKFConfig:
             raise ValueError(
                 f"LinearKFConfig.touchdown_ramp: expected a number in [0, 1] s, got "
                 f"{self.touchdown_ramp!r}"
+            )
+        g = self.slip_gate
+        if g is not None and not (isinstance(g, (int, float)) and np.isfinite(g) and g > 0):
+            raise ValueError(
+                f"LinearKFConfig.slip_gate: expected None or a positive number (a squared "
+                f"Mahalanobis distance, 2 degrees of freedom), got {g!r}"
             )
         for name in ("p0_position", "p0_velocity", "p0_foot", "omega_var"):
             v = getattr(self, name)
@@ -556,7 +618,8 @@ class LinearKF(Estimator):
         scr = c.screening
         self._prm = np.array(
             [c.dt, c.swing_q_scale, c.swing_r_scale, c.touchdown_ramp, scr.tilt_limit,
-             scr.gyro_limit, scr.accel_limit, scr.velocity_limit, scr.height_limit]
+             scr.gyro_limit, scr.accel_limit, scr.velocity_limit, scr.height_limit,
+             0.0 if c.slip_gate is None else c.slip_gate]
         )  # fmt: skip
         # The compiled tick's work space, allocated once.
         self._mats = np.zeros((_N_MATS, _NZ, _NZ))
@@ -572,6 +635,7 @@ class LinearKF(Estimator):
         stance feet give. The feet are placed from the first reading."""
         c = self.config
         self.rejections = dict.fromkeys(self.rejection_reasons, 0)
+        self.slip_rejections = 0  # stance legs taken out of contact by the slip gate, ticks
         self._x0 = None if x0 is None else check_state(x0)
         self._initialised = False
         self.s = np.zeros(_NX)
@@ -612,7 +676,7 @@ class LinearKF(Estimator):
         else:
             self._reject("joints")  # no kinematic update (the stand pose places the feet)
             p_b, pdot_b = self._p_stand, self._zeros_43
-        bits, n_bad = _tick(
+        bits, n_bad, n_slip = _tick(
             self.s, self.P, self._initialised, self._x0 is not None, fk_ok,
             np.asarray(imu.euler, dtype=float), np.asarray(imu.gyro_b, dtype=float),
             np.asarray(imu.accel_b, dtype=float), c, p_b, pdot_b, self._held, self._w_R_b,
@@ -627,6 +691,7 @@ class LinearKF(Estimator):
                     self._reject(reason)
         if n_bad:
             self.rejections["odometry"] += int(n_bad)
+        self.slip_rejections += int(n_slip)
         return self.state.copy()
 
     def _set_output_cov(self) -> None:

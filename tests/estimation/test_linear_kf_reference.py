@@ -37,6 +37,7 @@ class ReferenceLinearKF:
     def reset(self, x0: np.ndarray | None) -> None:
         c = self.c
         self.rejections = dict.fromkeys(LinearKF.rejection_reasons, 0)
+        self.slips = 0
         self.aligned, self.started = x0 is not None, False
         x0 = np.zeros(12) if x0 is None else np.asarray(x0, dtype=float)
         self.s = np.r_[x0[3:6], x0[9:12], np.zeros(12)]
@@ -108,8 +109,22 @@ class ReferenceLinearKF:
                     good[self.leg_of_row]
                     & np.r_[np.ones(24, bool), [c.foot_height_measurement] * 4]
                 )
+                # slip gate: a leg in contact whose velocity (x, y) disagrees with the
+                # prediction is out of contact for this tick (swing R, swing foot noise)
+                g_leg = 1 + (1 - trust) * (c.swing_r_scale - 1)
+                for i in range(4):
+                    if c.slip_gate is None or trust[i] <= 0 or not good[i]:
+                        continue
+                    a = 12 + 3 * i
+                    Sv = self.P[3:5, 3:5] + self.R[a : a + 2, a : a + 2] * g_leg[i]
+                    d = v_leg[i, :2] - self.s[3:5]
+                    if d @ np.linalg.solve(Sv, d) > c.slip_gate:
+                        self.slips += 1
+                        g_leg[i] = c.swing_r_scale
+                        f = slice(6 + 3 * i, 9 + 3 * i)
+                        self.P[f, f] += self.Q[f, f] * (c.swing_q_scale - gq[6 + 3 * i])
                 if use.any():
-                    gr = (1 + (1 - trust) * (c.swing_r_scale - 1))[self.leg_of_row][use]
+                    gr = g_leg[self.leg_of_row][use]
                     H, Rm = self.H[use], self.R[np.ix_(use, use)] * np.sqrt(np.outer(gr, gr))
                     S = H @ self.P @ H.T + Rm
                     K = self.P @ H.T @ np.linalg.inv(S)
@@ -162,8 +177,13 @@ def _bad_inputs(log, k: int):
 @pytest.mark.parametrize("aligned", [True, False], ids=["x0", "no_x0"])
 @pytest.mark.parametrize(
     "config",
-    [LinearKFConfig(), LinearKFConfig(foot_height_measurement=True, touchdown_ramp=0.0)],
-    ids=["default", "foot_height_no_ramp"],
+    [
+        LinearKFConfig(),
+        LinearKFConfig(foot_height_measurement=True, touchdown_ramp=0.0),
+        LinearKFConfig(slip_gate=0.02),  # the gate fires on this walk
+        LinearKFConfig(slip_gate=None),
+    ],
+    ids=["default", "foot_height_no_ramp", "tight_slip_gate", "no_slip_gate"],
 )
 def test_compiled_filter_matches_the_numpy_reference(builtin_robot, flat_log, config, aligned, bad):
     kf = LinearKF(builtin_robot, config)
@@ -185,8 +205,11 @@ def test_compiled_filter_matches_the_numpy_reference(builtin_robot, flat_log, co
         np.testing.assert_allclose(kf.P, ref.P, rtol=1e-9, atol=1e-15, err_msg=f"tick {k}")
         np.testing.assert_allclose(kf.cov, ref.cov, rtol=1e-9, atol=1e-15, err_msg=f"tick {k}")
         assert kf.rejections == ref.rejections, f"tick {k}"
+        assert kf.slip_rejections == ref.slips, f"tick {k}"
     np.testing.assert_array_equal(kf.P, kf.P.T)
     if bad:
         assert all(kf.rejections[r] > 0 for r in ("orientation", "gyro", "accel", "joints"))
         assert kf.rejections["odometry"] > 0 and kf.rejections["numerical"] == 0
     assert worst < 1e-9
+    if config.slip_gate is not None and config.slip_gate < 0.1:
+        assert kf.slip_rejections > 20
