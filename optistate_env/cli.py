@@ -616,6 +616,8 @@ BENCH_HELP: dict[str, str] = {
     "endurance.workers": "processes for the cells (null: one per CPU)",
     "endurance.seed": "seed of each cell's first episode (episode k: seed + k)",
     "endurance.episode_seconds": "longest episode; a fall ends one sooner",
+    "endurance.pushes": "null, or each push's velocity change in m/s (in [0, 1]; 0.1 s, random "
+    "horizontal direction, every 3-5 s)",
 }
 BENCH_TYPES: dict[str, Any] = {
     "only": str | list[str] | None,
@@ -623,6 +625,7 @@ BENCH_TYPES: dict[str, Any] = {
     "endurance.workers": int | None,
     "endurance.terrains": str | list[str],
     "endurance.feedbacks": str | list[str],
+    "endurance.pushes": float | None,
 }
 
 

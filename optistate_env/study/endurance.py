@@ -211,6 +211,7 @@ def endurance(
             "seconds": seconds,
             "seed": seed,
             "episode_seconds": episode_seconds,
+            "env_options": env_options,
             "workers": n,
         },
         "table": table,

@@ -149,6 +149,17 @@ def test_bad_settings_are_refused():
 
     with pytest.raises(ValueError, match=r"unknown setting\(s\) \['hours'\]"):
         bench_endurance(hours=1)
+    with pytest.raises(ValueError, match=r"push_speed: expected a number in \[0.0, 1.0\]"):
+        bench_endurance(seconds=1.0, terrains="flat", feedbacks="truth", pushes=2.0)
+
+
+def test_the_bench_pushes_every_cell_when_asked():
+    from optistate_env.bench.endurance import bench_endurance
+
+    out = bench_endurance(seconds=12.0, terrains="flat", feedbacks="truth", pushes=0.3, workers=1)
+    (row,) = out["table"]
+    assert 2 <= row["pushes"] <= 4  # the first after 1 s + U(3, 5) s, then every 3-5 s
+    assert row["push_recovery"] == 1.0 and row["falls"] == 0
 
 
 def test_a_short_grid_runs_every_cell():
