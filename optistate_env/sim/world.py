@@ -39,6 +39,12 @@ from optistate_env.sim.terrain import TERRAIN_GEOM, Terrain, TerrainConfig, terr
 __all__ = ["POSE_LIMIT", "World", "WorldConfig", "check_pose"]
 
 
+FRICTION_CONES = {
+    "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC,
+    "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL,
+}
+
+
 @dataclass(frozen=True)
 class WorldConfig:
     """Physics and sensor settings of a world."""
@@ -50,8 +56,21 @@ class WorldConfig:
     randomize_terrain: bool = True  # draw terrain parameters from the seed at each reset
     fall_height_fraction: float = 0.45  # fallen when base height < this × standing height
     fall_tilt: float = 1.0  # rad, fallen when |roll| or |pitch| exceeds it
+    # MuJoCo's friction cone. "elliptic": Coulomb friction, the same μ in every horizontal
+    # direction. "pyramidal" (MuJoCo's default, and this world's before the endurance issue) is
+    # the convex hull of n ± μ t₁, n ± μ t₂: a diamond in the tangent plane, so a foot pushed
+    # along the diagonal of its contact frame slides at μ/√2 (a box on μ = 0.2 ground slid at a
+    # force ratio 0.15 at 45°, held to 0.19 along an axis), and the MPC's square pyramid
+    # (|f_x|, |f_y| ≤ 0.15 f_z, corners at 0.21) asked slippery ground for more than it had:
+    # the 50 kg test robot fell about once a minute there, the truth fed (issue 19,
+    # docs/study.md). The world's choice overrides the robot file's.
+    friction_cone: str = "elliptic"
 
     def __post_init__(self) -> None:
+        if self.friction_cone not in FRICTION_CONES:
+            raise ValueError(
+                f"friction_cone: expected one of {list(FRICTION_CONES)}, got {self.friction_cone!r}"
+            )
         if not (isinstance(self.physics_dt, float) and 1e-4 <= self.physics_dt <= 0.01):
             raise ValueError(
                 f"physics_dt: expected a float in [1e-4, 0.01] s, got {self.physics_dt!r}"
@@ -157,6 +176,7 @@ class World:
         terrain = Terrain(terrain_cfg, rng)
         spec = self.robot.spec.copy()
         spec.option.timestep = self.config.physics_dt
+        spec.option.cone = FRICTION_CONES[self.config.friction_cone]
         terrain.add_to(spec)
         spec.worldbody.add_light(pos=[0.0, 0.0, 5.0], dir=[0.0, 0.0, -1.0])
         try:

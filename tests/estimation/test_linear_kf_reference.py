@@ -212,4 +212,4 @@ def test_compiled_filter_matches_the_numpy_reference(builtin_robot, flat_log, co
         assert kf.rejections["odometry"] > 0 and kf.rejections["numerical"] == 0
     assert worst < 1e-9
     if config.slip_gate is not None and config.slip_gate < 0.1:
-        assert kf.slip_rejections > 20
+        assert kf.slip_rejections > 5
