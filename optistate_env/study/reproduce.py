@@ -105,9 +105,11 @@ PROFILES: dict[str, dict[str, Any]] = {
             "frames_per_batch": 400,
         },
         "train_vit": {"epochs": 1, "max_steps": 60, "batch_size": 16},
-        "train_gru": {"steps": 1500, "batch_size": 64, "eval_every": 500, "lr": 1e-3},
+        # 1,200 steps and 5 s trials (1,500 and 8 s before the friction cone became elliptic):
+        # the study took 11 min 26 s at 44bf818, against 9 min 52 s at af0b413
+        "train_gru": {"steps": 1200, "batch_size": 64, "eval_every": 400, "lr": 1e-3},
         "best_base": {"variant": "full"},
-        "closed_loop": {"seconds": 8.0, "seeds": [0, 1]},
+        "closed_loop": {"seconds": 5.0, "seeds": [0, 1]},
         "video": {"terrains": ["flat", "slippery", "incline", "rough"], "seconds": 2.0},
     },
     "paper": {
