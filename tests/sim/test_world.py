@@ -112,3 +112,41 @@ def test_motor_steps_reusing_the_sensor_forward_match_plain_mj_step(builtin_robo
     np.testing.assert_array_equal(worlds[0].data.qvel, worlds[1].data.qvel)
     f0, f1 = (w.fallen(w.true_state()) for w in worlds)
     assert f0 == f1 == worlds[0].fallen()
+
+
+def _box_speed_after_push(cone: str, angle_deg: float, ratio: float) -> float:
+    """A 1 kg box on μ = 0.2 ground pushed horizontally at ``ratio`` × its weight for 1 s."""
+    from optistate_env.sim.world import FRICTION_CONES
+
+    m = mujoco.MjModel.from_xml_string(
+        """<mujoco><option timestep="0.001"/><worldbody>
+        <geom type="plane" size="5 5 0.1" friction="0.2 0.005 0.0001" priority="1"/>
+        <body pos="0 0 0.03"><freejoint/><geom type="box" size="0.03 0.03 0.03" mass="1"/></body>
+        </worldbody></mujoco>"""
+    )
+    m.opt.cone = FRICTION_CONES[cone]
+    d = mujoco.MjData(m)
+    a = np.radians(angle_deg)
+    for _ in range(1000):
+        d.xfrc_applied[1, :3] = ratio * 9.81 * np.array([np.cos(a), np.sin(a), 0.0])
+        mujoco.mj_step(m, d)
+    return float(np.linalg.norm(d.qvel[:2]))
+
+
+def test_the_elliptic_cone_holds_the_same_friction_in_every_direction():
+    # the pyramidal cone's diamond slides at mu/sqrt(2) along its diagonal (docs/world.md)
+    assert _box_speed_after_push("pyramidal", 0.0, 0.17) < 0.01
+    assert _box_speed_after_push("pyramidal", 45.0, 0.17) > 0.1
+    for angle in (0.0, 45.0):
+        assert _box_speed_after_push("elliptic", angle, 0.17) < 0.01
+        assert _box_speed_after_push("elliptic", angle, 0.25) > 0.1
+
+
+def test_the_world_uses_the_configured_friction_cone(builtin_robot):
+    assert World(builtin_robot, terrain="flat").model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
+    old = World(builtin_robot, terrain="flat", config=WorldConfig(friction_cone="pyramidal"))
+    assert old.model.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
+    with pytest.raises(
+        ValueError, match=r"friction_cone: expected one of \['elliptic', 'pyramidal'\]"
+    ):
+        WorldConfig(friction_cone="square")
