@@ -618,6 +618,8 @@ BENCH_HELP: dict[str, str] = {
     "endurance.episode_seconds": "longest episode; a fall ends one sooner",
     "endurance.pushes": "null, or each push's velocity change in m/s (in [0, 1]; 0.1 s, random "
     "horizontal direction, every 3-5 s)",
+    "endurance.cells_dir": "null, or a folder: each cell's JSON written as it ends; a cell "
+    "already there with the same settings is taken, not walked again",
 }
 BENCH_TYPES: dict[str, Any] = {
     "only": str | list[str] | None,
@@ -626,6 +628,7 @@ BENCH_TYPES: dict[str, Any] = {
     "endurance.terrains": str | list[str],
     "endurance.feedbacks": str | list[str],
     "endurance.pushes": float | None,
+    "endurance.cells_dir": str | None,
 }
 
 

@@ -10,7 +10,9 @@ MPC (16 simulated hours: about an hour and a half on two cores). ``endurance.sec
 velocity change of that many m/s (impulse ``0.3 × m × 1 m/s`` for 0.3) over 0.1 s in a random
 horizontal direction, every 3–5 s (:class:`~optistate_env.sim.disturbances.Disturbances`, whose
 ranges it is checked against: ``push_speed`` in [0, 1] m/s); the table then counts the pushes and
-those recovered (no fall within 2 s of a push's start).
+those recovered (no fall within 2 s of a push's start). ``endurance.cells_dir=DIR`` writes each
+cell to ``DIR`` as it ends, and a second run with the same folder takes the finished cells back
+instead of walking them again.
 
 >>> from optistate_env.bench.endurance import bench_endurance
 >>> out = bench_endurance(seconds=60, terrains="flat", feedbacks="truth", pushes=0.3, workers=1)
@@ -32,6 +34,7 @@ ENDURANCE_DEFAULTS: dict[str, Any] = {
     "seed": 0,
     "episode_seconds": 600.0,
     "pushes": None,  # m/s: each push's velocity change, every 3-5 s over 0.1 s; None: none
+    "cells_dir": None,  # a folder: each cell's JSON is written there as it ends, and reused
 }
 
 PUSH_EVERY = (3.0, 5.0)  # s, between the starts of two pushes
@@ -71,4 +74,5 @@ def bench_endurance(**settings: Any) -> dict[str, Any]:
         episode_seconds=float(s["episode_seconds"]),
         workers=s["workers"],
         env_options=options,
+        cells_dir=s["cells_dir"],
     )

@@ -22,17 +22,23 @@ froude_scaled`).
 >>> cell["falls_per_hour"], cell["vel_rmse"], [f["cause"] for f in cell["falls"]]
 
 :func:`endurance` runs a grid of cells over worker processes; ``optistate bench only=endurance``
-runs it (:mod:`optistate_env.bench.endurance`).
+runs it (:mod:`optistate_env.bench.endurance`). With ``cells_dir``, each cell is written there as
+one JSON file the moment it ends (``<robot>__<terrain>__<feedback>.json``), so a grid stopped
+after hours keeps every finished cell, and a grid started again with the same ``cells_dir``
+takes the cells already there whose settings match (seconds, seed, episode length, env options)
+instead of walking them again.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import multiprocessing as mp
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -166,7 +172,53 @@ def endurance_cell(
 
 def _run_cell(args: tuple) -> dict[str, Any]:
     *cell, options = args
-    return endurance_cell(*cell, env_options=options)
+    out = endurance_cell(*cell, env_options=options)
+    out["settings"] = _cell_settings(args)
+    return out
+
+
+def _cell_settings(job: tuple) -> dict[str, Any]:
+    """What a cell's result depends on, as written in its file (and compared on resume)."""
+    terrain, feedback, robot, seconds, seed, episode_seconds, options = job
+    return {"terrain": terrain, "feedback": feedback, "robot": robot or "builtin",
+            "seconds": float(seconds), "seed": int(seed),
+            "episode_seconds": float(episode_seconds), "env_options": options}  # fmt: skip
+
+
+def _cell_path(cells_dir: Path, job: tuple) -> Path:
+    terrain, feedback, robot = job[:3]
+    name = "builtin" if robot is None else Path(str(robot)).stem
+    return cells_dir / f"{name}__{terrain}__{feedback}.json"
+
+
+def _finished(cells_dir: Path | None, job: tuple) -> dict[str, Any] | None:
+    """The cell already in ``cells_dir`` for ``job`` when its settings match; else None (a file
+    with other settings, or one that does not parse, is logged and walked again)."""
+    if cells_dir is None:
+        return None
+    path = _cell_path(cells_dir, job)
+    if not path.exists():
+        return None
+    try:
+        cell = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        log.warning("endurance: %s does not parse (%s); walking the cell again", path, exc)
+        return None
+    # through JSON, so that tuples and lists in the env options compare alike
+    if cell.get("settings") != json.loads(json.dumps(_cell_settings(job))):
+        log.warning("endurance: %s has other settings; walking the cell again", path)
+        return None
+    log.info("endurance: %s taken from %s", "/".join(map(str, job[:2])), path)
+    return cell
+
+
+def _write(cells_dir: Path | None, job: tuple, cell: dict[str, Any]) -> None:
+    if cells_dir is None:
+        return
+    path = _cell_path(cells_dir, job)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(cell, indent=1))
+    tmp.replace(path)  # whole or not at all
 
 
 def endurance(
@@ -178,24 +230,37 @@ def endurance(
     episode_seconds: float = 600.0,
     workers: int | None = None,
     env_options: dict[str, Any] | None = None,
+    cells_dir: str | Path | None = None,
 ) -> dict[str, Any]:
     """Every cell of terrains × feedbacks × robots (see :func:`endurance_cell`), over
-    ``workers`` processes (default: the machine's CPUs). Returns ``{"cells": [...], "table":
-    [...], "settings": {...}}``, the table one row a cell: falls per hour, tracking RMSE, left
-    the terrain, errors."""
+    ``workers`` processes (default: the machine's CPUs); ``cells_dir``: a folder each finished
+    cell is written to, and taken back from on a second run (module docstring). Returns
+    ``{"cells": [...], "table": [...], "settings": {...}}``, the table one row a cell: falls per
+    hour, tracking RMSE, left the terrain, errors."""
     names = terrain_list(terrains)
     fbs = [feedbacks] if isinstance(feedbacks, str) else list(feedbacks)
     fbs = [f for item in fbs for f in str(item).split(",") if f]
     rbs = [robots] if isinstance(robots, str) or robots is None else list(robots)
     jobs = [(t, f, r, seconds, seed, episode_seconds, env_options)
             for r in rbs for t in names for f in fbs]  # fmt: skip
-    n = max(1, min(len(jobs), workers or os.cpu_count() or 1))
+    folder = None if cells_dir is None else Path(cells_dir)
+    if folder is not None:
+        folder.mkdir(parents=True, exist_ok=True)
+    cells: list[dict[str, Any] | None] = [_finished(folder, j) for j in jobs]
+    todo = [i for i, c in enumerate(cells) if c is None]
+    n = max(1, min(len(todo), workers or os.cpu_count() or 1))
     t0 = time.perf_counter()
     if n == 1:
-        cells = [_run_cell(j) for j in jobs]
+        for i in todo:
+            cells[i] = _run_cell(jobs[i])
+            _write(folder, jobs[i], cells[i])
     else:
         with ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn")) as pool:
-            cells = list(pool.map(_run_cell, jobs))
+            futures = {pool.submit(_run_cell, jobs[i]): i for i in todo}
+            for fut in as_completed(futures):
+                i = futures[fut]
+                cells[i] = fut.result()
+                _write(folder, jobs[i], cells[i])
     table = [{"robot": c["robot"], "terrain": c["terrain"], "feedback": c["feedback"],
               "hours": c["simulated_seconds"] / 3600.0, "falls": c["n_falls"],
               "falls_per_hour": c["falls_per_hour"], "vel_rmse_mean": c["vel_rmse_mean"],
@@ -213,6 +278,8 @@ def endurance(
             "episode_seconds": episode_seconds,
             "env_options": env_options,
             "workers": n,
+            "cells_dir": None if folder is None else str(folder),
+            "cells_taken": len(jobs) - len(todo),
         },
         "table": table,
         "cells": cells,

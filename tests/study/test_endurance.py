@@ -3,6 +3,7 @@ section and its settings."""
 
 from __future__ import annotations
 
+import json
 import math
 from types import SimpleNamespace
 
@@ -189,3 +190,35 @@ def test_pushes_are_recovered_while_trotting():
     cell = endurance_cell("rough", "truth", seconds=120.0, seed=100, env_options=push)
     assert cell["pushes"] >= 20
     assert cell["push_recovery"] == 1.0, cell["falls"]
+
+
+def test_finished_cells_are_written_at_once_and_taken_back(monkeypatch, tmp_path):
+    """A grid with cells_dir writes each cell as it ends; run again, it walks only the cells
+    whose file is missing or was written with other settings."""
+    walked = []
+
+    def fake_trial(estimator, terrain, seed, seconds, **kw):
+        walked.append((terrain, kw["feedback"], seconds))
+        return {"fell": False, "left_terrain": False, "seconds": seconds,
+                "vel_rmse": [0.1, 0.2, 0.3], "vel_ticks": 10, "substituted_ticks": 0,
+                "mpc_fallbacks": 0, "pushes": []}  # fmt: skip
+
+    monkeypatch.setattr(endurance_mod, "run_trial", fake_trial)
+    out = endurance(terrains="flat,rough", feedbacks="truth", seconds=5.0, workers=1,
+                    cells_dir=tmp_path)  # fmt: skip
+    files = sorted(p.name for p in tmp_path.iterdir())
+    assert files == ["builtin__flat__truth.json", "builtin__rough__truth.json"]
+    assert len(walked) == 2 and out["settings"]["cells_taken"] == 0
+    (tmp_path / "builtin__rough__truth.json").unlink()  # as if stopped during that cell
+    again = endurance(terrains="flat,rough", feedbacks="truth", seconds=5.0, workers=1,
+                      cells_dir=tmp_path)  # fmt: skip
+    assert walked[2:] == [("rough", "truth", 5.0)] and again["settings"]["cells_taken"] == 1
+    assert [r["terrain"] for r in again["table"]] == ["flat", "rough"]  # the grid's order
+    # the flat cell read back whole (through JSON: push_recovery is NaN without pushes)
+    assert json.dumps(again["cells"][0]) == json.dumps(out["cells"][0])
+    # other settings (a longer walk): the file is not taken
+    endurance(terrains="flat", feedbacks="truth", seconds=6.0, workers=1, cells_dir=tmp_path)
+    assert walked[3:] == [("flat", "truth", 6.0)]
+    (tmp_path / "builtin__flat__truth.json").write_text("{not json")
+    endurance(terrains="flat", feedbacks="truth", seconds=6.0, workers=1, cells_dir=tmp_path)
+    assert walked[4:] == [("flat", "truth", 6.0)]
