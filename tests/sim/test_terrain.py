@@ -95,10 +95,58 @@ def test_rough_height_field_bumps_and_softness():
     assert np.max(np.abs(ray - ours)) < 0.1 * c.bump_height
     assert 0.02 < np.ptp(ray) <= c.bump_height + 1e-6  # bumps of a few cm
     g = mujoco.mj_name2id(w.model, mujoco.mjtObj.mjOBJ_GEOM, "optistate_terrain")
-    assert w.model.geom_solref[g, 0] == pytest.approx(0.03)  # softer than MuJoCo's 0.02
+    assert w.model.geom_solref[g, 0] == pytest.approx(0.02)  # MuJoCo's default (prism walls)
 
 
 def test_all_terrains_build(builtin_robot):
     for kind in TERRAINS:
         w = World(robot=builtin_robot, terrain=TerrainConfig(kind=kind), seed=0)
         assert w.model.ngeom > 0
+
+
+def _tilted_force_share(monkeypatch, softness: float, seconds: float = 8.0) -> float:
+    """Share of the feet's normal contact force, over a truth-fed trot on rough ground (seed 0,
+    random commands), that comes through contact normals tilted more than 25° from the
+    terrain's own surface normal (its slopes are a few degrees)."""
+    import gymnasium as gym
+
+    import optistate_env.sim.terrain as terrain_mod
+
+    monkeypatch.setitem(terrain_mod._DEFAULTS["rough"], "softness", softness)
+    env = gym.make("OptiState/ClosedLoop-v0", terrain="rough", episode_seconds=seconds,
+                   command="random", feedback="truth")  # fmt: skip
+    core = env.unwrapped
+    _, info = env.reset(seed=0)
+    w = core.world
+    assert w.model.geom_solref[w.terrain._geom, 0] == pytest.approx(softness)
+    feet = set(int(g) for g in w.index.foot_geoms)
+    f6, tilted, total, h = np.zeros(6), 0.0, 0.0, 1e-3
+    while True:
+        _, _, term, trunc, info = env.step(np.asarray(info["true_state"], dtype=np.float32))
+        d = w.data
+        for i in range(d.ncon):
+            c = d.contact[i]
+            if int(c.geom1) not in feet and int(c.geom2) not in feet:
+                continue
+            x, y = c.pos[0], c.pos[1]
+            z = w.terrain.height
+            n = np.array([z(x - h, y) - z(x + h, y), z(x, y - h) - z(x, y + h), 2 * h])
+            mujoco.mj_contactForce(w.model, d, i, f6)
+            total += f6[0]
+            if abs(c.frame[:3] @ n) / np.linalg.norm(n) < np.cos(np.radians(25.0)):
+                tilted += f6[0]
+        if term or trunc:
+            break
+    env.close()
+    assert not info["fell"]
+    return tilted / total
+
+
+def test_rough_ground_holds_the_feet_through_its_surface_not_its_prism_walls(monkeypatch):
+    """MuJoCo collides a height field as one triangular prism per grid triangle (4 cm cells
+    here, each prism's inscribed circle 1.2 cm across for a 2 cm foot). A foot sunk deep enough
+    also meets the walls between prisms, whose normals are horizontal, and their friction holds
+    it down: at the old softness (solref 0.03 s) a fifth of the feet's normal force came that
+    way, and filter-fed walks fell with a swing foot stuck in the ground (docs/world.md)."""
+    assert _tilted_force_share(monkeypatch, terrain_config("rough").softness) < 0.08
+    assert _tilted_force_share(monkeypatch, 0.03) > 0.15  # the old terrain: the check can fail
