@@ -144,7 +144,7 @@ def _tilted_force_share(monkeypatch, softness: float, seconds: float = 8.0) -> f
 
 def test_rough_ground_holds_the_feet_through_its_surface_not_its_prism_walls(monkeypatch):
     """MuJoCo collides a height field as one triangular prism per grid triangle (4 cm cells
-    here, each prism's inscribed circle 1.2 cm across for a 2 cm foot). A foot sunk deep enough
+    here: each prism's inscribed circle is 1.2 cm in radius, a foot 2 cm). A foot sunk deep enough
     also meets the walls between prisms, whose normals are horizontal, and their friction holds
     it down: at the old softness (solref 0.03 s) a fifth of the feet's normal force came that
     way, and filter-fed walks fell with a swing foot stuck in the ground (docs/world.md)."""
