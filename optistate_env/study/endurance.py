@@ -48,6 +48,7 @@ from optistate_env.robots.robot import load_robot
 from optistate_env.robots.scale import length_ratio
 from optistate_env.sim.commands import CommandConfig
 from optistate_env.sim.terrain import terrain_list
+from optistate_env.study.leaderboard import code_version
 from optistate_env.study.trial import run_trial
 
 __all__ = ["endurance", "endurance_cell"]
@@ -191,9 +192,11 @@ def _cell_path(cells_dir: Path, job: tuple) -> Path:
     return cells_dir / f"{name}__{terrain}__{feedback}.json"
 
 
-def _finished(cells_dir: Path | None, job: tuple) -> dict[str, Any] | None:
+def _finished(cells_dir: Path | None, job: tuple, code: str) -> dict[str, Any] | None:
     """The cell already in ``cells_dir`` for ``job`` when its settings match; else None (a file
-    with other settings, or one that does not parse, is logged and walked again)."""
+    with other settings, or one that does not parse, is logged and walked again). A cell made
+    by other code (its ``code``, :func:`~optistate_env.study.leaderboard.code_version`) is taken
+    with a warning: delete its file to walk it again."""
     if cells_dir is None:
         return None
     path = _cell_path(cells_dir, job)
@@ -208,13 +211,17 @@ def _finished(cells_dir: Path | None, job: tuple) -> dict[str, Any] | None:
     if cell.get("settings") != json.loads(json.dumps(_cell_settings(job))):
         log.warning("endurance: %s has other settings; walking the cell again", path)
         return None
+    if cell.get("code") != code:
+        log.warning("endurance: %s was made by code %s, this is %s; taken (delete it to walk "
+                    "the cell again)", path, cell.get("code"), code)  # fmt: skip
     log.info("endurance: %s taken from %s", "/".join(map(str, job[:2])), path)
     return cell
 
 
-def _write(cells_dir: Path | None, job: tuple, cell: dict[str, Any]) -> None:
+def _write(cells_dir: Path | None, job: tuple, cell: dict[str, Any], code: str) -> None:
     if cells_dir is None:
         return
+    cell["code"] = code
     path = _cell_path(cells_dir, job)
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(cell, indent=1))
@@ -246,21 +253,22 @@ def endurance(
     folder = None if cells_dir is None else Path(cells_dir)
     if folder is not None:
         folder.mkdir(parents=True, exist_ok=True)
-    cells: list[dict[str, Any] | None] = [_finished(folder, j) for j in jobs]
+    code = code_version() if folder is not None else ""
+    cells: list[dict[str, Any] | None] = [_finished(folder, j, code) for j in jobs]
     todo = [i for i, c in enumerate(cells) if c is None]
     n = max(1, min(len(todo), workers or os.cpu_count() or 1))
     t0 = time.perf_counter()
     if n == 1:
         for i in todo:
             cells[i] = _run_cell(jobs[i])
-            _write(folder, jobs[i], cells[i])
+            _write(folder, jobs[i], cells[i], code)
     else:
         with ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn")) as pool:
             futures = {pool.submit(_run_cell, jobs[i]): i for i in todo}
             for fut in as_completed(futures):
                 i = futures[fut]
                 cells[i] = fut.result()
-                _write(folder, jobs[i], cells[i])
+                _write(folder, jobs[i], cells[i], code)
     table = [{"robot": c["robot"], "terrain": c["terrain"], "feedback": c["feedback"],
               "hours": c["simulated_seconds"] / 3600.0, "falls": c["n_falls"],
               "falls_per_hour": c["falls_per_hour"], "vel_rmse_mean": c["vel_rmse_mean"],

@@ -192,7 +192,7 @@ def test_pushes_are_recovered_while_trotting():
     assert cell["push_recovery"] == 1.0, cell["falls"]
 
 
-def test_finished_cells_are_written_at_once_and_taken_back(monkeypatch, tmp_path):
+def test_finished_cells_are_written_at_once_and_taken_back(monkeypatch, tmp_path, caplog):
     """A grid with cells_dir writes each cell as it ends; run again, it walks only the cells
     whose file is missing or was written with other settings."""
     walked = []
@@ -219,6 +219,14 @@ def test_finished_cells_are_written_at_once_and_taken_back(monkeypatch, tmp_path
     # other settings (a longer walk): the file is not taken
     endurance(terrains="flat", feedbacks="truth", seconds=6.0, workers=1, cells_dir=tmp_path)
     assert walked[3:] == [("flat", "truth", 6.0)]
+    # a cell made by other code is taken, with a warning naming both versions
+    path = tmp_path / "builtin__flat__truth.json"
+    old = json.loads(path.read_text())
+    assert old["code"] == out["cells"][0]["code"]
+    path.write_text(json.dumps(old | {"code": "0123456789ab"}))
+    with caplog.at_level("WARNING"):
+        endurance(terrains="flat", feedbacks="truth", seconds=6.0, workers=1, cells_dir=tmp_path)
+    assert len(walked) == 4 and "made by code 0123456789ab" in caplog.text
     (tmp_path / "builtin__flat__truth.json").write_text("{not json")
     endurance(terrains="flat", feedbacks="truth", seconds=6.0, workers=1, cells_dir=tmp_path)
     assert walked[4:] == [("flat", "truth", 6.0)]
