@@ -63,4 +63,5 @@ checkpoint:
   dir: null           # null: logger.out; best.pt (lowest held-out loss) and last.pt
   eval_every: 1000
   eval_max_windows: null  # null: every held-out window
+  patience: null      # stop after this many validations without a lower loss (null: never)
   resume: null        # a checkpoint to continue (same config, data and normaliser)

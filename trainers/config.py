@@ -113,6 +113,7 @@ class GRUCheckpoint:
     dir: str | None = MISSING
     eval_every: int = MISSING
     eval_max_windows: int | None = MISSING
+    patience: int | None = MISSING
     resume: str | None = MISSING
 
 

@@ -73,6 +73,12 @@ class GradientShard:
         for t in model.state_dict().values():
             dist.broadcast(t, src=0)
 
+    def agree(self, stop: bool) -> bool:
+        """Rank 0's ``stop`` on every worker (each calls it at the same step)."""
+        flag = torch.tensor([1 if stop else 0], dtype=torch.int64)
+        dist.broadcast(flag, src=0)
+        return bool(flag.item())
+
     def shares(self, mu_only: torch.Tensor | None, rows: slice, batch_size: int) -> tuple:
         """(state, μ) fractions of the global batch's rows in each term that ``rows`` hold."""
         if mu_only is None:

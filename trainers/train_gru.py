@@ -12,7 +12,8 @@ with OmegaConf, typed by :class:`trainers.config.GRURecipe`. Config groups: ``da
 window, split),
 ``model`` (:class:`~optistate_env.learning.gru.GRUConfig`), ``optim`` (paper: Adam, lr 1e-5,
 weight decay 1e-5, batch 64), ``loss``, ``logger`` (TorchRL ``CSVLogger``), ``checkpoint``
-(best + last, validation interval, resume). Training windows are sampled by ``SliceSampler``
+(best + last, validation interval, ``patience``: stop once that many validations in a row
+brought no lower loss, resume). Training windows are sampled by ``SliceSampler``
 (:func:`~optistate_env.data.loaders.window_batches`) from the training split; the normaliser is
 fitted on the training split only; validation runs on every window of the held-out split (one
 trajectory per terrain). Writes ``{checkpoint.dir or out}/{best,last}.pt``, the CSV logs under
@@ -139,6 +140,8 @@ SETTINGS_HELP: dict[str, str] = {
     "checkpoint.dir": "folder for best.pt and last.pt (null: logger.out)",
     "checkpoint.eval_every": "steps between validations (and checkpoints)",
     "checkpoint.eval_max_windows": "held-out windows scored per validation (null: all)",
+    "checkpoint.patience": "validations without a lower validation loss before training stops "
+    "(null: every step runs)",
     "checkpoint.resume": "a last.pt to continue from (same config, data and normaliser)",
 }
 
@@ -175,6 +178,7 @@ def check_config(cfg: dict[str, Any]) -> None:
     check_range("model.dropout", cfg["model"]["dropout"], at_least=0.0, below=1.0)
     check_range("checkpoint.eval_every", ck["eval_every"], at_least=1)
     check_range("checkpoint.eval_max_windows", ck["eval_max_windows"], at_least=1, nullable=True)
+    check_range("checkpoint.patience", ck["patience"], at_least=1, nullable=True)
     check_range("logger.log_every", cfg["logger"]["log_every"], at_least=1)
     check_range("gate.quantile", cfg["gate"]["quantile"], above=0.0, below=1.0)
     if cfg["gate"]["score"] not in GATE_SCORES:
@@ -474,7 +478,8 @@ def _train(cfg: dict[str, Any], shard: Any = None) -> dict[str, Any]:
     out = Path(cfg["logger"]["out"])
     ckdir = Path(ck["dir"]) if ck["dir"] else out
     data_key = {k: cfg["data"][k] for k in ("dataset", "window", "test_per_terrain", "split_seed")}
-    start, best = 0, math.inf
+    start, best, stale = 0, math.inf, 0  # stale: validations since the best one
+    patience = ck["patience"]
     if ck["resume"]:
         doc = load_checkpoint(ck["resume"])
         check_compatible(doc, mcfg, norm, data_key)
@@ -482,6 +487,7 @@ def _train(cfg: dict[str, Any], shard: Any = None) -> dict[str, Any]:
         if "optimizer" in doc:
             opt.load_state_dict(doc["optimizer"])
         start, best = int(doc["step"]), float(doc["metrics"].get("best_val_loss", math.inf))
+        stale = int(doc["metrics"].get("stale_validations", 0))
         if int(cfg["optim"]["steps"]) <= start:
             raise ValueError(
                 f"optim.steps: expected more than the {start} steps of the resumed checkpoint "
@@ -519,8 +525,9 @@ def _train(cfg: dict[str, Any], shard: Any = None) -> dict[str, Any]:
         initial=start,
         total=steps,
     )
-    running, t0, val_loss = [], time.perf_counter(), math.nan
+    running, t0, val_loss, ran = [], time.perf_counter(), math.nan, start
     for step in bar:
+        ran = step + 1
         td = next(batches)
         opt.zero_grad()
         if shard is None:
@@ -535,17 +542,19 @@ def _train(cfg: dict[str, Any], shard: Any = None) -> dict[str, Any]:
         opt.step()
         if sched is not None:
             sched.step()
+        validate = (step + 1) % every == 0 or step + 1 == steps
         if not main:
+            if validate and patience is not None and shard.agree(False):
+                break  # rank 0 stopped: the validation loss stopped improving
             continue
         running.append(loss_value)
-        last = step + 1 == steps
         if (step + 1) % log_every == 0:
             logger.log_scalar("train/loss", sum(running) / len(running), step + 1)
             logger.log_scalar("train/loss_mu", loss_mu, step + 1)
             logger.log_scalar("train/lr", opt.param_groups[0]["lr"], step + 1)
             bar.set_postfix(loss=f"{sum(running) / len(running):.4g}", val=f"{val_loss:.4g}")
             running = []
-        if (step + 1) % every == 0 or last:
+        if validate:
             val_loss = _window_loss(model, val_w, mu_w, mu_loss)
             m = _evaluate(model, val_w)
             logger.log_scalar("val/loss", val_loss, step + 1)
@@ -554,6 +563,8 @@ def _train(cfg: dict[str, Any], shard: Any = None) -> dict[str, Any]:
             gate = make_gate(cfg, model, train_w, train_ids)
             state = {"optimizer": opt.state_dict(), "gate": gate, **encoder_record}
             metrics = {"val_loss": val_loss, "val_rmse_mean": m["rmse_gru"]["mean"]}
+            stale = 0 if val_loss < best else stale + 1
+            metrics["stale_validations"] = stale
             if val_loss < best:
                 best = val_loss
                 save_checkpoint(
@@ -567,6 +578,14 @@ def _train(cfg: dict[str, Any], shard: Any = None) -> dict[str, Any]:
             save_checkpoint(
                 ckdir / "last.pt", model, cfg, step + 1, {**metrics, "best_val_loss": best}, state
             )
+            if patience is not None:
+                stop = stale >= patience
+                if shard is not None:
+                    stop = shard.agree(stop)
+                if stop:
+                    log.info("step %d: no lower validation loss in %d validations (best %.5g): "
+                             "stopped", step + 1, stale, best)  # fmt: skip
+                    break
     if not main:
         return {}
     wall = time.perf_counter() - t0
@@ -576,6 +595,8 @@ def _train(cfg: dict[str, Any], shard: Any = None) -> dict[str, Any]:
         "base": mcfg.base,  # heldout_*'s rmse_kf is this filter's (the windows' x̂)
         "gate": make_gate(cfg, model, train_w, train_ids),
         "steps": steps,
+        "steps_run": ran,  # fewer than steps: stopped by checkpoint.patience
+        "stopped_early": ran < steps,
         "wall_seconds": wall,
         "train_loss_initial": initial_train_loss,
         "train_loss_final": final_train_loss,

@@ -16,8 +16,8 @@ Round ``k`` (0, 1, ...) of ``rounds``:
 3. **evaluate** it on the held-out dataset ``{out}/heldout``, collected once before round 0
    (``heldout_*`` settings: other seeds, start poses, commands and length than the rounds', the
    MPC fed by the OptiState KF): RMSE per component (``evaluate_heldout``, split ``all``), and
-   per trajectory ATE and RPE over 1 m (``trajectory_metrics``), beside the OptiState KF and
-   the linear KF on the same ticks.
+   per trajectory ATE and RPE over 1 m (its ``trajectory`` table, averaged), beside the
+   OptiState KF and the linear KF on the same ticks.
 4. write ``{out}/round_{k}/metrics.json`` (beside its ``best.pt``, ``last.pt``, ``train/`` and
    ``heldout/``), then ``{out}/rounds.json`` (atomically): the round is complete.
 
@@ -60,10 +60,7 @@ from optistate_env import estimators
 from optistate_env.data.collect import collect, collect_settings
 from optistate_env.data.dataset import open_dataset, settings_key
 from optistate_env.data.fanout import check_engine, ray_session
-from optistate_env.data.loaders import window_starts
 from optistate_env.envs.base import ENV_KWARGS
-from optistate_env.learning.policy import LearnedEstimator
-from optistate_env.metrics import trajectory_metrics
 from optistate_env.sim.terrain import terrain_list
 from optistate_env.study.heldout import evaluate_heldout
 from trainers.train_gru import check_config, make_config, train
@@ -112,7 +109,6 @@ DAGGER_TYPES: dict[str, Any] = {
 # settings that do not change what a run computes (a resume may change them)
 _RUN_ONLY = ("out", "resume", "progress", "workers", "engine", "address", "rounds", "beta",
              "betas")  # fmt: skip
-_WINDOW = ENV_KWARGS["window"]
 
 
 def beta_schedule(rounds: int, beta: float = 0.5, betas: list[float] | None = None) -> list[float]:
@@ -314,40 +310,6 @@ def _falls(dataset: str | Path, ids: list[int]) -> list[dict[str, Any]]:
     return out
 
 
-def _trajectory_measures(heldout: Path, checkpoint: Path) -> dict[str, dict[str, float]]:
-    """Mean over the held-out trajectories of ATE and RPE (1 m) of the GRU (windowed, from each
-    trajectory's first full window on), the OptiState KF and the linear KF on the same ticks."""
-    ds = open_dataset(heldout)
-    ticks = ds.ticks.to_tensordict()
-    model = LearnedEstimator.load(checkpoint)
-    per: dict[str, dict[str, list[float]]] = {}
-    for tid in ds.trajectory_ids().tolist():
-        rows = ticks[ticks["traj_id"] == tid]
-        starts = window_starts(rows["traj_id"], _WINDOW)
-        if len(starts) < 2:
-            continue
-        idx = starts[:, None] + torch.arange(_WINDOW)
-        last = idx[:, -1]
-        xbar, _ = model.estimate(rows["features"][idx].numpy())
-        ests = {
-            "gru": xbar,
-            "optistate_kf": rows["features"][last, :12].double().numpy(),
-            "linear_kf": rows["baseline_state"][last].double().numpy(),
-        }
-        truth, times = rows["true_state"][last].numpy(), rows["time"][last].numpy()
-        for label, x in ests.items():
-            m = trajectory_metrics(x, truth, times)
-            for name, v in (("ate_m", m.ate_m), ("rpe_1m", m.rpe_1m)):
-                per.setdefault(label, {}).setdefault(name, []).append(v)
-    return {
-        label: {
-            name: float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
-            for name, v in d.items()
-        }
-        for label, d in per.items()
-    }
-
-
 def _evaluate(heldout: Path, checkpoint: Path, round_dir: Path) -> dict[str, Any]:
     m = evaluate_heldout(heldout, {"gru": str(checkpoint)}, round_dir / "heldout", split="all")
     rmse = {label: by["all"] for label, by in m["rmse"].items()}
@@ -356,7 +318,7 @@ def _evaluate(heldout: Path, checkpoint: Path, round_dir: Path) -> dict[str, Any
         "rmse_mean": {label: r["mean"] for label, r in rmse.items()},
         "velocity_rmse": {label: float(np.mean([r[c] for c in vel])) for label, r in rmse.items()},
         "rmse": rmse,
-        "trajectory": _trajectory_measures(heldout, checkpoint),
+        "trajectory": {label: by["all"] for label, by in m["trajectory"].items()},
         "mu": m["mu"].get("gru"),
     }
 

@@ -20,7 +20,14 @@ Tables and keys use the instances' labels.
      "mu": {gru label: {"spearman": {component: rho, "mean": ...},
                         "within_mu": {component: fraction, "mean": ...}}},
      "base": {gru label: the base filter its windows' x̂ came from},
+     "trajectory": {label: {terrain | "all": {"ate_m", "rpe_1m", "drift_h_pct",
+                                              "vel_rmse", "trajectories"}}},
      "ticks": {terrain: n}}
+
+``trajectory``: :func:`~optistate_env.metrics.trajectory_metrics` of each held-out trajectory
+on the same ticks (from its first full window on), ``vel_rmse`` the mean of the three linear
+velocities' RMSE, averaged over a terrain's trajectories (``all``: over every trajectory; nan
+measures, e.g. no 1 m segment, left out of the mean).
 """
 
 from __future__ import annotations
@@ -43,7 +50,7 @@ from optistate_env.estimators import EstimatorSpec, parse_specs
 from optistate_env.learning.checkpoint import load_checkpoint
 from optistate_env.learning.gru import GRUConfig
 from optistate_env.learning.policy import LearnedEstimator
-from optistate_env.metrics import per_component, state_error, state_rmse
+from optistate_env.metrics import per_component, state_error, state_rmse, trajectory_metrics
 from optistate_env.robots.robot import load_robot
 
 __all__ = ["evaluate_heldout", "features_over", "plot_bars", "plot_mu_band", "plot_timeseries"]
@@ -207,6 +214,9 @@ def evaluate_heldout(
             d = per_component(100.0 * (r_ref - r) / np.maximum(r_ref, 1e-12))
             d["of_mean_rmse"] = float(100.0 * (r_ref.mean() - r.mean()) / max(r_ref.mean(), 1e-12))
             metrics[key][name] = d
+    metrics["trajectory"] = _trajectory_table(
+        est, truth, ticks["time"][last].numpy(), ticks["traj_id"][last].numpy(), terrain
+    )
     for name, mu in mus.items():
         err = np.abs(state_error(est[name], truth))
         metrics["mu"][name] = {
@@ -234,6 +244,45 @@ def evaluate_heldout(
         )
     metrics["plots"] = [p.name for p in plots]
     return metrics
+
+
+_TRAJECTORY_KEYS = ("ate_m", "rpe_1m", "drift_h_pct", "vel_rmse")
+_VELOCITY = [STATE_NAMES.index(c) for c in ("v_x", "v_y", "v_z")]
+
+
+def _trajectory_table(
+    est: dict[str, np.ndarray], truth: np.ndarray, times: np.ndarray, traj: np.ndarray,
+    terrain: np.ndarray,
+) -> dict[str, dict[str, dict[str, float]]]:  # fmt: skip
+    """Per estimator, per terrain and ``all``: the mean over the trajectories of their ATE,
+    RPE (1 m), horizontal drift and velocity RMSE."""
+    ids = list(dict.fromkeys(traj.tolist()))  # in the order of the ticks
+    table: dict[str, dict[str, dict[str, float]]] = {}
+    for label, x in est.items():
+        per: dict[str, list[dict[str, float]]] = {}
+        for tid in ids:
+            sel = traj == tid
+            if sel.sum() < 2:
+                continue
+            m = trajectory_metrics(x[sel], truth[sel], times[sel])
+            vel = float(np.mean(state_rmse(x[sel], truth[sel])[_VELOCITY]))
+            row = {"ate_m": m.ate_m, "rpe_1m": m.rpe_1m, "drift_h_pct": m.drift_h_pct,
+                   "vel_rmse": vel}  # fmt: skip
+            for where in (str(terrain[sel][0]), "all"):
+                per.setdefault(where, []).append(row)
+        table[label] = {
+            where: {
+                **{k: _nanmean([r[k] for r in rows]) for k in _TRAJECTORY_KEYS},
+                "trajectories": len(rows),
+            }
+            for where, rows in per.items()
+        }
+    return table
+
+
+def _nanmean(values: list[float]) -> float:
+    v = np.asarray(values, dtype=np.float64)
+    return float(np.mean(v[np.isfinite(v)])) if np.isfinite(v).any() else float("nan")
 
 
 def _plt():

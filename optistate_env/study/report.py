@@ -57,12 +57,28 @@ def _pct_table(pct: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _trajectory_table(table: dict[str, Any]) -> list[str]:
+    """Rows: estimators; columns: ATE / RPE (1 m) / velocity RMSE for each terrain, then all."""
+    wheres = list(next(iter(table.values())))
+    wheres = [w for w in wheres if w != "all"] + ["all"]
+    head = "| estimator | " + " | ".join(f"{w}: ATE / RPE / vel" for w in wheres) + " |"
+    lines = [head, "|---" * (len(wheres) + 1) + "|"]
+    for name, by in table.items():
+        cells = []
+        for w in wheres:
+            m = by.get(w)
+            cells.append("–" if m is None else
+                         f"{m['ate_m']:.3f} / {m['rpe_1m']:.3f} / {m['vel_rmse']:.3f}")  # fmt: skip
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def heldout_section(heldout: dict[str, Any]) -> list[str]:
     """Markdown of a held-out evaluation (:func:`optistate_env.study.heldout.evaluate_heldout`)."""
     L: list[str] = []
     ticks = heldout.get("ticks", {})
     L += [
-        "## Held-out trajectories (one per terrain)",
+        "## Held-out trajectories",
         "",
         "Ticks per terrain: " + ", ".join(f"{k} {v}" for k, v in ticks.items()) + ".",
         "",
@@ -70,6 +86,17 @@ def heldout_section(heldout: dict[str, Any]) -> list[str]:
         "",
     ]
     L += [*_rmse_table(heldout["rmse"]), ""]
+    if heldout.get("trajectory"):
+        L += [
+            "### Trajectory measures per terrain",
+            "",
+            "ATE (m, no alignment), RPE over 1 m segments of the true path (m) and velocity "
+            "RMSE (m/s, mean of v_x, v_y, v_z), each the mean over the terrain's held-out "
+            "trajectories (`docs/metrics.md`).",
+            "",
+            *_trajectory_table(heldout["trajectory"]),
+            "",
+        ]
     for key, title in (
         ("improvement_over_kf_pct", "over the OptiState KF alone"),
         ("improvement_over_baseline_pct", "over the baseline (linear) KF"),
@@ -98,11 +125,11 @@ def _models(study) -> dict[str, Any]:
     """The paper-faithful model and the best-base one (``choose_base``'s result)."""
     choice = study.doc["stages"].get("choose_base", {}).get("result")
     models = {"paper": {"label": "gru", "variant": "full", "base": "optistate_kf",
-                        "checkpoint": "gru/full/last.pt", "trained": True}}  # fmt: skip
+                        "checkpoint": "gru/full/best.pt", "trained": True}}  # fmt: skip
     if choice:
         models["best_base"] = {"label": choice["label"], "variant": choice["variant"],
                                "base": choice["base"], "trained": choice["trained"],
-                               "checkpoint": f"gru/{choice['gru']}/last.pt"}  # fmt: skip
+                               "checkpoint": f"gru/{choice['gru']}/best.pt"}  # fmt: skip
     return models
 
 

@@ -2,24 +2,33 @@
 
 Stages, in order (each records itself in ``study.json`` when done; a rerun skips done stages):
 
-1. ``collect``     TorchRL collectors write the dataset (depth frames, KF and baseline estimates)
-2. ``train_vit``   the ViT depth autoencoder
-3. ``encode``      latents for every depth frame
-4. ``choose_base`` the best classical filter (``optistate_kf``, ``linear_kf``, ``inekf``: the
-                   lowest mean RMSE over the 12 components) on the training trajectories only
-5. ``train_gru``   the GRU variants over the paper's KF: full, no_kf, no_vision (the paper's
+1. ``collect``     TorchRL collectors write the training dataset (depth frames, KF and baseline
+                   estimates): trajectories from the origin, the paper's commands
+2. ``collect_heldout`` the held-out dataset ``heldout/`` (one trajectory per terrain and held-out
+                   seed): longer than the training ones, from random start poses and headings,
+                   random commands, seeds no training trajectory has (so that no model is
+                   scored on trajectories it could have memorised, docs/study.md)
+3. ``train_vit``   the ViT depth autoencoder (on the training dataset)
+4. ``encode``      latents for every depth frame of both datasets
+5. ``choose_base`` the best classical filter (``optistate_kf``, ``linear_kf``, ``inekf``: the
+                   lowest mean RMSE over the 12 components) on the GRUs' training split only
+6. ``train_gru``   the GRU variants over the paper's KF: full, no_kf, no_vision (the paper's
                    ablation), and the best-base model: the profile's ``best_base`` variant over
                    the chosen filter (``model.base``; not trained again when that filter is the
-                   paper's KF: the paper model of that variant is it)
-6. ``evaluate``    held-out trajectories (one per terrain): RMSE per component for every
-                   estimator, % improvement over the KF and the baseline KF, μ calibration, plots
-7. ``closed_loop`` each estimator feeding the MPC on each terrain and seed
-8. ``video``       a GIF per terrain
-9. ``report``      ``report.md`` (tables and figures inline) and ``metrics.json``
+                   paper's KF: the paper model of that variant is it). Each is validated on a
+                   split of the training dataset (one trajectory per terrain), stops when that
+                   loss stops falling (``patience``) and is scored as its best checkpoint
+                   (``best.pt``): the validation split is not the held-out dataset
+7. ``evaluate``    the held-out dataset: RMSE per component for every estimator, % improvement
+                   over the KF and the baseline KF, ATE, RPE (1 m), drift and velocity RMSE per
+                   terrain, μ calibration, plots
+8. ``closed_loop`` each estimator feeding the MPC on each terrain and seed
+9. ``video``       a GIF per terrain
+10. ``report``     ``report.md`` (tables and figures inline) and ``metrics.json``
 
 Profiles: ``tiny`` (CI smoke test, about two minutes), ``quick`` (minutes on 2 cores), ``paper``
-(16 training trajectories of 90 s across the four terrains plus 4 held-out, one per terrain;
-random commands except straight runs on slippery and incline).
+(20 training trajectories of 90 s across the four terrains, 4 of them the validation split;
+random commands except straight runs on slippery and incline; 4 held-out trajectories of 180 s).
 
 A folder given to resume must be a study folder of the same profile and settings; anything else
 is refused with the reason and nothing is overwritten.
@@ -59,7 +68,6 @@ from optistate_env.data.collect import collect
 from optistate_env.data.dataset import open_dataset
 from optistate_env.data.encode import encode_dataset
 from optistate_env.data.fanout import check_engine, fan_out, ray_session
-from optistate_env.data.loaders import split_trajectories
 from optistate_env.estimators import EstimatorSpec
 from optistate_env.metrics import per_component, state_rmse
 from optistate_env.sim.terrain import terrain_list
@@ -90,8 +98,15 @@ PROFILES: dict[str, dict[str, Any]] = {
             "workers": 1,
             "frames_per_batch": 100,
         },
+        "heldout": {"trajectories": 1, "seconds": 2.0},
         "train_vit": {"epochs": 1, "max_steps": 2, "batch_size": 8},
-        "train_gru": {"steps": 30, "batch_size": 16, "eval_every": 30, "lr": 1e-3},
+        "train_gru": {
+            "steps": 30,
+            "batch_size": 16,
+            "eval_every": 30,
+            "lr": 1e-3,
+            "patience": None,
+        },
         "best_base": {"variant": "no_vision"},
         "closed_loop": {"seconds": 1.0, "seeds": [0]},
         "video": {"terrains": ["flat"], "seconds": 0.5},
@@ -99,15 +114,22 @@ PROFILES: dict[str, dict[str, Any]] = {
     "quick": {
         "collect": {
             "terrains": "all",
-            "trajectories": 2,
+            "trajectories": 3,  # 2 train, 1 the validation split
             "seconds": 8.0,
             "workers": 2,
             "frames_per_batch": 400,
         },
+        "heldout": {"trajectories": 1, "seconds": 16.0},
         "train_vit": {"epochs": 1, "max_steps": 60, "batch_size": 16},
         # 1,200 steps and 5 s trials (1,500 and 8 s before the friction cone became elliptic):
         # the study took 11 min 26 s at 44bf818, against 9 min 52 s at af0b413
-        "train_gru": {"steps": 1200, "batch_size": 64, "eval_every": 400, "lr": 1e-3},
+        "train_gru": {
+            "steps": 1200,
+            "batch_size": 64,
+            "eval_every": 200,
+            "lr": 1e-3,
+            "patience": None,
+        },
         "best_base": {"variant": "full"},
         "closed_loop": {"seconds": 5.0, "seeds": [0, 1]},
         "video": {"terrains": ["flat", "slippery", "incline", "rough"], "seconds": 2.0},
@@ -120,13 +142,25 @@ PROFILES: dict[str, dict[str, Any]] = {
             "workers": 2,
             "frames_per_batch": 1000,
         },
+        "heldout": {"trajectories": 1, "seconds": 180.0},
         "train_vit": {"epochs": 10, "max_steps": None, "batch_size": 32},
-        "train_gru": {"steps": 20000, "batch_size": 64, "eval_every": 2000, "lr": 1e-3},
+        "train_gru": {
+            "steps": 20000,
+            "batch_size": 64,
+            "eval_every": 1000,
+            "lr": 1e-3,
+            "patience": 4,
+        },
         "best_base": {"variant": "full"},
         "closed_loop": {"seconds": 30.0, "seeds": [0, 1, 2]},
         "video": {"terrains": ["flat", "slippery", "incline", "rough"], "seconds": 4.0},
     },
 }
+
+# the held-out trajectories: seeds from seed + HELDOUT_SEED_OFFSET (a training trajectory's is
+# seed + 1000·terrain + k, k < the profile's trajectories), random start poses and commands
+HELDOUT_SEED_OFFSET = 500
+HELDOUT_COLLECT = {"command": "random", "start_pose": "random"}
 
 REPRODUCE_DEFAULTS: dict[str, Any] = {
     "profile": "quick",
@@ -206,21 +240,30 @@ class Study:
 
 
 # -- stages -----------------------------------------------------------------------------------
-def _stage_collect(study: Study, s: dict[str, Any]) -> Any:
-    cfg = {
-        **s["collect"],
-        "out": str(study.out / "dataset"),
-        "seed": s["seed"],
-        "depth": True,
-        "baseline": True,
-        "progress": True,
-    }
+def _collect_into(study: Study, name: str, cfg: dict[str, Any]) -> Any:
+    cfg = {**cfg, "out": str(study.out / name), "depth": True, "baseline": True, "progress": True}
     if study.run["engine"] == "ray":  # the same data, one Ray task per trajectory
         cfg |= {"engine": "ray", "address": study.run["address"], "workers": study.run["workers"]}
-    ds = study.out / "dataset"
+    ds = study.out / name
     if (ds / "meta.json").exists():  # an interrupted collection: start it again, cleanly
         shutil.rmtree(ds)
     return collect(cfg)
+
+
+def _stage_collect(study: Study, s: dict[str, Any]) -> Any:
+    return _collect_into(study, "dataset", {**s["collect"], "seed": s["seed"]})
+
+
+def _stage_collect_heldout(study: Study, s: dict[str, Any]) -> Any:
+    h = s["heldout"]
+    cfg = {
+        **s["collect"],
+        **HELDOUT_COLLECT,
+        "trajectories": h["trajectories"],
+        "seconds": h["seconds"],
+        "seed": s["seed"] + HELDOUT_SEED_OFFSET,
+    }
+    return _collect_into(study, "heldout", cfg)
 
 
 def _stage_train_vit(study: Study, s: dict[str, Any]) -> Any:
@@ -243,13 +286,16 @@ def _vit_checkpoint(study: Study) -> str:
 
 
 def _stage_encode(study: Study, s: dict[str, Any]) -> Any:
-    return encode_dataset(
-        {
-            "dataset": str(study.out / "dataset"),
-            "checkpoint": _vit_checkpoint(study),
-            "batch_size": 32,
-        }
-    )
+    return {
+        name: encode_dataset(
+            {
+                "dataset": str(study.out / name),
+                "checkpoint": _vit_checkpoint(study),
+                "batch_size": 32,
+            }
+        )
+        for name in ("dataset", "heldout")
+    }
 
 
 def choose_base(
@@ -274,12 +320,11 @@ def choose_base(
 
 
 def _stage_choose_base(study: Study, s: dict[str, Any]) -> Any:
-    """The best classical filter on the GRUs' training trajectories (never a held-out one: the
-    trainer's split less the evaluation's), and the model trained over it."""
+    """The best classical filter on the GRUs' training split (neither the validation split nor
+    the held-out dataset), and the model trained over it."""
     ds = open_dataset(study.out / "dataset")
     train_ids, _ = train_gru.make_splits(_gru_cfg(study, s, "full"), ds)
-    _, heldout = split_trajectories(ds, test_per_terrain=1, seed=s["seed"])
-    doc = choose_base(ds.root, [i for i in train_ids if i not in set(heldout)])
+    doc = choose_base(ds.root, train_ids)
     variant = s["best_base"]["variant"]
     if doc["base"] == PAPER_BASE:  # the paper's model of that variant is the best-base one
         doc |= {"variant": variant, "trained": False, "label": _label(variant), "gru": variant}
@@ -317,6 +362,7 @@ def _gru_cfg(
         "optim.batch_size": g["batch_size"],
         "optim.lr": g["lr"],
         "checkpoint.eval_every": g["eval_every"],
+        "checkpoint.patience": g["patience"],
     }
     if variant == "no_kf":
         # without x̂ there is nothing to add a residual to, nor a KF pose to make relative
@@ -325,8 +371,8 @@ def _gru_cfg(
 
 
 def _gru_checkpoint(study: Study, name: str) -> str:
-    # last.pt, not best.pt: best is chosen on the held-out split, so its scores would be biased
-    return str(study.out / "gru" / name / "last.pt")
+    # best.pt: chosen on the validation split of the training dataset, never on the held-out one
+    return str(study.out / "gru" / name / "best.pt")
 
 
 def _train_variant(train: Callable[[dict], Any], cfgs: dict[str, dict], variant: str) -> Any:
@@ -361,8 +407,8 @@ def _stage_evaluate(study: Study, s: dict[str, Any]) -> Any:
     best = study.result("choose_base")
     ckpts[best["label"]] = _gru_checkpoint(study, best["gru"])
     extra = [best["base"]] if best["base"] not in ("optistate_kf", "linear_kf") else None
-    return evaluate_heldout(study.out / "dataset", ckpts, study.out, seed=s["seed"],
-                            estimators=extra)  # fmt: skip
+    return evaluate_heldout(study.out / "heldout", ckpts, study.out, seed=s["seed"],
+                            estimators=extra, split="all")  # fmt: skip
 
 
 def _stage_closed_loop(study: Study, s: dict[str, Any]) -> Any:
@@ -414,6 +460,7 @@ def _terrains(s: dict[str, Any]) -> list[str]:
 
 STAGES: dict[str, Callable[[Study, dict[str, Any]], Any]] = {
     "collect": _stage_collect,
+    "collect_heldout": _stage_collect_heldout,
     "train_vit": _stage_train_vit,
     "encode": _stage_encode,
     "choose_base": _stage_choose_base,

@@ -69,6 +69,29 @@ def test_resume_refuses_another_config(small_dataset, tmp_path):
     assert r["steps"] == 4
 
 
+def test_patience_stops_training_once_the_validation_loss_stops_falling(
+    small_dataset, tmp_path, monkeypatch
+):
+    import trainers.train_gru as tg
+
+    losses = iter([1.0, 0.5, 0.6, 0.7, 0.4, 0.3, 0.2])  # the 4th validation is the 2nd without gain
+    real = tg._window_loss
+    calls = []
+
+    def scripted(model, w, *args):
+        calls.append(1)
+        return real(model, w, *args) if len(calls) == 1 else next(losses)  # 1st: initial loss
+
+    monkeypatch.setattr(tg, "_window_loss", scripted)
+    over = {"optim.steps": 70, "checkpoint.eval_every": 10, "checkpoint.patience": 2}
+    r = train(tiny(small_dataset, tmp_path, **over))
+    assert r["steps_run"] == 40 and r["stopped_early"] and r["best_val_loss"] == 0.5
+    assert torch.load(tmp_path / "best.pt", weights_only=True)["step"] == 20
+    assert torch.load(tmp_path / "last.pt", weights_only=True)["step"] == 40
+    with pytest.raises(ValueError, match=r"checkpoint\.patience"):
+        train(tiny(small_dataset, tmp_path / "b", **{"checkpoint.patience": 0}))
+
+
 def test_vision_variant_needs_latents(small_dataset, depth_dataset, tmp_path):
     with pytest.raises(ValueError, match="encode it first"):
         train(tiny(small_dataset, tmp_path, **{"model.variant": "full"}))

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
+import torch
 
 from optistate_env.study.reproduce import PROFILES, STAGES, reproduce
 
@@ -57,17 +59,33 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
     choice = metrics["base_choice"]
     assert set(choice["rmse"]) == {"optistate_kf", "linear_kf", "inekf"}
     assert choice["base"] == min(choice["rmse"], key=lambda b: choice["rmse"][b]["mean"])
-    assert len(choice["trajectories"]) == 2  # one a terrain: the held-out ones never enter
+    assert len(choice["trajectories"]) == 2  # one a terrain: the validation split never enters
+    # the held-out dataset: its own trajectories, longer, from random poses, random commands
+    from optistate_env.data.dataset import open_dataset
+
+    train_ds, held_ds = open_dataset(out / "dataset"), open_dataset(out / "heldout")
+    train_seeds = {r["seed"] for r in train_ds.trajectory_records().values()}
+    held = list(held_ds.trajectory_records().values())
+    assert len(held) == 2 and not train_seeds & {r["seed"] for r in held}
+    settings = [held_ds.meta["settings"][r["settings_key"]] for r in held]
+    assert all(c["start_pose"] == "random" and c["command"] == "random" for c in settings)
+    assert all(c["seconds"] > 1.0 for c in settings)  # longer than the training ones
+    starts = held_ds.ticks["true_state"][torch.tensor([0, -1])]
+    assert float(starts[0, 3:5].abs().max()) > 0.05  # not at the origin
+    tr = metrics["heldout"]["trajectory"]
+    assert set(tr["gru"]) == {"flat", "rough", "all"} and tr["gru"]["all"]["trajectories"] == 2
+    assert math.isfinite(tr["optistate_kf"]["all"]["ate_m"])
+    assert "Trajectory measures per terrain" in (out / "report.md").read_text()
     best = metrics["models"]["best_base"]
     assert metrics["models"]["paper"] == {"label": "gru", "variant": "full",
                                           "base": "optistate_kf", "trained": True,
-                                          "checkpoint": "gru/full/last.pt"}  # fmt: skip
+                                          "checkpoint": "gru/full/best.pt"}  # fmt: skip
     assert best["base"] == choice["base"] and best["variant"] == "no_vision"
     assert best["label"] in rmse and (out / best["checkpoint"]).exists()
     assert metrics["heldout"]["base"][best["label"]] == best["base"]
     if best["trained"]:
         assert best["label"] == "gru_best_base"
-        assert best["checkpoint"] == f"gru/no_vision_{best['base']}/last.pt"
+        assert best["checkpoint"] == f"gru/no_vision_{best['base']}/best.pt"
         assert best["base"] in rmse  # its filter is scored beside it
     else:
         assert best["base"] == "optistate_kf" and best["label"] == "gru_no_vision"
@@ -84,7 +102,7 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
     from optistate_env.cli import main
 
     ev = tmp_path / "ev"
-    ckpt = out / "gru" / "full" / "last.pt"
+    ckpt = out / "gru" / "full" / "best.pt"
     assert main(["evaluate", f"dataset={out / 'dataset'}", f"checkpoints=gru={ckpt}",
                  f"out={ev}"]) == 0  # fmt: skip
     assert "gru" in json.loads((ev / "metrics.json").read_text())["heldout"]["rmse"]
