@@ -6,7 +6,7 @@
      "heldout": <heldout.json: rmse / improvement_over_kf_pct / improvement_over_baseline_pct /
                  mu / ticks>,
      "closed_loop": {estimator: {terrain: {falls, trials, seconds, vel_rmse, est_rmse}}},
-     "models": {"paper" | "best_base": {label, variant, base, checkpoint, trained}},
+     "models": {"paper" | "best_base" | "dagger": {label, variant, base, checkpoint, trained}},
      "base_choice": {base, rmse: {filter: {component, "mean"}}, trajectories, ticks},
      "dataset": {trajectories, ticks, frames, falls},
      "stage_seconds": {stage: s},
@@ -22,6 +22,7 @@ from optistate_env.conventions import STATE_NAMES
 from optistate_env.versions import mismatches, running_versions
 
 __all__ = [
+    "dagger_section",
     "heldout_section",
     "models_section",
     "versions_doc",
@@ -130,7 +131,36 @@ def _models(study) -> dict[str, Any]:
         models["best_base"] = {"label": choice["label"], "variant": choice["variant"],
                                "base": choice["base"], "trained": choice["trained"],
                                "checkpoint": f"gru/{choice['gru']}/best.pt"}  # fmt: skip
+    dag = study.doc["stages"].get("dagger", {}).get("result") or {}
+    if "label" in dag:
+        models["dagger"] = {"label": dag["label"], "variant": "no_vision", "base": "optistate_kf",
+                            "trained": True, "checkpoint": dag["checkpoint"]}  # fmt: skip
     return models
+
+
+def dagger_section(result: dict[str, Any] | None) -> list[str]:
+    """Markdown: the DAgger rounds (collection policy, β, falls, held-out mean RMSE)."""
+    if not result or "rounds" not in result:
+        return []
+    L = [
+        "## DAgger rounds (closed-loop data aggregation)",
+        "",
+        "Each round collects in `ClosedLoop-v0` with the previous round's model feeding the MPC "
+        "(mixed with the truth by β), then trains a no-vision GRU from scratch on the whole "
+        "aggregate; held out on the study's held-out seeds (collected without depth).",
+        "",
+        "| round | β | fed by | trajectories | falls | aggregate ticks | held-out mean RMSE "
+        "(GRU / OptiState KF) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in result["rounds"]:
+        m = r["heldout_rmse_mean"]
+        L.append(
+            f"| {r['round']} | {r['beta']:.3g} | {r['policy']} | {len(r['trajectories'])} | "
+            f"{r['falls']} | {r['aggregate']['ticks']} | {_fmt(m['gru'])} / "
+            f"{_fmt(m['optistate_kf'])} |"
+        )
+    return [*L, ""]
 
 
 def models_section(
@@ -151,7 +181,7 @@ def models_section(
         "|---|---|---|---|---|---|---|---|",
     ]
     for kind, m in models.items():
-        name = "paper-faithful" if kind == "paper" else "best base"
+        name = {"paper": "paper-faithful", "best_base": "best base"}.get(kind, kind)
         mine, ref = rmse.get(m["label"], {}).get("all"), rmse.get(m["base"], {}).get("all")
         if mine is None or ref is None:
             L.append(f"| {name} | {m['label']} | {m['variant']} | {m['base']} | – | – | – | – |")
@@ -248,6 +278,7 @@ def write_report(study) -> dict[str, Any]:
         "",
     ]
     L += models_section(metrics["models"], metrics["base_choice"], heldout)
+    L += dagger_section(st.get("dagger", {}).get("result"))
     if heldout:
         L += heldout_section(heldout)
     if closed:

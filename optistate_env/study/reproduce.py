@@ -19,14 +19,20 @@ Stages, in order (each records itself in ``study.json`` when done; a rerun skips
                    split of the training dataset (one trajectory per terrain), stops when that
                    loss stops falling (``patience``) and is scored as its best checkpoint
                    (``best.pt``): the validation split is not the held-out dataset
-7. ``evaluate``    the held-out dataset: RMSE per component for every estimator, % improvement
+7. ``dagger``      (profiles with a ``dagger`` section: ``standard``) closed-loop data aggregation,
+                   :func:`~optistate_env.study.dagger.dagger` in ``dagger/``: rounds of
+                   ``ClosedLoop-v0`` collection with the latest no-vision GRU feeding the MPC
+                   (mixed with the truth by β), each retraining on the aggregate; its last
+                   round's model is scored as ``gru_dagger`` in the stages below
+8. ``evaluate``    the held-out dataset: RMSE per component for every estimator, % improvement
                    over the KF and the baseline KF, ATE, RPE (1 m), drift and velocity RMSE per
                    terrain, μ calibration, plots
-8. ``closed_loop`` each estimator feeding the MPC on each terrain and seed
-9. ``video``       a GIF per terrain
-10. ``report``     ``report.md`` (tables and figures inline) and ``metrics.json``
+9. ``closed_loop`` each estimator feeding the MPC on each terrain and seed
+10. ``video``      a GIF per terrain
+11. ``report``     ``report.md`` (tables and figures inline) and ``metrics.json``
 
-Profiles: ``tiny`` (CI smoke test, about two minutes), ``quick`` (minutes on 2 cores), ``paper``
+Profiles: ``tiny`` (CI smoke test, about two minutes), ``quick`` (minutes on 2 cores),
+``standard`` (the learned estimator's targets: about an hour on 2 cores, DAgger included), ``paper``
 (20 training trajectories of 90 s across the four terrains, 4 of them the validation split;
 random commands except straight runs on slippery and incline; 4 held-out trajectories of 180 s).
 
@@ -72,6 +78,7 @@ from optistate_env.estimators import EstimatorSpec
 from optistate_env.metrics import per_component, state_rmse
 from optistate_env.sim.terrain import terrain_list
 from optistate_env.study.closed_loop import run_trials, write_trials
+from optistate_env.study.dagger import dagger
 from optistate_env.study.heldout import evaluate_heldout, features_over
 from optistate_env.study.report import write_report
 from optistate_env.study.video import record_gif
@@ -107,6 +114,7 @@ PROFILES: dict[str, dict[str, Any]] = {
             "lr": 1e-3,
             "patience": None,
         },
+        "dagger": {"rounds": 1, "trajectories": 2, "seconds": 1.0, "steps": 30, "eval_every": 30},
         "best_base": {"variant": "no_vision"},
         "closed_loop": {"seconds": 1.0, "seeds": [0]},
         "video": {"terrains": ["flat"], "seconds": 0.5},
@@ -133,6 +141,37 @@ PROFILES: dict[str, dict[str, Any]] = {
         "best_base": {"variant": "full"},
         "closed_loop": {"seconds": 5.0, "seeds": [0, 1]},
         "video": {"terrains": ["flat", "slippery", "incline", "rough"], "seconds": 2.0},
+    },
+    # the learned estimator's targets (docs/study.md): 20 s training trajectories, 60 s held-out
+    # ones (two a terrain), validation-stopped training, DAgger rounds, 4 seeds × 20 s closed loop
+    "standard": {
+        "collect": {
+            "terrains": "all",
+            "trajectories": 6,  # 5 train, 1 the validation split
+            "seconds": 20.0,
+            "workers": 2,
+            "frames_per_batch": 1000,
+        },
+        "heldout": {"trajectories": 2, "seconds": 60.0},
+        "train_vit": {"epochs": 1, "max_steps": 300, "batch_size": 32},
+        "train_gru": {
+            "steps": 6000,
+            "batch_size": 64,
+            "eval_every": 500,
+            "lr": 1e-3,
+            "patience": 3,
+        },
+        "dagger": {
+            "rounds": 3,
+            "trajectories": 3,
+            "seconds": 20.0,
+            "start_pose": "random",
+            "steps": 3000,
+            "eval_every": 500,
+        },
+        "best_base": {"variant": "full"},
+        "closed_loop": {"seconds": 20.0, "seeds": [0, 1, 2, 3]},
+        "video": {"terrains": ["flat", "slippery", "incline", "rough"], "seconds": 4.0},
     },
     "paper": {
         "collect": {
@@ -401,11 +440,71 @@ def _stage_train_gru(study: Study, s: dict[str, Any]) -> Any:
     return {v: results[v] for v in names}  # in the order engine=local gives
 
 
+DAGGER_LABEL = "gru_dagger"
+DAGGER_SEED_OFFSET = 100  # the rounds' seeds: seed + 100 + k·trajectories (before the held-out's)
+
+
+def _stage_dagger(study: Study, s: dict[str, Any]) -> Any:
+    """The profile's DAgger rounds (none: skipped), held out on the study's own held-out
+    trajectories (the same seeds, poses, commands and length, collected without depth)."""
+    d = s.get("dagger")
+    if not d:
+        return {"skipped": "the profile has no dagger rounds"}
+    h = s["heldout"]
+    cfg = {
+        **d,
+        "out": str(study.out / "dagger"),
+        "terrains": s["collect"]["terrains"],
+        "seed": s["seed"] + DAGGER_SEED_OFFSET,
+        "train_seed": s["seed"],
+        "workers": s["collect"]["workers"],
+        "heldout_trajectories": h["trajectories"],
+        "heldout_seconds": h["seconds"],
+        "heldout_seed": s["seed"] + HELDOUT_SEED_OFFSET,
+        "heldout_start_pose": HELDOUT_COLLECT["start_pose"],
+        "heldout_command": HELDOUT_COLLECT["command"],
+        "recipe": str(config_path("train_gru_tuned.yaml")),
+        "resume": (study.out / "dagger" / "rounds.json").exists(),
+    }
+    if study.run["engine"] == "ray":
+        cfg |= {"engine": "ray", "address": study.run["address"], "workers": study.run["workers"]}
+    doc = dagger(cfg)
+    last = doc["rounds"][-1]
+    return {
+        "label": DAGGER_LABEL,
+        "checkpoint": str(Path("dagger") / last["checkpoint"]),
+        "rounds": [
+            {
+                k: r[k]
+                for k in (
+                    "round",
+                    "beta",
+                    "policy",
+                    "trajectories",
+                    "falls",
+                    "ticks",
+                    "aggregate",
+                    "wall_seconds",
+                )
+            }
+            | {"heldout_rmse_mean": r["heldout"]["rmse_mean"]}
+            for r in doc["rounds"]
+        ],
+    }
+
+
+def _dagger_model(study: Study) -> dict[str, str]:
+    """{label: checkpoint} of the DAgger model, where the profile has rounds."""
+    r = study.result("dagger")
+    return {} if "skipped" in r else {r["label"]: str(study.out / r["checkpoint"])}
+
+
 def _stage_evaluate(study: Study, s: dict[str, Any]) -> Any:
-    # the paper's three gru instances, the best-base one, and its filter where not stored
+    # the paper's three gru instances, the best-base one, the DAgger one, and the best filter
     ckpts = {_label(v): _gru_checkpoint(study, v) for v in VARIANTS}
     best = study.result("choose_base")
     ckpts[best["label"]] = _gru_checkpoint(study, best["gru"])
+    ckpts |= _dagger_model(study)
     extra = [best["base"]] if best["base"] not in ("optistate_kf", "linear_kf") else None
     return evaluate_heldout(study.out / "heldout", ckpts, study.out, seed=s["seed"],
                             estimators=extra, split="all")  # fmt: skip
@@ -415,7 +514,17 @@ def _stage_closed_loop(study: Study, s: dict[str, Any]) -> Any:
     c = s["closed_loop"]
     terrains = _terrains(s)
     metrics, rows = run_trials(
-        ["truth", "optistate_kf", "linear_kf", "gru", *_best_base_trials(study)],
+        [
+            "truth",
+            "optistate_kf",
+            "linear_kf",
+            "gru",
+            *_best_base_trials(study),
+            *(
+                EstimatorSpec("gru", label, {"checkpoint": path})
+                for label, path in _dagger_model(study).items()
+            ),
+        ],
         terrains,
         list(c["seeds"]),
         float(c["seconds"]),
@@ -465,6 +574,7 @@ STAGES: dict[str, Callable[[Study, dict[str, Any]], Any]] = {
     "encode": _stage_encode,
     "choose_base": _stage_choose_base,
     "train_gru": _stage_train_gru,
+    "dagger": _stage_dagger,
     "evaluate": _stage_evaluate,
     "closed_loop": _stage_closed_loop,
     "video": _stage_video,

@@ -12,7 +12,9 @@ from optistate_env.study.reproduce import PROFILES, STAGES, reproduce
 
 
 def test_unknown_profile_lists_the_valid_ones(tmp_path):
-    with pytest.raises(ValueError, match=r"profile: expected one of \['tiny', 'quick', 'paper'\]"):
+    with pytest.raises(
+        ValueError, match=r"profile: expected one of \['tiny', 'quick', 'standard', 'paper'\]"
+    ):
         reproduce({"profile": "huge", "out": str(tmp_path / "s")})
     with pytest.raises(ValueError, match="unknown setting"):
         reproduce({"profil": "tiny", "out": str(tmp_path / "s")})
@@ -90,7 +92,16 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
     else:
         assert best["base"] == "optistate_kf" and best["label"] == "gru_no_vision"
     assert set(metrics["closed_loop"]) == {"truth", "optistate_kf", "linear_kf", "gru",
-                                           best["label"]}  # fmt: skip
+                                           best["label"], "gru_dagger"}  # fmt: skip
+    # the DAgger rounds: a no-vision model from closed-loop data, held out on the same seeds
+    dg = doc["stages"]["dagger"]["result"]
+    assert dg["label"] == "gru_dagger" and (out / dg["checkpoint"]).exists()
+    assert len(dg["rounds"]) == 1 and dg["rounds"][0]["policy"] == "truth"
+    assert metrics["models"]["dagger"]["checkpoint"] == dg["checkpoint"]
+    assert "DAgger rounds" in (out / "report.md").read_text()
+    assert "gru_dagger" in rmse and metrics["heldout"]["base"]["gru_dagger"] == "optistate_kf"
+    dagger_held = open_dataset(out / "dagger" / "heldout").trajectory_records().values()
+    assert sorted(r["seed"] for r in dagger_held) == sorted(r["seed"] for r in held)
     report = (out / "report.md").read_text()
     for needle in ("Held-out", "Closed loop", "heldout_estimates.png", "robot_flat.gif",
                    "best base", "Base chosen on the training split only"):  # fmt: skip
