@@ -549,6 +549,7 @@ LEADERBOARD_DEFAULTS: dict[str, Any] = {
     "seeds": None,  # every scenario's seeds instead of its own (quick runs)
     "duration": None,  # s, the longest scenario (quick runs)
     "checkpoint": None,
+    "study": None,  # a finished `optistate reproduce` folder: its learned models join
     "cache": None,
     "fresh": False,
     "plots": True,
@@ -569,6 +570,8 @@ LEADERBOARD_HELP: dict[str, str] = {
     "seeds": "null (each scenario's own) or comma-separated seeds for every scenario",
     "duration": "null (each scenario's own) or the longest scenario, s",
     "checkpoint": "GRU checkpoint for gru instances without their own checkpoint=",
+    "study": "null, or a study folder (optistate reproduce): its learned models that read no "
+    "depth join the estimators under their study labels (vision ones are listed as skipped)",
     "cache": "folder of the recorded inputs and results (null: out/cache)",
     "fresh": "re-run what the cache holds",
     "plots": "write plots/ (top-down trajectories, drift over distance, error over time)",
@@ -585,18 +588,22 @@ LEADERBOARD_TYPES: dict[str, Any] = {
     "seeds": list[int] | None,
     "duration": float | None,
     "checkpoint": str | None,
+    "study": str | None,
     "cache": str | None,
     "address": str | None,
 }
 
 
 def _cmd_leaderboard(overrides: dict[str, Any]) -> int:
-    from optistate_env.study.leaderboard import load_suite, run_leaderboard
+    from optistate_env.study.leaderboard import learned_from_study, load_suite, run_leaderboard
 
     cfg = resolve_config("leaderboard", overrides)
     suite = load_suite(cfg["suite"]).select(cfg["scenarios"], cfg["seeds"], cfg["duration"])
+    estimators: Any = cfg["estimators"]
+    if cfg["study"]:
+        estimators = learned_from_study(cfg["study"], estimators, cfg["checkpoint"])
     run_leaderboard(
-        suite, cfg["estimators"], cfg["out"], workers=cfg["workers"], cache=cfg["cache"],
+        suite, estimators, cfg["out"], workers=cfg["workers"], cache=cfg["cache"],
         checkpoint=cfg["checkpoint"], fresh=cfg["fresh"], progress=cfg["progress"],
         plots=cfg["plots"], settings=cfg, engine=cfg["engine"], address=cfg["address"],
     )  # fmt: skip

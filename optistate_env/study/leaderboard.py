@@ -96,6 +96,7 @@ __all__ = [
     "check_comparable",
     "code_version",
     "digest",
+    "learned_from_study",
     "load_results",
     "load_scenario",
     "load_suite",
@@ -470,6 +471,33 @@ def load_suite(path: str | Path | None = None) -> Suite:
 
 
 # -- estimators --------------------------------------------------------------------------------
+def learned_from_study(
+    study: str | Path, value: Any = "all", checkpoint: str | None = None
+) -> list[EstimatorSpec]:
+    """:func:`resolve_estimators` of ``value``, then the learned models of the study folder
+    ``study`` (:func:`~optistate_env.study.reproduce.study_models`) as ``gru`` instances under
+    their study labels (``gru_no_vision``, ``gru_dagger``, ...). A model that reads depth
+    latents is left out with a logged reason: the suite's recordings carry no depth frames.
+
+    Raises:
+        ValueError: not a finished study folder; a study label that ``value`` already uses.
+    """
+    from optistate_env.study.reproduce import study_models  # the study's folder layout
+
+    specs = resolve_estimators(value, checkpoint)
+    for label, m in study_models(study).items():
+        if m["vision"]:
+            log.warning("leaderboard study=%s: %s (%s) reads depth latents, which the suite's "
+                        "recordings do not carry: skipped", study, label, m["variant"])  # fmt: skip
+            continue
+        specs.append(EstimatorSpec("gru", label, {"checkpoint": m["checkpoint"]}))
+    labels = [s.label for s in specs]
+    twice = sorted({lb for lb in labels if labels.count(lb) > 1})
+    if twice:
+        raise ValueError(f"estimators: the labels {twice} are given twice; label each instance")
+    return specs
+
+
 def resolve_estimators(value: Any = "all", checkpoint: str | None = None) -> list[EstimatorSpec]:
     """The estimator instances of ``value``: ``"all"`` (every registered estimator, plugins
     included; ``gru`` only with a ``checkpoint``), or what :func:`~optistate_env.estimators.

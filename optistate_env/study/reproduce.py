@@ -86,7 +86,15 @@ from optistate_env.versions import warn_if_untested
 from trainers import train_gru, train_vit
 from trainers.config import config_path
 
-__all__ = ["BASE_CANDIDATES", "PROFILES", "STAGES", "STUDY_SCHEMA", "choose_base", "reproduce"]
+__all__ = [
+    "BASE_CANDIDATES",
+    "PROFILES",
+    "STAGES",
+    "STUDY_SCHEMA",
+    "choose_base",
+    "reproduce",
+    "study_models",
+]
 
 log = logging.getLogger(__name__)
 
@@ -580,6 +588,39 @@ STAGES: dict[str, Callable[[Study, dict[str, Any]], Any]] = {
     "video": _stage_video,
     "report": _stage_report,
 }
+
+
+def study_models(out: str | Path) -> dict[str, dict[str, Any]]:
+    """The learned models of the finished study in ``out``: label → ``{"checkpoint"`` (an
+    absolute path), ``"variant"``, ``"base"``, ``"vision"`` (whether it reads depth
+    latents)``}``: the paper's three variants, the best-base model and the DAgger one (where the
+    profile has rounds), as ``evaluate`` scored them.
+
+    Raises:
+        ValueError: ``out`` is not a study folder whose ``train_gru`` stage is done.
+    """
+    from optistate_env.learning.checkpoint import load_checkpoint
+    from optistate_env.learning.gru import GRUConfig
+
+    out = Path(out)
+    try:
+        stages = json.loads((out / "study.json").read_text())["stages"]
+    except (OSError, json.JSONDecodeError, KeyError) as e:
+        raise ValueError(f"study {out}: expected a study folder with study.json ({e})") from None
+    if "train_gru" not in stages:
+        raise ValueError(f"study {out}: its train_gru stage is not done: no models yet")
+    paths = {_label(v): out / "gru" / v / "best.pt" for v in VARIANTS}
+    best = stages["choose_base"]["result"]
+    paths[best["label"]] = out / "gru" / best["gru"] / "best.pt"
+    dag = stages.get("dagger", {}).get("result") or {}
+    if "label" in dag:
+        paths[dag["label"]] = out / dag["checkpoint"]
+    models = {}
+    for label, path in paths.items():
+        cfg = GRUConfig.from_dict(load_checkpoint(path)["model_config"])
+        models[label] = {"checkpoint": str(path.absolute()), "variant": cfg.variant,
+                         "base": cfg.base, "vision": bool(cfg.uses_vision)}  # fmt: skip
+    return models
 
 
 def settings_for(profile: str, seed: int = 0) -> dict[str, Any]:

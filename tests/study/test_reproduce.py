@@ -118,6 +118,23 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
                  f"out={ev}"]) == 0  # fmt: skip
     assert "gru" in json.loads((ev / "metrics.json").read_text())["heldout"]["rmse"]
     assert (ev / "heldout_rmse.png").exists() and "Fig. 4B" in (ev / "report.md").read_text()
+    # the study's learned models on the leaderboard, beside a filter (no-vision ones only)
+    from optistate_env.study.leaderboard import learned_from_study, load_suite, run_leaderboard
+
+    specs = learned_from_study(out, "linear_kf")
+    labels = [sp.label for sp in specs]
+    assert labels[0] == "linear_kf" and {"gru_no_vision", "gru_dagger"} <= set(labels)
+    assert "gru" not in labels and "gru_no_kf" not in labels  # they read depth latents
+    suite = load_suite().select(scenarios=["flat"], seeds=[0], duration=1.0)
+    lb = run_leaderboard(suite, [sp for sp in specs if sp.label in ("linear_kf", "gru_dagger")],
+                         tmp_path / "lb", workers=1, progress=False, plots=False)  # fmt: skip
+    rows = lb["scenarios"]["flat"]["open_loop"]
+    assert {r["estimator"] for r in rows} == {"linear_kf", "gru_dagger"}
+    assert all(math.isfinite(r["ate_m"]) for r in rows)
+    with pytest.raises(ValueError, match="given twice"):
+        learned_from_study(out, "linear_kf:gru_dagger")
+    with pytest.raises(ValueError, match="expected a study folder"):
+        learned_from_study(tmp_path, "linear_kf")
     # an interrupted study (its last two stages not done) resumes: only those run again
     doc = json.loads((out / "study.json").read_text())
     for stage in ("video", "report"):
