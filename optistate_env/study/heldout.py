@@ -1,14 +1,15 @@
 """Held-out evaluation of the estimators (paper Fig. 4 and Fig. 5).
 
 On the held-out trajectories (one per terrain, :func:`split_trajectories`), at the last tick of
-every full window, against ``true_state`` (angle errors wrapped): ``optistate_kf`` (the stored
-``features[:, :12]``), ``linear_kf`` (the stored ``baseline_state``, when collected), each GRU
-instance (x̄, μ of its checkpoint on windows over its base filter, ``model.base``: the stored
-windows where the trajectory was collected with that filter, else windows rebuilt over it,
-:func:`~optistate_env.data.rebase.base_features`, on the same ticks) and any other estimator
-instance of the
-registry (:mod:`optistate_env.estimators`, plugins included), replayed on each held-out
-trajectory's recorded float64 inputs (:meth:`~optistate_env.data.dataset.Dataset.recording`,
+every full window (the longest of ``window`` and the GRUs' own windows, so that every estimator
+is scored on the same ticks), against ``true_state`` (angle errors wrapped): ``optistate_kf``
+(the stored ``features[:, :12]``), ``linear_kf`` (the stored ``baseline_state``, when
+collected), each GRU instance (x̄, μ of its checkpoint on windows over its base filter,
+``model.base``: the stored windows where the trajectory was collected with that filter, else
+windows rebuilt over it, :func:`~optistate_env.data.rebase.base_features`, on the same ticks)
+and any other estimator instance of the registry (:mod:`optistate_env.estimators`, plugins
+included), replayed on each held-out trajectory's recorded float64 inputs
+(:meth:`~optistate_env.data.dataset.Dataset.recording`,
 :func:`~optistate_env.estimation.recording.replay`; a replay equals the filter run live).
 Tables and keys use the instances' labels.
 
@@ -136,10 +137,15 @@ def evaluate_heldout(
     mask = torch.isin(ds.ticks["traj_id"], torch.tensor(test_ids))
     ticks = ds.ticks[mask].to_tensordict()
     lat_all = ds.tick_latents()[mask] if ds.latents is not None else None
-    starts = window_starts(ticks["traj_id"], window)
-    idx = starts[:, None] + torch.arange(window)
-    last = idx[:, -1]
-    feats: dict[str, np.ndarray] = {}  # the windows (n, window, 58) over each GRU's base
+    docs = {  # each GRU's checkpoint, read once: its window sets the ticks every one is scored on
+        spec.label: load_checkpoint(spec.options["checkpoint"])
+        for spec in specs
+        if spec.name == "gru" and spec.options.get("checkpoint")
+    }
+    windows = [int(GRUConfig.from_dict(d["model_config"]).window) for d in docs.values()]
+    span = max([int(window), *windows])  # the longest window: every estimator on its last ticks
+    last = window_starts(ticks["traj_id"], span) + span - 1
+    feats: dict[str, torch.Tensor] = {}  # every tick's feature row over each GRU's base
     truth = ticks["true_state"][last].numpy()
     names = ds.meta["terrains"]
     terrain = np.array([names[int(t)] for t in ticks["terrain"][last]])
@@ -163,12 +169,14 @@ def evaluate_heldout(
                 raise ValueError(
                     f"estimator {spec.label!r} (gru): expected its checkpoint=PATH option"
                 )
-            doc = load_checkpoint(spec.options["checkpoint"])
+            doc = docs[spec.label]
             base = GRUConfig.from_dict(doc["model_config"]).base
             model = LearnedEstimator.load(doc, base)
             bases[spec.label] = base
             if base not in feats:
-                feats[base] = features_over(ds, ticks, base)[idx].numpy()
+                feats[base] = features_over(ds, ticks, base)
+            w = int(model.config.window)
+            idx = last[:, None] - (w - 1) + torch.arange(w)  # its windows, ending on those ticks
             lat = None
             if model.config.uses_vision:
                 if lat_all is None:
@@ -176,7 +184,7 @@ def evaluate_heldout(
                         f"{spec.label}: a vision GRU needs latents: encode the dataset first"
                     )
                 lat = lat_all[idx].numpy()
-            est[spec.label], mus[spec.label] = model.estimate(feats[base], lat)
+            est[spec.label], mus[spec.label] = model.estimate(feats[base][idx].numpy(), lat)
         elif spec.name == "truth":
             est[spec.label] = truth.astype(np.float64)
         else:

@@ -72,6 +72,19 @@ def test_heldout_scores_a_model_over_another_base_on_its_own_windows(
         LearnedEstimator.load(checkpoints["linear_kf"])
 
 
+def test_models_of_other_windows_are_scored_on_the_same_ticks(dataset, checkpoints, tmp_path):
+    over = {"data.window": 20, "optim.steps": 20, "checkpoint.eval_every": 20}
+    train(tiny_config(dataset, tmp_path / "w20", **over))
+    w20 = str(tmp_path / "w20" / "last.pt")
+    m = evaluate_heldout(dataset, {"gru": checkpoints["optistate_kf"], "gru_w20": w20},
+                         tmp_path / "both")  # fmt: skip
+    alone = evaluate_heldout(dataset, {"gru_w20": w20}, tmp_path / "alone")
+    assert m["ticks"] == alone["ticks"]  # every estimator on the ticks of the longest window
+    assert m["rmse"]["gru_w20"] == alone["rmse"]["gru_w20"]
+    short = evaluate_heldout(dataset, {"gru": checkpoints["optistate_kf"]}, tmp_path / "short")
+    assert sum(m["ticks"].values()) == sum(short["ticks"].values()) - 10  # 10 ticks later
+
+
 def test_a_closed_loop_trial_runs_a_model_over_its_own_base(checkpoints):
     ckpt = checkpoints["linear_kf"]
     env_estimator, _ = trial_mod._setup(EstimatorSpec("gru", "gru"), "action", ckpt)
