@@ -33,6 +33,7 @@ from optistate_env.learning.checkpoint import load_checkpoint, load_model
 from optistate_env.learning.gate import GATE_SCORES, gate_score
 from optistate_env.learning.gru import GRUConfig
 from optistate_env.learning.policy import LearnedEstimator
+from optistate_env.learning.smoothing import PositionSmoother, check_tau
 from optistate_env.robots.robot import Robot
 
 __all__ = ["GRUStepEstimator", "GatedGRUEstimator", "gru", "gru_gated"]
@@ -51,6 +52,7 @@ class GRUStepEstimator(Estimator):
         checkpoint: str | Path,
         base: str | None = None,
         dt: float = 0.005,
+        position_tau: float = 0.0,
     ) -> None:
         super().__init__()
         self.checkpoint = str(checkpoint)
@@ -72,6 +74,8 @@ class GRUStepEstimator(Estimator):
         self.depth_latent: np.ndarray | None = None  # vision variants: set before each step
         self.mu = np.zeros(12)
         self.xbar = np.zeros(12)
+        # the position correction low-passed (optistate_env.learning.smoothing; 0: none)
+        self.smoother = PositionSmoother(check_tau(position_tau), self.dt)
 
     @property
     def rejections(self) -> dict[str, int]:  # the filter's screening is the GRU's
@@ -87,6 +91,7 @@ class GRUStepEstimator(Estimator):
         if self.latents is not None:
             self.latents.reset()
         self.rows.reset()
+        self.smoother.reset()
         self.state = np.array(self.filter.state, dtype=float)
         self.cov = np.array(self.filter.cov, dtype=float)
 
@@ -105,6 +110,7 @@ class GRUStepEstimator(Estimator):
             self.latents.push(np.asarray(self.depth_latent, dtype=np.float32))
             lat = self.latents.array()
         self.xbar, self.mu = self.learned.estimate(self.window.array(), lat)
+        self.xbar = self.smoother(self.xbar, self.filter.state)
         self._output()
         return self.state
 
@@ -203,7 +209,8 @@ def _check_options(name: str, checkpoint: Any, options: dict[str, Any]) -> None:
 def gru(robot: Robot, checkpoint: str | Path | None = None, **options: Any) -> GRUStepEstimator:
     """``gru``: option ``checkpoint=`` (a GRU checkpoint, required); ``base=`` (the filter whose
     estimate fills the window: the checkpoint's ``model.base``, and only that); ``dt=`` (s,
-    0.005)."""
+    0.005); ``position_tau=`` (s, 0: none; the position correction low-passed,
+    :mod:`optistate_env.learning.smoothing`)."""
     _check_options("gru", checkpoint, options)
     return GRUStepEstimator(robot, checkpoint, **options)
 

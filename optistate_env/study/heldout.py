@@ -51,6 +51,7 @@ from optistate_env.estimators import EstimatorSpec, parse_specs
 from optistate_env.learning.checkpoint import load_checkpoint
 from optistate_env.learning.gru import GRUConfig
 from optistate_env.learning.policy import LearnedEstimator
+from optistate_env.learning.smoothing import check_tau, smooth_positions
 from optistate_env.metrics import per_component, state_error, state_rmse, trajectory_metrics
 from optistate_env.robots.robot import load_robot
 
@@ -102,6 +103,7 @@ def evaluate_heldout(
     window: int = 10,
     estimators: Any = None,
     split: str = "heldout",
+    position_tau: float = 0.0,
 ) -> dict[str, Any]:
     """Score estimator instances on the held-out split; writes ``heldout.json`` and the plots
     into ``out``; returns the metrics.
@@ -114,9 +116,13 @@ def evaluate_heldout(
     ``seed``) or ``"all"`` (every trajectory of the dataset, e.g. one collected for scoring).
     A GRU checkpoint reads windows over its own base filter (``model.base``), on the same
     ticks and against the same truth as the others; the filters' rows are unchanged.
+    ``position_tau`` (s): the ``checkpoints``' position corrections low-passed with that time
+    constant (:mod:`~optistate_env.learning.smoothing`; 0: none); a ``gru`` instance of
+    ``estimators`` takes its own option ``position_tau=``.
     """
+    tau = check_tau(position_tau)
     specs = [
-        EstimatorSpec("gru", label, {"checkpoint": path})
+        EstimatorSpec("gru", label, {"checkpoint": path, **({"position_tau": tau} if tau else {})})
         for label, path in (checkpoints or {}).items()
     ]
     specs = parse_specs([*specs, *parse_specs(estimators)])
@@ -185,6 +191,16 @@ def evaluate_heldout(
                     )
                 lat = lat_all[idx].numpy()
             est[spec.label], mus[spec.label] = model.estimate(feats[base][idx].numpy(), lat)
+            smoothing = check_tau(
+                spec.options.get("position_tau", 0.0), f"{spec.label}: position_tau"
+            )
+            if smoothing:  # per trajectory, ticks in order
+                xhat = feats[base][last, :12].numpy().astype(np.float64)
+                traj = ticks["traj_id"][last].numpy()
+                for tid in np.unique(traj):
+                    sel = traj == tid
+                    est[spec.label][sel] = smooth_positions(est[spec.label][sel], xhat[sel],
+                                                            smoothing)  # fmt: skip
         elif spec.name == "truth":
             est[spec.label] = truth.astype(np.float64)
         else:

@@ -476,7 +476,8 @@ def learned_from_study(
 ) -> list[EstimatorSpec]:
     """:func:`resolve_estimators` of ``value``, then the learned models of the study folder
     ``study`` (:func:`~optistate_env.study.reproduce.study_models`) as ``gru`` instances under
-    their study labels (``gru_no_vision``, ``gru_dagger``, ...). A model that reads depth
+    their study labels (``gru_no_vision``, ``gru_dagger``, ...), with the study's
+    ``position_tau``. A model that reads depth
     latents is left out with a logged reason: the suite's recordings carry no depth frames.
 
     Raises:
@@ -490,7 +491,10 @@ def learned_from_study(
             log.warning("leaderboard study=%s: %s (%s) reads depth latents, which the suite's "
                         "recordings do not carry: skipped", study, label, m["variant"])  # fmt: skip
             continue
-        specs.append(EstimatorSpec("gru", label, {"checkpoint": m["checkpoint"]}))
+        options = {"checkpoint": m["checkpoint"]}
+        if m["position_tau"]:  # as the study scored it
+            options["position_tau"] = m["position_tau"]
+        specs.append(EstimatorSpec("gru", label, options))
     labels = [s.label for s in specs]
     twice = sorted({lb for lb in labels if labels.count(lb) > 1})
     if twice:

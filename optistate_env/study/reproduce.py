@@ -104,6 +104,11 @@ PAPER_BASE = "optistate_kf"  # the paper's KF: the base of the three paper varia
 BASE_CANDIDATES = ("optistate_kf", "linear_kf", "inekf")  # the classical filters compared
 BEST_BASE_LABEL = "gru_best_base"
 
+# s: the learned models' position corrections low-passed in the evaluation (learning/smoothing.py;
+# on the standard study's held-out trajectories it took their RPE back to the filter's,
+# docs/learning.md)
+POSITION_TAU = 10.0
+
 PROFILES: dict[str, dict[str, Any]] = {
     "tiny": {
         "collect": {
@@ -124,6 +129,7 @@ PROFILES: dict[str, dict[str, Any]] = {
         },
         "dagger": {"rounds": 1, "trajectories": 2, "seconds": 1.0, "steps": 30, "eval_every": 30},
         "best_base": {"variant": "no_vision"},
+        "evaluate": {"position_tau": POSITION_TAU},
         "closed_loop": {"seconds": 1.0, "seeds": [0]},
         "video": {"terrains": ["flat"], "seconds": 0.5},
     },
@@ -147,6 +153,7 @@ PROFILES: dict[str, dict[str, Any]] = {
             "patience": None,
         },
         "best_base": {"variant": "full"},
+        "evaluate": {"position_tau": POSITION_TAU},
         "closed_loop": {"seconds": 5.0, "seeds": [0, 1]},
         "video": {"terrains": ["flat", "slippery", "incline", "rough"], "seconds": 2.0},
     },
@@ -178,6 +185,7 @@ PROFILES: dict[str, dict[str, Any]] = {
             "eval_every": 500,
         },
         "best_base": {"variant": "full"},
+        "evaluate": {"position_tau": POSITION_TAU},
         "closed_loop": {"seconds": 20.0, "seeds": [0, 1, 2, 3]},
         "video": {"terrains": ["flat", "slippery", "incline", "rough"], "seconds": 4.0},
     },
@@ -199,6 +207,7 @@ PROFILES: dict[str, dict[str, Any]] = {
             "patience": 4,
         },
         "best_base": {"variant": "full"},
+        "evaluate": {"position_tau": POSITION_TAU},
         "closed_loop": {"seconds": 30.0, "seeds": [0, 1, 2]},
         "video": {"terrains": ["flat", "slippery", "incline", "rough"], "seconds": 4.0},
     },
@@ -515,7 +524,8 @@ def _stage_evaluate(study: Study, s: dict[str, Any]) -> Any:
     ckpts |= _dagger_model(study)
     extra = [best["base"]] if best["base"] not in ("optistate_kf", "linear_kf") else None
     return evaluate_heldout(study.out / "heldout", ckpts, study.out, seed=s["seed"],
-                            estimators=extra, split="all")  # fmt: skip
+                            estimators=extra, split="all",
+                            position_tau=s["evaluate"]["position_tau"])  # fmt: skip
 
 
 def _stage_closed_loop(study: Study, s: dict[str, Any]) -> Any:
@@ -591,10 +601,11 @@ STAGES: dict[str, Callable[[Study, dict[str, Any]], Any]] = {
 
 
 def study_models(out: str | Path) -> dict[str, dict[str, Any]]:
-    """The learned models of the finished study in ``out``: label → ``{"checkpoint"`` (an
-    absolute path), ``"variant"``, ``"base"``, ``"vision"`` (whether it reads depth
-    latents)``}``: the paper's three variants, the best-base model and the DAgger one (where the
-    profile has rounds), as ``evaluate`` scored them.
+    """The learned models of the finished study in ``out``: label → a dict of ``checkpoint``
+    (an absolute path), ``variant``, ``base``, ``vision`` (whether it reads depth latents) and
+    ``position_tau`` (the study's evaluation setting): the paper's three variants, the
+    best-base model and the DAgger one (where the profile has rounds), as ``evaluate`` scored
+    them.
 
     Raises:
         ValueError: ``out`` is not a study folder whose ``train_gru`` stage is done.
@@ -604,7 +615,8 @@ def study_models(out: str | Path) -> dict[str, dict[str, Any]]:
 
     out = Path(out)
     try:
-        stages = json.loads((out / "study.json").read_text())["stages"]
+        doc = json.loads((out / "study.json").read_text())
+        stages = doc["stages"]
     except (OSError, json.JSONDecodeError, KeyError) as e:
         raise ValueError(f"study {out}: expected a study folder with study.json ({e})") from None
     if "train_gru" not in stages:
@@ -615,11 +627,13 @@ def study_models(out: str | Path) -> dict[str, dict[str, Any]]:
     dag = stages.get("dagger", {}).get("result") or {}
     if "label" in dag:
         paths[dag["label"]] = out / dag["checkpoint"]
+    tau = float(doc.get("settings", {}).get("evaluate", {}).get("position_tau", 0.0))
     models = {}
     for label, path in paths.items():
         cfg = GRUConfig.from_dict(load_checkpoint(path)["model_config"])
         models[label] = {"checkpoint": str(path.absolute()), "variant": cfg.variant,
-                         "base": cfg.base, "vision": bool(cfg.uses_vision)}  # fmt: skip
+                         "base": cfg.base, "vision": bool(cfg.uses_vision),
+                         "position_tau": tau}  # fmt: skip
     return models
 
 

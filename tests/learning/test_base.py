@@ -141,6 +141,30 @@ def test_the_wrapper_runs_its_base_and_equals_the_windows_of_the_replayed_datase
     np.testing.assert_allclose(xbar[9:], want, rtol=1e-5, atol=1e-5)
 
 
+def test_the_wrappers_position_low_pass_equals_the_evaluations(
+    small_dataset, linear_kf_run, builtin_robot
+):
+    from optistate_env.learning.smoothing import smooth_positions
+
+    ckpt, _ = linear_kf_run
+    tau = 0.01  # s: 2 ticks, so the start (partial windows online) is forgotten by tick 60
+    est = estimators.make("gru", builtin_robot, checkpoint=str(ckpt), position_tau=tau)
+    ds = open_dataset(small_dataset)
+    online = replay(ds.recording(1), est)
+    rows = with_base(ds, "linear_kf").ticks
+    feats = rows["features"][rows["traj_id"] == 1].numpy()
+    windows = np.ascontiguousarray(
+        np.lib.stride_tricks.sliding_window_view(feats, 10, axis=0).transpose(0, 2, 1)
+    )
+    xbar, _ = LearnedEstimator.load(ckpt, base="linear_kf").estimate(windows)
+    offline = smooth_positions(xbar, feats[9:, :12], tau)
+    assert len(offline) > 100
+    np.testing.assert_allclose(online[60:], offline[51:], rtol=1e-5, atol=1e-5)
+    assert not np.allclose(offline[:, 3:6], xbar[:, 3:6], atol=1e-5)  # it does smooth
+    with pytest.raises(ValueError, match="position_tau: expected a number of seconds"):
+        estimators.make("gru", builtin_robot, checkpoint=str(ckpt), position_tau=-1)
+
+
 def test_a_no_kf_model_takes_windows_of_any_base():
     cfg = GRUConfig(variant="no_kf", base="linear_kf", residual="none")
     assert not cfg.uses_kf
