@@ -95,3 +95,17 @@ def test_resume_on_two_workers_continues_a_one_process_run(local_ray, small_data
     # a worker's refusal comes back as the ValueError it raised
     with pytest.raises(ValueError, match="another model config"):
         train(tiny_config(small_dataset, tmp_path / "c", **over, **resume, **{"model.hidden": 16}))
+
+
+@pytest.mark.slow
+def test_patience_stops_every_worker_at_the_step_one_process_stops(
+    local_ray, small_dataset, tmp_path
+):
+    # lr 1.0: the validation loss stops falling within a few validations (deterministic)
+    over = {**_OVER, "optim.steps": 200, "checkpoint.eval_every": 10, "optim.lr": 1.0,
+            "checkpoint.patience": 2}  # fmt: skip
+    one = train(tiny_config(small_dataset, tmp_path / "one", **over))
+    two = train(tiny_config(small_dataset, tmp_path / "two", **over, workers=2))
+    assert one["stopped_early"] and one["steps_run"] < 200
+    assert two["steps_run"] == one["steps_run"] and two["stopped_early"]
+    assert load_checkpoint(tmp_path / "two" / "last.pt")["step"] == one["steps_run"]
