@@ -307,7 +307,7 @@ def test_the_tiny_study_on_ray_gives_the_local_report(tmp_path, ray_session):
     assert [s["config"]["engine"] for s in shards] == ["ray"]
     trials = doc["stages"]["closed_loop"]["result"]  # {estimator: {terrain: {trials, ...}}}
     n = sum(m["trials"] for by_terrain in trials.values() for m in by_terrain.values())
-    assert len(trials) == 5  # truth, the two filters, the paper's GRU and the best-base GRU
+    assert len(trials) == 6  # truth, the two filters, the paper's, best-base and DAgger GRUs
     assert len(list((on_ray / "closed_loop_trials").glob("*.json"))) == n
     a, b = (json.loads((p / "metrics.json").read_text()) for p in (local, on_ray))
     a.pop("stage_seconds"), b.pop("stage_seconds")
