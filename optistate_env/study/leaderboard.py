@@ -471,6 +471,13 @@ def load_suite(path: str | Path | None = None) -> Suite:
 
 
 # -- estimators --------------------------------------------------------------------------------
+def _check_labels(specs: list[EstimatorSpec]) -> None:
+    labels = [s.label for s in specs]
+    twice = sorted({lb for lb in labels if labels.count(lb) > 1})
+    if twice:
+        raise ValueError(f"estimators: the labels {twice} are given twice; label each instance")
+
+
 def learned_from_study(
     study: str | Path, value: Any = "all", checkpoint: str | None = None
 ) -> list[EstimatorSpec]:
@@ -495,10 +502,7 @@ def learned_from_study(
         if m["position_tau"]:  # as the study scored it
             options["position_tau"] = m["position_tau"]
         specs.append(EstimatorSpec("gru", label, options))
-    labels = [s.label for s in specs]
-    twice = sorted({lb for lb in labels if labels.count(lb) > 1})
-    if twice:
-        raise ValueError(f"estimators: the labels {twice} are given twice; label each instance")
+    _check_labels(specs)
     return specs
 
 
@@ -525,10 +529,7 @@ def resolve_estimators(value: Any = "all", checkpoint: str | None = None) -> lis
                 raise ValueError(f"estimator {s.label!r} ({s.name}): expected checkpoint=PATH")
             s = EstimatorSpec(s.name, s.label, {**s.options, "checkpoint": checkpoint})
         out.append(s)
-    labels = [s.label for s in out]
-    twice = sorted({lb for lb in labels if labels.count(lb) > 1})
-    if twice:
-        raise ValueError(f"estimators: the labels {twice} are given twice; label each instance")
+    _check_labels(out)
     if not out:
         raise ValueError("estimators: expected at least one")
     return out
