@@ -36,7 +36,8 @@ leg's reach ratio ``λ = L / L₀``, times with ``√λ`` (gravity sets the cloc
                          v ``1/λ``, force ``1/μ²``    scale (angle, length, 1/time, length/time,
                                                      weight), so the trade-offs stay the same
  velocity ramps          unchanged                   accelerations scale with g
- swing settle            unchanged                   a fraction of the swing
+ swing settle, landing   unchanged                   a fraction of the swing, and a
+ damping and its phase                               ratio of the swing damping
  stance compensation     the robot's own joint       ``damping`` and ``frictionloss`` of the model
                          losses                      at the still foot's joint rates
 ======================  ==========================  =============================================
@@ -95,8 +96,16 @@ class ControllerConfig:
     # fraction of the swing before touch-down from which the swing foot's horizontal target is
     # its foothold: the joint PD lags its target, and a foot whose blend ended at touch-down
     # landed moving forward at about the trunk's speed and slid (slippery ground, issue 14:
-    # 0.34 m/s at the first contact, 0.04 with 0.2); 0: the blend ends at touch-down
-    swing_settle: float = 0.2
+    # 0.34 m/s at the first contact, 0.04 with 0.2); 0: the blend ends at touch-down. 0 by
+    # default since issue 19: the landing damping below stills the foot instead, without
+    # ending its step early (the 9 kg test robot tracked vx 0.068 with a settle of 0.2, 0.061
+    # with the damping; docs/study.md)
+    swing_settle: float = 0.0
+    # the swing PD's damping is ``kd_swing`` times this over the last ``swing_land_phase`` of
+    # the swing: the joint PD, not an early end of the trajectory, brings the foot to rest in
+    # the world before touch-down; 1: the same damping all swing
+    swing_land_damping: float = 3.0
+    swing_land_phase: float = 0.2
     raibert_gain: float = 0.03  # s
     # stance legs: damping towards the joint rates of a foot still in the world under the
     # commanded motion, and the model's joint damping and friction loss at those rates fed
@@ -127,6 +136,8 @@ class ControllerConfig:
             "control_dt": (1e-4, 0.05),
             "swing_height": (0.0, 0.3),
             "swing_settle": (0.0, 0.6),
+            "swing_land_damping": (1.0, 20.0),
+            "swing_land_phase": (0.0, 0.6),
             "raibert_gain": (0.0, 1.0),
             "velocity_integral": (0.0, 100.0),
             "velocity_integral_max": (0.0, 3.0),

@@ -85,8 +85,8 @@ class MotorCommand:
 # Positions in the packed parameter vector of the compiled leg kernel.
 (
     _P_TS, _P_TSW, _P_RAIBERT, _P_FOOTHOLD, _P_HEIGHT, _P_LIFT, _P_KP, _P_KD, _P_KD_ST, _P_SETTLE,
-    _P_COMP,
-) = range(11)  # fmt: skip
+    _P_COMP, _P_LAND_KD, _P_LAND_PHASE,
+) = range(13)  # fmt: skip
 
 
 @nb.njit(cache=True)
@@ -183,7 +183,8 @@ def _leg_kernel(
     under the commanded motion (:func:`still_foot_rates_kernel`) with the joint losses there fed
     forward, ``+ damping q̇ₙ + friction tanh(q̇ₙ / 0.1)``; swing legs joint-space PD towards the
     swing trajectory (:func:`swing_target_kernel`) through the damped least-squares inverse
-    ``(JᵀJ + 10⁻⁴ I)⁻¹ Jᵀ``."""
+    ``(JᵀJ + 10⁻⁴ I)⁻¹ Jᵀ``, its damping ``prm[_P_LAND_KD]`` times the swing's over the last
+    ``prm[_P_LAND_PHASE]`` of the swing (the foot brought to rest before touch-down)."""
     r0, r1, r2 = x[3], x[4], x[5]
     w0, w1, w2 = x[6], x[7], x[8]
     v0, v1, v2 = x[9], x[10], x[11]
@@ -234,11 +235,12 @@ def _leg_kernel(
             jv[m] = J[i, 0, m] * dv[0] + J[i, 1, m] * dv[1] + J[i, 2, m] * dv[2]
         yp = np.linalg.solve(A, jp)
         yv = np.linalg.solve(A, jv)
+        kd_i = prm[_P_KD] * (prm[_P_LAND_KD] if s_prog[i] > 1.0 - prm[_P_LAND_PHASE] else 1.0)
         for k in range(3):
             q_des[b + k] = min(max(q[b + k] + yp[k], lo[b + k]), hi[b + k])
             dq_des[b + k] = yv[k]
             kp[b + k] = prm[_P_KP]
-            kd[b + k] = prm[_P_KD]
+            kd[b + k] = kd_i
             tau[b + k] = 0.0
 
 
@@ -348,13 +350,14 @@ class LocomotionController:
         self.torque_limit = np.ascontiguousarray(robot.torque_limit, dtype=float)
         self._q_lo = np.ascontiguousarray(robot.joint_range[:, 0], dtype=float)
         self._q_hi = np.ascontiguousarray(robot.joint_range[:, 1], dtype=float)
-        prm = np.empty(11)
+        prm = np.empty(13)
         prm[_P_TS], prm[_P_TSW] = self.gait.stance_time, self.gait.swing_time
         prm[_P_RAIBERT], prm[_P_FOOTHOLD] = c.raibert_gain, c.foothold_max
         prm[_P_HEIGHT], prm[_P_LIFT] = self.height, c.swing_height
         prm[_P_KP], prm[_P_KD], prm[_P_KD_ST] = c.kp_swing, c.kd_swing, c.kd_stance
         prm[_P_SETTLE] = c.swing_settle
         prm[_P_COMP] = 1.0 if c.stance_compensation else 0.0
+        prm[_P_LAND_KD], prm[_P_LAND_PHASE] = c.swing_land_damping, c.swing_land_phase
         self._prm = prm
         self._damping = np.ascontiguousarray(robot.joint_damping, dtype=float)
         self._friction = np.ascontiguousarray(robot.joint_friction, dtype=float)

@@ -56,6 +56,9 @@ def test_every_setting_follows_its_scaling_rule(name, builtin_robot):
     assert c.raibert_gain == pytest.approx(base.raibert_gain * tau)
     assert c.velocity_integral == pytest.approx(base.velocity_integral / tau)
     assert c.velocity_integral_max == pytest.approx(base.velocity_integral_max * tau)
+    # fractions of the swing and a ratio of its damping: the same for every robot
+    assert (c.swing_settle, c.swing_land_phase) == (base.swing_settle, base.swing_land_phase)
+    assert c.swing_land_damping == base.swing_land_damping
     assert c.stance_compensation == base.stance_compensation
     assert c.kp_swing == pytest.approx(base.kp_swing * inertia / lam)
     assert c.kd_swing == pytest.approx(base.kd_swing * max(mu * lam**1.5, inertia / tau))
@@ -92,6 +95,10 @@ def test_bad_controller_settings_are_refused():
         ControllerConfig(velocity_integral=-1.0)
     with pytest.raises(ValueError, match="stance_compensation: expected a bool, got 1"):
         ControllerConfig(stance_compensation=1)
+    with pytest.raises(ValueError, match=r"swing_land_damping: expected a number in \[1.0, 20.0\]"):
+        ControllerConfig(swing_land_damping=0.5)  # less damping at touch-down than in the swing
+    with pytest.raises(ValueError, match=r"swing_land_phase: expected a number in \[0.0, 0.6\]"):
+        ControllerConfig(swing_land_phase=float("nan"))
 
 
 def test_robot_check_reports_the_loader_and_trots(tmp_path, capsys):

@@ -84,7 +84,8 @@ def _legs_ref(ctrl, x, q, p_b, J, contact, s_prog, f, v_cmd, ground_z, liftoff_w
         Jinv = np.linalg.solve(J[i].T @ J[i] + 1e-4 * np.eye(3), J[i].T)
         q_des[sl] = q[sl] + Jinv @ (R.T @ rel - p_b[i])
         dq_des[sl] = Jinv @ (R.T @ (v_des_w - v - np.cross(w, rel)))
-        kp[sl], kd[sl] = c.kp_swing, c.kd_swing
+        landing = s_prog[i] > 1.0 - c.swing_land_phase  # the foot brought to rest
+        kp[sl], kd[sl] = c.kp_swing, c.kd_swing * (c.swing_land_damping if landing else 1.0)
     lim = ctrl.torque_limit
     q_des = np.clip(q_des, ctrl.robot.joint_range[:, 0], ctrl.robot.joint_range[:, 1])
     return q_des, dq_des, kp, kd, np.clip(tau, -lim, lim)
