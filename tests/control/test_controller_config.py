@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import warnings
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -156,3 +157,53 @@ def test_the_kf_noise_defaults_scale_with_the_robot(builtin_robot):
     assert kf.noise.meta["scaled"]["length_ratio"] == pytest.approx(lam)
     given = OptiStateKF(heavy, KFConfig(noise=str(default_noise_path("optistate_kf"))))
     np.testing.assert_array_equal(given.Q, base.Q)
+
+
+def _touchdown_speeds(robot_path, land_damping: float, seconds: float = 4.0) -> np.ndarray:
+    """Horizontal world speeds (m/s) of the feet over the tick they touch the ground (the
+    simulator's contacts: a measurement of the test, never the controller's input), for the
+    robot trotting forward at 0.4 m/s (Froude-scaled), the truth fed, no swing settle."""
+    import gymnasium as gym
+
+    import optistate_env  # noqa: F401  (registers the envs)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # short_9kg's keyframe is rejected on purpose
+        robot = load_robot(robot_path)
+        env = gym.make("OptiState/ClosedLoop-v0", terrain="flat", robot=str(robot_path),
+                       command=froude_command((0.4, 0.0, 0.0), robot), feedback="truth",
+                       episode_seconds=seconds)  # fmt: skip
+    core = env.unwrapped
+    cfg = replace(core.controller.config, swing_settle=0.0, swing_land_damping=land_damping)
+    core.controller = LocomotionController(core.robot, cfg)
+    _, info = env.reset(seed=0)
+    d, feet = core.world.data, [int(g) for g in core.world.index.foot_geoms]
+    prev = {g: d.geom_xpos[g].copy() for g in feet}
+    air = dict.fromkeys(feet, 0)
+    speeds, done = [], False
+    while not done:
+        _, _, term, trunc, info = env.step(np.asarray(info["true_state"], np.float32))
+        done = term or trunc
+        touching = {int(g) for c in d.contact[: d.ncon] for g in (c.geom1, c.geom2)}
+        for g in feet:
+            p = d.geom_xpos[g].copy()
+            if g in touching:
+                if air[g] >= 4 and info["time"] > 1.0:  # a landing after a swing, walking
+                    speeds.append(np.hypot(*(p - prev[g])[:2]) / core.dt)
+                air[g] = 0
+            else:
+                air[g] += 1
+            prev[g] = p
+    assert not info["fell"]
+    env.close()
+    return np.asarray(speeds)
+
+
+def test_the_landing_damping_stills_the_swing_feet():
+    """The swing PD's damping × 3 over the last 20 % of the swing (the default) lands the 9 kg
+    test robot's feet slower than the same PD throughout: measured over 1 h walks 0.212 against
+    0.320 m/s median (docs/study.md); here a 4 s trot."""
+    with_damping = _touchdown_speeds(ASSETS / "short_9kg.xml", ControllerConfig().swing_land_damping)
+    without = _touchdown_speeds(ASSETS / "short_9kg.xml", 1.0)
+    assert len(with_damping) >= 20 and len(without) >= 20
+    assert np.median(with_damping) < 0.8 * np.median(without)
