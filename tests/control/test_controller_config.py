@@ -201,9 +201,10 @@ def _touchdown_speeds(robot_path, land_damping: float, seconds: float = 4.0) -> 
 
 def test_the_landing_damping_stills_the_swing_feet():
     """The swing PD's damping × 3 over the last 20 % of the swing (the default) lands the 9 kg
-    test robot's feet slower than the same PD throughout: measured over 1 h walks 0.212 against
-    0.320 m/s median (docs/study.md); here a 4 s trot."""
-    with_damping = _touchdown_speeds(ASSETS / "short_9kg.xml", ControllerConfig().swing_land_damping)
-    without = _touchdown_speeds(ASSETS / "short_9kg.xml", 1.0)
+    test robot's feet slower than the same PD throughout (median over a 20 s random walk: 0.212
+    against 0.320 m/s, docs/study.md; this 4 s trot: 0.228 against 0.464)."""
+    robot = ASSETS / "short_9kg.xml"
+    with_damping = _touchdown_speeds(robot, ControllerConfig().swing_land_damping)
+    without = _touchdown_speeds(robot, 1.0)
     assert len(with_damping) >= 20 and len(without) >= 20
     assert np.median(with_damping) < 0.8 * np.median(without)
