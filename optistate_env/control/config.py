@@ -64,8 +64,12 @@ from optistate_env.robots.scale import leg_reach, length_ratio
 
 __all__ = ["ControllerConfig", "RobotScale", "controller_config", "froude_command", "robot_scale"]
 
-# Mini-Cheetah-style weights for [θ, r, ω, v].
-_WEIGHTS = (20.0, 20.0, 10.0, 0.0, 0.0, 50.0, 0.5, 0.5, 0.5, 2.0, 2.0, 0.5)
+# Mini-Cheetah-style weights for [θ, r, ω, v], with the yaw rate and the horizontal velocity
+# weighted 8 (issue 19: 0.5, 2, 2 before). The landing damping cost the yaw-rate tracking 4-9 %
+# against the code at the issue's filing; with these weights every component tracks better than
+# there on the same 600 s episode (built-in, flat, truth: vx, vy, yaw rate 0.085, 0.050, 0.095 at
+# 1a4f74b, 0.075, 0.053, 0.104 with 0.5, 2, 2, 0.064, 0.044, 0.092 with 8; docs/control.md).
+_WEIGHTS = (20.0, 20.0, 10.0, 0.0, 0.0, 50.0, 0.5, 0.5, 8.0, 8.0, 8.0, 0.5)
 
 
 @dataclass(frozen=True)
