@@ -200,11 +200,11 @@ def _touchdown_speeds(robot_path, land_damping: float, seconds: float = 4.0) -> 
 
 
 def test_the_landing_damping_stills_the_swing_feet():
-    """The swing PD's damping × 3 over the last 20 % of the swing (the default) lands the 9 kg
-    test robot's feet slower than the same PD throughout (median over a 20 s random walk: 0.212
-    against 0.320 m/s, docs/study.md; this 4 s trot: 0.228 against 0.464)."""
+    """The swing PD's damping × 3 over the last 20 % of the swing (an option, off by default)
+    lands the 9 kg test robot's feet slower than the same PD throughout (median over a 20 s
+    random walk: 0.212 against 0.320 m/s, docs/study.md; this 4 s trot: 0.228 against 0.464)."""
     robot = ASSETS / "short_9kg.xml"
-    with_damping = _touchdown_speeds(robot, ControllerConfig().swing_land_damping)
+    with_damping = _touchdown_speeds(robot, 3.0)
     without = _touchdown_speeds(robot, 1.0)
     assert len(with_damping) >= 20 and len(without) >= 20
     assert np.median(with_damping) < 0.8 * np.median(without)

@@ -101,7 +101,9 @@ def ctrl(builtin_robot):
 @pytest.fixture(scope="module")
 def ctrl_uncompensated(builtin_robot):
     return LocomotionController(
-        builtin_robot, replace(ControllerConfig(), stance_compensation=False)
+        # the landing damping on (off by default), so that the reference checks its branch
+        builtin_robot,
+        replace(ControllerConfig(), stance_compensation=False, swing_land_damping=3.0),
     )
 
 

@@ -294,21 +294,18 @@ def _nees(robot, seeds, seconds):
     return np.array(out)
 
 
-def test_mean_nees_is_not_overconfident_and_at_most_twice_cautious(builtin_robot):
+def test_mean_nees_in_the_95_percent_band(builtin_robot):
     """20 independent 2 s flat trots (seeds 0–19): the mean NEES of the 12-state output, over
-    the runs and the ticks of 0.5–2 s, is below the top of the two-sided 95 % band of
-    χ²(20·12)/20 (the band of one instant; averaging a run's correlated ticks narrows the true
-    band, so this is the permissive form), and above half its bottom. It was inside the band
-    (11.0–12.0) until the swing feet landed damped (issue 19): the stance feet are stiller since,
-    the filter's velocity and position errors smaller, and the mean 7.85, a covariance about
-    1.5 times too cautious (docs/estimation.md gives the figures and why the noise stays). The
-    mean at single instants grows over a run."""
+    the runs and the ticks of 0.5–2 s, lies in the two-sided 95 % band of χ²(20·12)/20 (the band
+    of one instant; averaging a run's correlated ticks narrows the true band, so this is the
+    permissive form). The mean at single instants is not in it throughout: it grows over a run
+    (docs/estimation.md gives the figures)."""
     seeds, dof = range(20), 12
     nees = _nees(builtin_robot, seeds, 2.0)
     m = len(seeds)
     lo, hi = scipy.stats.chi2.ppf([0.025, 0.975], m * dof) / m
     mean = float(nees[:, 100:].mean())
-    assert lo / 2 <= mean <= hi, (mean, lo, hi)
+    assert lo <= mean <= hi, (mean, lo, hi)
 
 
 # -- bad input ---------------------------------------------------------------------------------
