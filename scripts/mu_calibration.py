@@ -113,10 +113,11 @@ def main(argv: list[str]) -> None:
     label = argv[1] if len(argv) > 1 else "full_inekf"
     tau = float(argv[2]) if len(argv) > 2 else 10.0
     ck = study / "gru" / label / "best.pt"
-    base = load_checkpoint(ck)["model_config"]["base"]
+    checkpoint = load_checkpoint(ck)
+    base = checkpoint["model_config"]["base"]
     model = LearnedEstimator.load(ck, base=base)
     train = open_dataset(study / "dataset")
-    _, val_ids = make_splits(load_checkpoint(ck)["config"], train)
+    _, val_ids = make_splits(checkpoint["config"], train)
     log.info("%s over %s; validation trajectories %s", ck, base, val_ids)
     figures = report(errors(model, train, val_ids, tau),
                      errors(model, open_dataset(study / "heldout"), None, tau))  # fmt: skip
