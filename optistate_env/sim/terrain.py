@@ -32,6 +32,7 @@ TERRAIN_PRIORITY = 10  # above any robot geom's priority
 TERRAIN_GEOM = "optistate_terrain"  # the name of the ground's geom (plane or height field)
 TILE = 64  # rough terrain: cells per side of a tile of white noise drawn from one seed
 MAX_CELLS = 4_000_000  # height-field window cells (memory, compile and render cost)
+INCLINE_CELL_MAX = 1.0  # incline: the coarsest grid spacing along x, m (see incline_spacing)
 
 
 @dataclass(frozen=True)
@@ -57,7 +58,9 @@ class TerrainConfig:
         damping_ratio: contact damping ratio (solref), in (0, 5].
         size: half-extent of the height-field window that follows the robot, m (rough and
             incline), in [2, 100]; the window moves when the robot is size / 2 from its centre.
-        resolution: height-field grid spacing, m (rough), in [0.01, 0.5].
+        resolution: height-field grid spacing, m, in [0.01, 0.5]: rough ground's; incline
+            ground uses the coarsest spacing that puts every crease on a grid line
+            (:func:`incline_spacing`) and this one only when there is none as coarse.
     """
 
     kind: str = "flat"
@@ -148,6 +151,29 @@ def terrain_config(kind: str, **overrides: float) -> TerrainConfig:
     return TerrainConfig(kind=kind, **{**_DEFAULTS[kind], **overrides})
 
 
+def incline_spacing(config: TerrainConfig) -> float:
+    """Grid spacing along x of an incline's height field, m: the coarsest ``INCLINE_CELL_MAX / k``
+    (k = 1, 2, ...) of which ``ramp_start``, ``ramp_length`` and ``plateau_length`` are whole
+    multiples, so that every crease lies on a grid line and the piecewise-planar ground is exact;
+    ``config.resolution`` if no such spacing is at least that fine.
+
+    Why coarse: MuJoCo collides with a height field as a union of prisms, one per triangle of
+    the grid. A foot sphere that lands fast enough to sink deeper than its radius (its centre
+    below the surface) is pushed sideways by the walls of the neighbouring prisms and held there;
+    on a 0.04 m grid every point is within a foot's radius of such a wall. A replayed incline
+    fall (docs/world.md) was a front foot whose centre sank 5–11 mm under the plateau, held by two walls at
+    ±500 N through its next swing.
+    """
+    lengths = (config.ramp_start, config.ramp_length, config.plateau_length)
+    k = 1
+    while INCLINE_CELL_MAX / k >= config.resolution - 1e-12:
+        d = INCLINE_CELL_MAX / k
+        if all(abs(v / d - round(v / d)) < 1e-9 for v in lengths):
+            return d
+        k += 1
+    return config.resolution
+
+
 class Terrain:
     """One built terrain: adds its geoms to an MjSpec and answers ground-height queries.
 
@@ -178,8 +204,11 @@ class Terrain:
         self.follows = config.kind in ("rough", "incline")
         self._seed = int(rng.integers(2**63)) if config.kind == "rough" else 0
         c = config
-        # grid spacing along x and y: the incline is constant along y, so a coarse y grid is exact
-        self._res = (c.resolution, c.resolution if c.kind == "rough" else 1.0)
+        # grid spacing along x and y: the incline is constant along y, so a coarse y grid is
+        # exact, and planar between its creases, so a grid with the creases on its lines is
+        self._res = (
+            (c.resolution, c.resolution) if c.kind == "rough" else (incline_spacing(c), 1.0)
+        )
         self._half = tuple(max(1, round(c.size / r)) for r in self._res)  # cells from centre
         cells = [2 * h + 1 for h in self._half]
         if cells[0] * cells[1] > MAX_CELLS:

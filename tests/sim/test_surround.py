@@ -38,12 +38,13 @@ def test_window_samples_the_world_function_wherever_it_is(builtin_robot, kind):
     t = w.terrain
     first = t._heights.copy()
     ci, cj = t._centre_cell
-    # move by an odd number of cells in both directions and back: the overlap is bit-identical
-    t.recentre(w.model, 37 * t._res[0], -11 * t._res[1])
+    # move by an odd number of cells (a third of the window) in both directions and back: the
+    # overlap is bit-identical
+    ni, nj = first.shape
+    t.recentre(w.model, ((ni // 3) | 1) * t._res[0], -((nj // 3) | 1) * t._res[1])
     moved = t._heights
     di, dj = t._centre_cell[0] - ci, t._centre_cell[1] - cj
-    assert (di, dj) != (0, 0)
-    ni, nj = first.shape
+    assert di > 0 and dj < 0
     if di >= 0 and dj <= 0:
         np.testing.assert_array_equal(first[di:, : nj + dj], moved[: ni - di, -dj:])
     t.recentre(w.model, 0.0, 0.0)
@@ -58,12 +59,13 @@ def test_ground_is_there_far_from_the_start(builtin_robot, kind):
     for x, y in [(63.7, -41.2), (-250.3, 12.9), (3.3, 801.0)]:
         _teleport(w, x, y)
         assert w.terrain.contains(x, y) and not w.left_terrain()
-        cx, cy = w.terrain.centre
-        assert abs(cx - x) < 0.05 and abs(cy - y) < 1.01
+        (cx, cy), (rx, ry) = w.terrain.centre, w.terrain._res
+        assert abs(cx - x) <= 0.5 * rx + 1e-9 and abs(cy - y) <= 0.5 * ry + 1e-9
         pts = np.array([x, y]) + rng.uniform(-3, 3, size=(40, 2))
         ray = np.array([_ray_height(w, px, py) for px, py in pts])
         ours = np.array([w.terrain.height(px, py) for px, py in pts])
-        tol = 0.1 * c.bump_height if kind == "rough" else 0.01
+        # the incline's creases lie on its grid lines: exact to the height field's float32
+        tol = 0.1 * c.bump_height if kind == "rough" else 1e-5
         assert np.max(np.abs(ray - ours)) < tol
         if kind == "rough":
             assert np.ptp(ray) > 0.01  # bumps there too, not a flat fill

@@ -84,6 +84,59 @@ def test_incline_height_matches_geometry():
     assert top == pytest.approx(np.tan(np.radians(c.slope_deg)) * c.ramp_length)
 
 
+def test_incline_grid_puts_every_crease_on_a_grid_line():
+    from optistate_env.sim.terrain import incline_spacing
+
+    assert incline_spacing(terrain_config("incline")) == 1.0  # creases at 1, 4, 6, 9 m
+    assert incline_spacing(terrain_config("incline", ramp_start=1.25)) == 0.25
+    # lengths with no common step as coarse as the resolution: the resolution, as before
+    assert incline_spacing(terrain_config("incline", ramp_start=1.02)) == 0.04
+    w = World(terrain="incline", seed=0)
+    assert w.terrain._res == (1.0, 1.0)
+
+
+def _held_drops(config: TerrainConfig, n: int = 100, speed: float = 2.5, push: float = 200.0):
+    """Of ``n`` foot spheres (2 cm, 0.3 kg) driven into the incline's plateau at ``speed`` m/s
+    under ``push`` N, sliding 0.5 m/s in a random direction, the number still below 5 cm
+    above the ground after being lifted with 30 N for 0.1 s."""
+    from optistate_env.sim.terrain import Terrain
+
+    spec = mujoco.MjSpec()
+    spec.option.timestep = 0.001
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    terrain = Terrain(config.sample(np.random.default_rng(0)), np.random.default_rng(0))
+    terrain.add_to(spec)
+    body = spec.worldbody.add_body(name="foot", pos=[0.0, 0.0, 1.0])
+    body.add_freejoint()
+    body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.02, 0.0, 0.0], mass=0.3)
+    m = spec.compile()
+    terrain.bind(m)
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(0)
+    held = 0
+    for _ in range(n):
+        mujoco.mj_resetData(m, d)
+        x, y, a = rng.uniform(4.05, 5.95), rng.uniform(-2.0, 2.0), rng.uniform(0, 2 * np.pi)
+        d.qpos[:3] = [x, y, terrain.height(x, y) + 0.022]
+        d.qvel[:3] = [0.5 * np.cos(a), 0.5 * np.sin(a), -speed]
+        d.xfrc_applied[1, 2] = -push
+        mujoco.mj_step(m, d, 60)
+        d.xfrc_applied[1, 2] = 30.0
+        mujoco.mj_step(m, d, 100)
+        held += d.qpos[2] - terrain.height(d.qpos[0], d.qpos[1]) < 0.05
+    return held
+
+
+def test_incline_lets_a_fast_landing_foot_go():
+    """A foot that lands fast sinks deeper than its radius; on a fine height field the walls
+    between MuJoCo's collision prisms then hold it (a replayed incline fall, docs/world.md). The
+    incline's grid is as coarse as its creases allow, so few landings meet a wall."""
+    coarse = _held_drops(terrain_config("incline"))
+    fine = _held_drops(terrain_config("incline", ramp_start=1.02))  # the 0.04 m grid
+    assert coarse <= 3
+    assert fine >= 15  # the check can fail: the fine grid holds a quarter of them
+
+
 def test_rough_height_field_bumps_and_softness():
     w = World(terrain="rough", seed=1)
     c = w.terrain.config
