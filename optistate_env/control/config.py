@@ -64,11 +64,15 @@ from optistate_env.robots.scale import leg_reach, length_ratio
 
 __all__ = ["ControllerConfig", "RobotScale", "controller_config", "froude_command", "robot_scale"]
 
-# Mini-Cheetah-style weights for [θ, r, ω, v]. Weighting the yaw rate and the horizontal
-# velocity 8 (with the landing damping below) tracked every component better than at issue 19's
-# filing, but the built-in robot fell on incline ground 1 time an hour with the truth fed and
-# 3 with either filter (0 with these weights and the settle; docs/control.md, docs/study.md)
-_WEIGHTS = (20.0, 20.0, 10.0, 0.0, 0.0, 50.0, 0.5, 0.5, 0.5, 2.0, 2.0, 0.5)
+# Mini-Cheetah-style weights for [θ, r, ω, v], with the yaw rate and the horizontal velocity
+# weighted 8 (issue 19: 0.5, 2, 2 before). The landing damping cost the yaw-rate tracking 4-9 %
+# against the code at the issue's filing; with these weights every component tracks better than
+# there on the same 600 s episode (built-in, flat, truth: vx, vy, yaw rate 0.085, 0.050, 0.095 at
+# 1a4f74b, 0.075, 0.053, 0.104 with 0.5, 2, 2, 0.064, 0.044, 0.092 with 8; docs/control.md).
+# On the incline's old 4 cm height field these weights fell 1-3 times an hour: a foot landing
+# fast sank under the surface and the walls between MuJoCo's prisms held it (docs/world.md);
+# on its 1 m grid the incline hours hold (docs/study.md, endurance).
+_WEIGHTS = (20.0, 20.0, 10.0, 0.0, 0.0, 50.0, 0.5, 0.5, 8.0, 8.0, 8.0, 0.5)
 
 
 @dataclass(frozen=True)
@@ -99,14 +103,15 @@ class ControllerConfig:
     # fraction of the swing before touch-down from which the swing foot's horizontal target is
     # its foothold: the joint PD lags its target, and a foot whose blend ended at touch-down
     # landed moving forward at about the trunk's speed and slid (slippery ground, issue 14:
-    # 0.34 m/s at the first contact, 0.04 with 0.2); 0: the blend ends at touch-down
-    swing_settle: float = 0.2
+    # 0.34 m/s at the first contact, 0.04 with 0.2); 0: the blend ends at touch-down. 0 by
+    # default since issue 19: the landing damping below stills the foot instead, without
+    # ending its step early (the 9 kg test robot tracked vx 0.068 with a settle of 0.2, 0.061
+    # with the damping; docs/study.md)
+    swing_settle: float = 0.0
     # the swing PD's damping is ``kd_swing`` times this over the last ``swing_land_phase`` of
     # the swing: the joint PD, not an early end of the trajectory, brings the foot to rest in
-    # the world before touch-down; 1 (the default): the same damping all swing. With 3 and no
-    # settle the 9 kg test robot tracked vx 0.061 against 0.068 with the settle, but with the
-    # weights it needs (above) the incline hours fell (issue 19; docs/control.md)
-    swing_land_damping: float = 1.0
+    # the world before touch-down; 1: the same damping all swing
+    swing_land_damping: float = 3.0
     swing_land_phase: float = 0.2
     raibert_gain: float = 0.03  # s
     # stance legs: damping towards the joint rates of a foot still in the world under the
