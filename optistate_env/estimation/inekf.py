@@ -909,7 +909,10 @@ class InEKFConfig:
 
     dt: float = 0.005  # s, one estimator tick
     gyro_noise: float = 0.006  # rad/s per tick (sensor: 0.004 a reading, 1 kHz)
-    accel_noise: float = 0.15  # m/s² per tick, body x and y (sensor: 0.04)
+    # m/s² per tick, body x and y (sensor: 0.04; measured per tick 0.08-0.16, docs/estimation.md).
+    # 0.15 until issue 19's landing damping stilled the stance feet: with it the test's mean NEES
+    # fell to 7.85, below its band (cautious); 0.08 with kinematics_noise 1e-3 gives 11.75
+    accel_noise: float = 0.08
     accel_noise_z: float = 1.1  # m/s² per tick, body z (one reading stands for 5 ms of impacts)
     contact_noise: float = 0.03  # m/s, foot velocity in contact (the foot sphere rolls, slips)
     # rad/s/√s; the sensor's is 2e-4. The filter's gyro bias is observed through the stance
@@ -921,7 +924,9 @@ class InEKFConfig:
     gyro_bias_walk: float = 3e-3
     accel_bias_walk: float = 2e-3  # m/s²/√s (sensor)
     encoder_noise: float = 5e-4  # rad (sensor), through the leg Jacobian
-    kinematics_noise: float = 2e-3  # m, foot position model error
+    # m, foot position model error (2e-3 until issue 19; on truth-fed 60 s walks, four terrains,
+    # seeds 200-201: velocity RMSE 0.027, 0.026 -> 0.024, 0.022 m/s, drift 2.19 -> 1.88 %)
+    kinematics_noise: float = 1e-3
     omega_noise: float = 0.004  # rad/s, one gyro reading's white noise (the ω output's own)
     touchdown_delay: float = 0.12  # s of reference contact before a foot joins the state
     imu_trapezoid: bool = True  # propagate with the mean of both ends' readings

@@ -93,17 +93,22 @@ def _legs_ref(ctrl, x, q, p_b, J, contact, s_prog, f, v_cmd, ground_z, liftoff_w
 
 @pytest.fixture(scope="module")
 def ctrl(builtin_robot):
+    # the settle and no landing damping (the swing before issue 19), so that the reference
+    # checks that branch too
     return LocomotionController(
-        builtin_robot, replace(ControllerConfig(), stance_compensation=True)
+        builtin_robot,
+        replace(
+            ControllerConfig(), stance_compensation=True, swing_settle=0.2, swing_land_damping=1.0
+        ),
     )
 
 
 @pytest.fixture(scope="module")
 def ctrl_uncompensated(builtin_robot):
     return LocomotionController(
-        # the landing damping on (off by default), so that the reference checks its branch
+        # the defaults: the landing damping on (3), no settle
         builtin_robot,
-        replace(ControllerConfig(), stance_compensation=False, swing_land_damping=3.0),
+        replace(ControllerConfig(), stance_compensation=False),
     )
 
 

@@ -200,6 +200,8 @@ def test_rough_ground_holds_the_feet_through_its_surface_not_its_prism_walls(mon
     here: each prism's inscribed circle is 1.2 cm in radius, a foot 2 cm). A foot sunk deep enough
     also meets the walls between prisms, whose normals are horizontal, and their friction holds
     it down: at the old softness (solref 0.03 s) a fifth of the feet's normal force came that
-    way, and filter-fed walks fell with a swing foot stuck in the ground (docs/world.md)."""
-    assert _tilted_force_share(monkeypatch, terrain_config("rough").softness) < 0.08
+    way, and filter-fed walks fell with a swing foot stuck in the ground (docs/world.md). The
+    share is the gait's too: 5.2 % with the swing settle, 8.4 % with the landing damping (the
+    default since issue 19), whose hours on rough ground fell none."""
+    assert _tilted_force_share(monkeypatch, terrain_config("rough").softness) < 0.11
     assert _tilted_force_share(monkeypatch, 0.03) > 0.15  # the old terrain: the check can fail
