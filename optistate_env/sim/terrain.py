@@ -51,10 +51,11 @@ class TerrainConfig:
         bump_height: peak-to-peak height of the rough terrain's bumps, m, in [0, 0.15].
         bump_scale: horizontal size (std of each Gaussian bump) of the bumps, m, in [0.03, 2].
         softness: contact time constant (MuJoCo solref), s, in [0.002, 0.2]; 0.02 is
-            MuJoCo's stiff default and every terrain's, larger is softer. On a height field a
-            softer contact lets a foot sink into the walls between MuJoCo's collision prisms,
-            which then hold it (docs/world.md: at 0.03, a fifth of the feet's normal force on
-            rough ground came through those walls, and filter-fed walks fell 4 times an hour).
+            MuJoCo's default and every terrain's but rough ground's (0.01), larger is softer.
+            On a height field a softer contact lets a foot sink into the walls between MuJoCo's
+            collision prisms, which then hold it (docs/world.md: at 0.03, a fifth of the feet's
+            normal force on rough ground came through those walls, and filter-fed walks fell 4
+            times an hour; at 0.02 a foot landing at 2 m/s under 200 N was held every time).
         damping_ratio: contact damping ratio (solref), in (0, 5].
         size: half-extent of the height-field window that follows the robot, m (rough and
             incline), in [2, 100]; the window moves when the robot is size / 2 from its centre.
@@ -130,9 +131,10 @@ _DEFAULTS: dict[str, dict[str, float]] = {
     "flat": {"friction": 0.8},
     "slippery": {"friction": 0.2, "friction_spread": 0.03},
     "incline": {"friction": 0.8},
-    # softness 0.02 (MuJoCo's default, like the planes'): at 0.03 the feet sank into the height
-    # field's prism walls (docs/world.md, issue 19)
-    "rough": {"friction": 0.8},
+    # softness 0.01, stiffer than MuJoCo's default 0.02: a foot landing fast sank deeper than
+    # its radius and the height field's prism walls held it (at 0.03 a fifth of the feet's
+    # force came through them; at 0.02 a pushed, filter-fed walk fell so; docs/world.md, issue 19)
+    "rough": {"friction": 0.8, "softness": 0.01},
 }
 
 

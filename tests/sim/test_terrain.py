@@ -95,10 +95,13 @@ def test_incline_grid_puts_every_crease_on_a_grid_line():
     assert w.terrain._res == (1.0, 1.0)
 
 
-def _held_drops(config: TerrainConfig, n: int = 100, speed: float = 2.5, push: float = 200.0):
-    """Of ``n`` foot spheres (2 cm, 0.3 kg) driven into the incline's plateau at ``speed`` m/s
-    under ``push`` N, sliding 0.5 m/s in a random direction, the number still below 5 cm
-    above the ground after being lifted with 30 N for 0.1 s."""
+def _held_drops(
+    config: TerrainConfig, n: int = 100, speed: float = 2.5, push: float = 200.0, area=(4.05, 5.95)
+):
+    """Of ``n`` foot spheres (2 cm, 0.3 kg) driven into the ground at ``speed`` m/s under
+    ``push`` N at random x in ``area`` (the incline's plateau by default), |y| < 2 m, sliding
+    0.5 m/s in a random direction, the number still below 5 cm above the ground after being
+    lifted with 30 N for 0.1 s."""
     from optistate_env.sim.terrain import Terrain
 
     spec = mujoco.MjSpec()
@@ -116,7 +119,7 @@ def _held_drops(config: TerrainConfig, n: int = 100, speed: float = 2.5, push: f
     held = 0
     for _ in range(n):
         mujoco.mj_resetData(m, d)
-        x, y, a = rng.uniform(4.05, 5.95), rng.uniform(-2.0, 2.0), rng.uniform(0, 2 * np.pi)
+        x, y, a = rng.uniform(*area), rng.uniform(-2.0, 2.0), rng.uniform(0, 2 * np.pi)
         d.qpos[:3] = [x, y, terrain.height(x, y) + 0.022]
         d.qvel[:3] = [0.5 * np.cos(a), 0.5 * np.sin(a), -speed]
         d.xfrc_applied[1, 2] = -push
@@ -137,6 +140,15 @@ def test_incline_lets_a_fast_landing_foot_go():
     assert fine >= 15  # the check can fail: the fine grid holds a quarter of them
 
 
+def test_rough_ground_lets_a_fast_landing_foot_go():
+    """The same on rough ground, whose 4 cm grid puts a prism wall within a foot's radius
+    everywhere: only a contact stiff enough that the foot's centre stays above the surface lets
+    it go. Replayed, a pushed, filter-fed walk fell so at 0.02 s (docs/world.md)."""
+    assert _held_drops(terrain_config("rough"), n=50, area=(1.0, 4.0)) == 0
+    held = _held_drops(terrain_config("rough", softness=0.02), n=50, area=(1.0, 4.0))
+    assert held >= 40  # the check can fail: at MuJoCo's default softness 48 of 50 are held
+
+
 def test_rough_height_field_bumps_and_softness():
     w = World(terrain="rough", seed=1)
     c = w.terrain.config
@@ -148,7 +160,7 @@ def test_rough_height_field_bumps_and_softness():
     assert np.max(np.abs(ray - ours)) < 0.1 * c.bump_height
     assert 0.02 < np.ptp(ray) <= c.bump_height + 1e-6  # bumps of a few cm
     g = mujoco.mj_name2id(w.model, mujoco.mjtObj.mjOBJ_GEOM, "optistate_terrain")
-    assert w.model.geom_solref[g, 0] == pytest.approx(0.02)  # MuJoCo's default (prism walls)
+    assert w.model.geom_solref[g, 0] == pytest.approx(0.01)  # stiffer than MuJoCo's 0.02
 
 
 def test_all_terrains_build(builtin_robot):
@@ -200,8 +212,7 @@ def test_rough_ground_holds_the_feet_through_its_surface_not_its_prism_walls(mon
     here: each prism's inscribed circle is 1.2 cm in radius, a foot 2 cm). A foot sunk deep enough
     also meets the walls between prisms, whose normals are horizontal, and their friction holds
     it down: at the old softness (solref 0.03 s) a fifth of the feet's normal force came that
-    way, and filter-fed walks fell with a swing foot stuck in the ground (docs/world.md). The
-    share is the gait's too: 5.2 % with the swing settle, 8.4 % with the landing damping (the
-    default since issue 19), whose hours on rough ground fell none."""
-    assert _tilted_force_share(monkeypatch, terrain_config("rough").softness) < 0.11
+    way, and filter-fed walks fell with a swing foot stuck in the ground (docs/world.md). With
+    the landing damping (issue 19): 23.9 % at 0.03, 8.4 % at 0.02, 0.4 % at 0.01 (the default)."""
+    assert _tilted_force_share(monkeypatch, terrain_config("rough").softness) < 0.02
     assert _tilted_force_share(monkeypatch, 0.03) > 0.15  # the old terrain: the check can fail
