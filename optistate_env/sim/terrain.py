@@ -163,8 +163,8 @@ def incline_spacing(config: TerrainConfig) -> float:
     the grid. A foot sphere that lands fast enough to sink deeper than its radius (its centre
     below the surface) is pushed sideways by the walls of the neighbouring prisms and held there;
     on a 0.04 m grid every point is within a foot's radius of such a wall. A replayed incline
-    fall (docs/world.md) was a front foot whose centre sank 5–11 mm under the plateau, held by two walls at
-    ±500 N through its next swing.
+    fall (docs/world.md) was a front foot whose centre sank 5–11 mm under the plateau, held by
+    two walls at ±500 N through its next swing.
     """
     lengths = (config.ramp_start, config.ramp_length, config.plateau_length)
     k = 1
