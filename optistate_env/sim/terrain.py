@@ -208,9 +208,7 @@ class Terrain:
         c = config
         # grid spacing along x and y: the incline is constant along y, so a coarse y grid is
         # exact, and planar between its creases, so a grid with the creases on its lines is
-        self._res = (
-            (c.resolution, c.resolution) if c.kind == "rough" else (incline_spacing(c), 1.0)
-        )
+        self._res = (c.resolution, c.resolution) if c.kind == "rough" else (incline_spacing(c), 1.0)
         self._half = tuple(max(1, round(c.size / r)) for r in self._res)  # cells from centre
         cells = [2 * h + 1 for h in self._half]
         if cells[0] * cells[1] > MAX_CELLS:
