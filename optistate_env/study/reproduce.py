@@ -109,6 +109,9 @@ BEST_BASE_LABEL = "gru_best_base"
 # docs/learning.md)
 POSITION_TAU = 10.0
 
+# how the held-out trajectories are drawn: random start poses and headings, random commands
+HELDOUT_COLLECT = {"command": "random", "start_pose": "random"}
+
 PROFILES: dict[str, dict[str, Any]] = {
     "tiny": {
         "collect": {
@@ -166,6 +169,9 @@ PROFILES: dict[str, dict[str, Any]] = {
             "seconds": 20.0,
             "workers": 2,
             "frames_per_batch": 1000,
+            # drawn as the held-out trajectories are (other seeds, a third of their length), so
+            # the validation split that stops training and calibrates μ sees held-out-like errors
+            **HELDOUT_COLLECT,
         },
         "heldout": {"trajectories": 2, "seconds": 60.0},
         "train_vit": {"epochs": 1, "max_steps": 300, "batch_size": 32},
@@ -214,9 +220,8 @@ PROFILES: dict[str, dict[str, Any]] = {
 }
 
 # the held-out trajectories: seeds from seed + HELDOUT_SEED_OFFSET (a training trajectory's is
-# seed + 1000·terrain + k, k < the profile's trajectories), random start poses and commands
+# seed + 1000·terrain + k, k < the profile's trajectories), drawn as HELDOUT_COLLECT says
 HELDOUT_SEED_OFFSET = 500
-HELDOUT_COLLECT = {"command": "random", "start_pose": "random"}
 
 REPRODUCE_DEFAULTS: dict[str, Any] = {
     "profile": "quick",
