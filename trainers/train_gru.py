@@ -53,15 +53,17 @@ from optistate_env.data.metrics import (
     with_latents,
 )
 from optistate_env.data.rebase import check_base, with_base
+from optistate_env.learning.calibration import calibrated_mu, fit_mu_calibration
 from optistate_env.learning.checkpoint import (
     check_compatible,
     load_checkpoint,
     load_model,
     save_checkpoint,
+    update_checkpoint,
 )
 from optistate_env.learning.gate import GATE_SCORES, fit_gate, gate_score
 from optistate_env.learning.gru import GRUConfig, GRUEstimator, Normaliser, fit_normaliser, targets
-from optistate_env.metrics import per_component, state_rmse
+from optistate_env.metrics import per_component, state_error, state_rmse
 from optistate_env.overrides import check_range
 from trainers.config import GRURecipe, load_recipe_file, make_recipe
 
@@ -405,6 +407,33 @@ def make_gate(
     )
 
 
+def make_mu_calibration(
+    model: GRUEstimator, val_w: dict[str, torch.Tensor], val_ids: list
+) -> dict[str, Any]:
+    """The μ calibration (:func:`~optistate_env.learning.calibration.fit_mu_calibration`) of
+    ``model`` on the **validation** windows: its μ, the base filter's variances and its errors
+    at each window's last tick."""
+    xbar, mu = predict_windows(model, val_w)
+    err = np.abs(state_error(xbar.double().numpy(), val_w["truth"].double().numpy()))
+    return fit_mu_calibration(mu.double().numpy(), val_w["kf_cov"].double().numpy(), err,
+                              fitted_on={"split": "validation",
+                                         "traj_ids": list(val_ids)})  # fmt: skip
+
+
+def _calibrate_checkpoint(path: Path, val_w: dict[str, torch.Tensor], val_ids: list) -> dict:
+    """Fit the μ calibration of the checkpoint at ``path`` and store it there; returns the
+    fraction of the validation errors within μ, raw and calibrated (per component)."""
+    model = load_model(path)
+    cal = make_mu_calibration(model, val_w, val_ids)
+    update_checkpoint(path, mu_calibration=cal)
+    xbar, mu = predict_windows(model, val_w)
+    err = np.abs(state_error(xbar.double().numpy(), val_w["truth"].double().numpy()))
+    mu = mu.double().numpy()
+    cal_mu = calibrated_mu(cal, mu, val_w["kf_cov"].double().numpy())
+    return {"within_raw": per_component(np.mean(err <= mu, axis=0)),
+            "within_calibrated": per_component(np.mean(err <= cal_mu, axis=0))}  # fmt: skip
+
+
 def gated_metrics(
     model: GRUEstimator, w: dict[str, torch.Tensor], gate: dict[str, Any]
 ) -> dict[str, Any]:
@@ -610,6 +639,12 @@ def _train(cfg: dict[str, Any], shard: Any = None) -> dict[str, Any]:
     best_path = ckdir / "best.pt"
     if best_path.exists():
         result["heldout_best"] = _evaluate(load_model(best_path), val_w)
+    # μ calibrated on the validation split, stored in each checkpoint (learning/calibration.py)
+    result["mu_calibration"] = {
+        name: _calibrate_checkpoint(ckdir / name, val_w, test_ids)
+        for name in ("best.pt", "last.pt")
+        if (ckdir / name).exists()
+    }
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(result, indent=1))
     log.info(

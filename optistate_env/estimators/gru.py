@@ -5,11 +5,14 @@ columns are its *base filter*'s estimate. :class:`GRUStepEstimator` owns that fi
 the one the checkpoint was trained over, ``model.base``, by default; another is refused with
 the reason), builds each tick's row by the env's own rule
 (:class:`~optistate_env.features.FeatureRows`) and returns x̄ of the last window; ``cov`` is
-``diag(μ²)`` (μ: the GRU's predicted |x̄ − x|).
+``diag(μ²)`` (μ: the GRU's predicted |x̄ − x|, calibrated with the base filter's σ where the
+checkpoint has a calibration, :mod:`optistate_env.learning.calibration`; the network's own μ is
+:attr:`GRUStepEstimator.mu_raw`).
 
 :class:`GatedGRUEstimator` (``gru_gated``) returns the base filter's estimate and covariance
 instead wherever the GRU's μ gate passes its threshold (:mod:`optistate_env.learning.gate`: the
-score ``max_j r_j / scale_j`` with ``r_j = μ_j / σ_j`` of the base filter, or ``μ_j``; the
+score ``max_j r_j / scale_j`` with ``r_j = μ_j / σ_j`` of the base filter, or ``μ_j``, with
+the network's μ, on which the gate was fitted; the
 threshold a quantile of the training windows' scores, stored in the checkpoint by the trainer,
 or the option ``threshold=``); it counts the gated ticks (``gated``, ``ticks``,
 ``gated_fraction``).
@@ -61,7 +64,9 @@ class GRUStepEstimator(Estimator):
         self.base = trained if base is None else str(base)
         # refuses a base other than the checkpoint's (a no_kf model takes any)
         where = f"estimator {self.name!r} ({self.checkpoint}), option base={self.base!r}"
-        self.learned = LearnedEstimator(load_model(self.doc), self.base, where)
+        self.learned = LearnedEstimator(
+            load_model(self.doc), self.base, where, self.doc.get("mu_calibration")
+        )
         self.filter = make(self.base, robot)
         self.robot, self.dt = robot, float(dt)
         self.rows = FeatureRows(robot.kinematics, robot.stand_pose, self.dt, _BOUND)
@@ -72,7 +77,8 @@ class GRUStepEstimator(Estimator):
             FeatureWindow(int(cfg.window), int(cfg.latent_dim)) if self.uses_vision else None
         )
         self.depth_latent: np.ndarray | None = None  # vision variants: set before each step
-        self.mu = np.zeros(12)
+        self.mu = np.zeros(12)  # the reported μ (calibrated where the checkpoint is)
+        self.mu_raw = np.zeros(12)  # the network's μ (what the μ gate was fitted on)
         self.xbar = np.zeros(12)
         # the position correction low-passed (optistate_env.learning.smoothing; 0: none)
         self.smoother = PositionSmoother(check_tau(position_tau), self.dt)
@@ -109,7 +115,8 @@ class GRUStepEstimator(Estimator):
         if self.latents is not None:
             self.latents.push(np.asarray(self.depth_latent, dtype=np.float32))
             lat = self.latents.array()
-        self.xbar, self.mu = self.learned.estimate(self.window.array(), lat)
+        self.xbar, self.mu_raw = self.learned.estimate(self.window.array(), lat)
+        self.mu = self.learned.calibrate(self.mu_raw, np.diag(self.filter.cov))
         self.xbar = self.smoother(self.xbar, self.filter.state)
         self._output()
         return self.state
@@ -184,7 +191,7 @@ class GatedGRUEstimator(GRUStepEstimator):
         self.last_score = float("nan")
 
     def _output(self) -> None:
-        s = float(gate_score(self.mu, np.diag(self.filter.cov), self.score, self.scale))
+        s = float(gate_score(self.mu_raw, np.diag(self.filter.cov), self.score, self.scale))
         self.last_score = s
         # a nan score (a non-finite μ or variance) gates: the filter is the safe side
         self.gated_now = not s <= self.threshold

@@ -31,6 +31,7 @@ __all__ = [
     "load_checkpoint",
     "load_model",
     "save_checkpoint",
+    "update_checkpoint",
 ]
 
 CHECKPOINT_SCHEMA = "optistate-gru"
@@ -76,6 +77,18 @@ def save_checkpoint(
         "metrics": metrics or {},
         **(extra or {}),
     }
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(doc, tmp)
+    tmp.replace(path)
+    return path
+
+
+def update_checkpoint(path: str | Path, **keys: Any) -> Path:
+    """Add or replace top-level ``keys`` (plain values) of the checkpoint at ``path``, atomically;
+    the weights and every other key are kept."""
+    path = Path(path)
+    doc = load_checkpoint(path)
+    doc.update(keys)
     tmp = path.with_suffix(path.suffix + ".tmp")
     torch.save(doc, tmp)
     tmp.replace(path)

@@ -4,11 +4,12 @@ On the held-out trajectories (one per terrain, :func:`split_trajectories`), at t
 every full window (the longest of ``window`` and the GRUs' own windows, so that every estimator
 is scored on the same ticks), against ``true_state`` (angle errors wrapped): ``optistate_kf``
 (the stored ``features[:, :12]``), ``linear_kf`` (the stored ``baseline_state``, when
-collected), each GRU instance (x̄, μ of its checkpoint on windows over its base filter,
-``model.base``: the stored windows where the trajectory was collected with that filter, else
-windows rebuilt over it, :func:`~optistate_env.data.rebase.base_features`, on the same ticks)
-and any other estimator instance of the registry (:mod:`optistate_env.estimators`, plugins
-included), replayed on each held-out trajectory's recorded float64 inputs
+collected), each GRU instance (x̄ and μ of its checkpoint, μ calibrated where the checkpoint
+has a calibration, on windows over its base filter, ``model.base``: the stored windows where
+the trajectory was collected with that filter, else windows rebuilt over it,
+:func:`~optistate_env.data.rebase.base_features`, on the same ticks) and any other estimator
+instance of the registry (:mod:`optistate_env.estimators`, plugins included), replayed on each
+held-out trajectory's recorded float64 inputs
 (:meth:`~optistate_env.data.dataset.Dataset.recording`,
 :func:`~optistate_env.estimation.recording.replay`; a replay equals the filter run live).
 Tables and keys use the instances' labels.
@@ -20,6 +21,7 @@ Tables and keys use the instances' labels.
      "improvement_over_baseline_pct": {...},
      "mu": {gru label: {"spearman": {component: rho, "mean": ...},
                         "within_mu": {component: fraction, "mean": ...}}},
+     "mu_raw": {gru label: the same for the network's μ, before the checkpoint's calibration},
      "base": {gru label: the base filter its windows' x̂ came from},
      "trajectory": {label: {terrain | "all": {"ate_m", "rpe_1m", "drift_h_pct",
                                               "vel_rmse", "trajectories"}}},
@@ -82,17 +84,24 @@ def _replayed(ds: Dataset, ticks: Any, specs: list[EstimatorSpec]) -> dict[str, 
     return out
 
 
-def features_over(ds: Dataset, ticks: Any, base: str) -> torch.Tensor:
+def features_over(
+    ds: Dataset, ticks: Any, base: str, with_cov: bool = False
+) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
     """The feature rows (n_ticks, 58) of ``ticks`` (whole trajectories of ``ds``, in its tick
     order) with x̂ from the filter ``base``: a trajectory collected with ``base`` keeps its
     stored rows, the others are rebuilt over it
-    (:func:`~optistate_env.data.rebase.base_features`; columns 12: checked equal)."""
+    (:func:`~optistate_env.data.rebase.base_features`; columns 12: checked equal).
+    ``with_cov``: also ``base``'s variances (n_ticks, 12), as ``kf_cov`` stores them."""
     feats = ticks["features"].clone()
+    cov = ticks["kf_cov"].clone() if with_cov else None
     ids = [int(t) for t in torch.unique(ticks["traj_id"]).tolist()]
     todo = [t for t in ids if stored_base(ds, t) != base]
-    for tid, (f, _) in base_features(ds, base, todo).items():
-        feats[ticks["traj_id"] == tid] = f  # whole trajectories, in the dataset's tick order
-    return feats
+    for tid, (f, c) in base_features(ds, base, todo).items():
+        sel = ticks["traj_id"] == tid
+        feats[sel] = f  # whole trajectories, in the dataset's tick order
+        if cov is not None:
+            cov[sel] = c
+    return (feats, cov) if with_cov else feats
 
 
 def evaluate_heldout(
@@ -152,6 +161,7 @@ def evaluate_heldout(
     span = max([int(window), *windows])  # the longest window: every estimator on its last ticks
     last = window_starts(ticks["traj_id"], span) + span - 1
     feats: dict[str, torch.Tensor] = {}  # every tick's feature row over each GRU's base
+    covs: dict[str, torch.Tensor] = {}  # and that base's variances
     truth = ticks["true_state"][last].numpy()
     names = ds.meta["terrains"]
     terrain = np.array([names[int(t)] for t in ticks["terrain"][last]])
@@ -159,7 +169,8 @@ def evaluate_heldout(
     if "baseline_state" in ticks.keys():
         stored["linear_kf"] = ticks["baseline_state"][last].numpy()
     est: dict[str, np.ndarray] = dict(stored)
-    mus: dict[str, np.ndarray] = {}
+    mus: dict[str, np.ndarray] = {}  # the reported μ (calibrated where the checkpoint is)
+    mus_raw: dict[str, np.ndarray] = {}  # the network's μ
     bases: dict[str, str] = {}
     again = []
     for spec in specs:
@@ -180,7 +191,7 @@ def evaluate_heldout(
             model = LearnedEstimator.load(doc, base)
             bases[spec.label] = base
             if base not in feats:
-                feats[base] = features_over(ds, ticks, base)
+                feats[base], covs[base] = features_over(ds, ticks, base, with_cov=True)
             w = int(model.config.window)
             idx = last[:, None] - (w - 1) + torch.arange(w)  # its windows, ending on those ticks
             lat = None
@@ -190,7 +201,8 @@ def evaluate_heldout(
                         f"{spec.label}: a vision GRU needs latents: encode the dataset first"
                     )
                 lat = lat_all[idx].numpy()
-            est[spec.label], mus[spec.label] = model.estimate(feats[base][idx].numpy(), lat)
+            est[spec.label], mus_raw[spec.label] = model.estimate(feats[base][idx].numpy(), lat)
+            mus[spec.label] = model.calibrate(mus_raw[spec.label], covs[base][last].numpy())
             smoothing = check_tau(
                 spec.options.get("position_tau", 0.0), f"{spec.label}: position_tau"
             )
@@ -241,12 +253,14 @@ def evaluate_heldout(
     metrics["trajectory"] = _trajectory_table(
         est, truth, ticks["time"][last].numpy(), ticks["traj_id"][last].numpy(), terrain
     )
-    for name, mu in mus.items():
-        err = np.abs(state_error(est[name], truth))
-        metrics["mu"][name] = {
-            "spearman": per_component(np.array(mu_spearman(mu, err))),
-            "within_mu": per_component(np.mean(err <= mu, axis=0)),
-        }
+    metrics["mu_raw"] = {}
+    for key, table in (("mu", mus), ("mu_raw", mus_raw)):
+        for name, mu in table.items():
+            err = np.abs(state_error(est[name], truth))
+            metrics[key][name] = {
+                "spearman": per_component(np.array(mu_spearman(mu, err))),
+                "within_mu": per_component(np.mean(err <= mu, axis=0)),
+            }
     (out / "heldout.json").write_text(json.dumps(metrics, indent=1))
     t_axis = np.arange(len(truth)) * 0.005
     plots = [

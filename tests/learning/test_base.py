@@ -117,7 +117,7 @@ def test_windows_of_another_base_are_refused_with_the_reason(linear_kf_run, buil
     assert name == "linear_kf"
     obs, _ = env.reset(seed=0)
     td = load_policy(ckpt, base=name)(
-        TensorDict({"sensor_window": torch.from_numpy(obs["sensor_window"])})
+        TensorDict({k: torch.from_numpy(obs[k]) for k in ("sensor_window", "kf_cov")})
     )
     assert td["action"].shape == (12,)
     env.close()
