@@ -487,8 +487,9 @@ DAGGER_HELP: dict[str, str] = {
     "training stays here; not a recorded setting, so a run resumes on either; docs/scale.md)",
     "address": "engine=ray: the Ray cluster, host:port (null: RAY_ADDRESS; neither: start a "
     "local Ray)",
-    "recipe": "train-gru settings file (trained with model.variant=no_vision over the env's "
-    "filter, from scratch each round)",
+    "recipe": "train-gru settings file (trained with model.variant=no_vision, from scratch "
+    "each round)",
+    "base": "the GRUs' base filter, which the rounds' envs run (null: the recipe's model.base)",
     "steps": "training steps per round",
     "eval_every": "steps between validations (on the aggregate's own split) and checkpoints",
     "train_seed": "seed of each round's training",
@@ -668,6 +669,8 @@ COLLECT_HELP: dict[str, str] = {
     "seconds": "seconds per trajectory (the episode length)",
     "policy": "optistate_kf | truth | gru (with checkpoint=)",
     "checkpoint": "GRU checkpoint for policy=gru",
+    "estimator": "the env's filter, whose x̂ the features store (null: optistate_kf; e.g. "
+    "inekf, then policy=inekf feeds its estimate)",
     "beta": "null, or β in [0, 1]: the MPC gets est + β·(truth − est) per tick, angles wrapped "
     "(DAgger's mixture; needs feedback=action, ClosedLoop-v0's default)",
     "feedback": "what the MPC sees: truth | kf | action (null: the env's default)",
@@ -700,6 +703,7 @@ REPRODUCE_HELP: dict[str, str] = {
 COLLECT_TYPES: dict[str, Any] = {
     "terrains": str | list[str],
     "checkpoint": str | None,
+    "estimator": str | None,
     "beta": float | None,
     "feedback": str | None,
     "address": str | None,

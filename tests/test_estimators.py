@@ -67,8 +67,12 @@ def test_collection_policies_are_registry_names():
 
     assert make_policy("optistate_kf").in_keys == ["kf_state"]
     assert make_policy("truth").in_keys == ["true_state"]
-    with pytest.raises(ValueError, match="policy: expected one of"):
+    with pytest.raises(ValueError, match=r"policy: expected 'optistate_kf' \(the env's filter\)"):
         make_policy("linear_kf")  # registered, but a collection's env runs the OptiState KF
+    # an env that runs another filter: its name is the pass-through, optistate_kf is refused
+    assert make_policy("inekf", base="inekf").in_keys == ["kf_state"]
+    with pytest.raises(ValueError, match=r"env runs 'inekf'.*use policy='inekf'"):
+        make_policy("optistate_kf", base="inekf")
     with pytest.raises(ValueError, match="policy: estimator 'kf' was renamed 'optistate_kf'"):
         make_policy("kf")
     with pytest.raises(ValueError, match="checkpoint"):

@@ -94,6 +94,9 @@ COLLECT_DEFAULTS: dict[str, Any] = {
     "seconds": 20.0,  # per trajectory (episode length)
     "policy": "optistate_kf",  # a registry name: optistate_kf | truth | gru
     "checkpoint": None,  # for policy=gru
+    # the env's filter, whose x̂ the stored features hold and a gru policy reads (None: the
+    # env's default, the OptiState KF); a policy named after it feeds its estimate to the MPC
+    "estimator": None,
     # None, or β in [0, 1]: the action fed to the MPC is est + β·(truth − est), angles wrapped
     # (est: the policy's estimate; DAgger's mixture, docs/learning.md); needs feedback=action
     "beta": None,
@@ -140,6 +143,20 @@ def _file_digest(path: str | os.PathLike[str]) -> str:
     return "sha256:" + hashlib.sha256(p.read_bytes()).hexdigest()[:16]
 
 
+def collect_estimator(cfg: dict[str, Any]) -> str:
+    """The collection env's filter: ``cfg["estimator"]`` (a registered filter that can be a
+    GRU's base, :func:`~optistate_env.data.rebase.check_base`), else the env's default."""
+    from optistate_env.data.rebase import check_base  # rebase reads datasets: no import cycle
+
+    name = cfg.get("estimator")
+    if name is None:
+        return str(ENV_KWARGS["estimator"])
+    try:
+        return estimators.canonical(check_base(name))
+    except ValueError as e:
+        raise ValueError(f"estimator: {str(e).removeprefix('model.base: ')}") from None
+
+
 def collect_settings(cfg: dict[str, Any]) -> dict[str, Any]:
     """The settings of a collection that determine its data besides seed, terrain and policy
     (their :func:`~optistate_env.data.dataset.settings_key` is recorded per trajectory)."""
@@ -152,7 +169,7 @@ def collect_settings(cfg: dict[str, Any]) -> dict[str, Any]:
         "depth": bool(cfg["depth"]),
         "baseline": bool(cfg["baseline"]),
         "robot": ENV_KWARGS["robot"],
-        "estimator": ENV_KWARGS["estimator"],
+        "estimator": collect_estimator(cfg),
         "dt": ENV_KWARGS["dt"],
         "window": ENV_KWARGS["window"],
         "checkpoint": _file_digest(cfg["checkpoint"]) if cfg["policy"] == "gru" else None,
@@ -531,7 +548,7 @@ def collect(cfg: dict[str, Any]) -> dict[str, Any]:
     if cfg["engine"] not in ENGINES:
         raise ValueError(f"engine: expected one of {list(ENGINES)}, got {cfg['engine']!r}")
     # refuses unknown policies, and a GRU trained over another filter than the env's
-    policy = make_policy(cfg["policy"], cfg["checkpoint"], ENV_KWARGS["estimator"])
+    policy = make_policy(cfg["policy"], cfg["checkpoint"], collect_estimator(cfg))
     beta = check_beta(cfg)
     if beta is not None:
         policy = MixedWithTruth(policy, beta)
@@ -658,6 +675,7 @@ def _collect_terrain(
         "depth": depth,
         "command": command,
         "baseline": baseline,
+        "estimator": settings["estimator"],
     }
     if cfg["feedback"]:
         kwargs["feedback"] = cfg["feedback"]

@@ -2,8 +2,8 @@
 
 A policy by registry name (:mod:`optistate_env.estimators`), :func:`make_policy`:
 
-- ``optistate_kf``: the env's own filter estimate (``kf_state`` → ``action``,
-  :func:`kf_policy`); the collection envs run the OptiState KF;
+- the env's own filter (``optistate_kf`` by default; a collection's ``estimator=`` names
+  another): its estimate (``kf_state`` → ``action``, :func:`kf_policy`);
 - ``truth``: the ground truth (``true_state`` from the env's info → ``action``,
   :func:`truth_policy`); reads the truth, so it is a reference, not an estimator;
 - ``gru``: a GRU checkpoint (:func:`learned_policy`): ``sensor_window`` [+ ``depth_latent``] →
@@ -31,7 +31,8 @@ __all__ = [
     "truth_policy",
 ]
 
-# The registry names a collection can be driven by (the env's filter is the OptiState KF).
+# The registry names a collection can be driven by with the env's default filter (another
+# filter's collection, estimator=NAME, takes NAME instead of optistate_kf).
 POLICY_NAMES = ("optistate_kf", "truth", "gru")
 
 
@@ -67,13 +68,13 @@ def learned_policy(checkpoint: str, base: str = "optistate_kf") -> TensorDictMod
 def make_policy(
     name: str, checkpoint: str | None = None, base: str = "optistate_kf"
 ) -> TensorDictModule:
-    """A policy by registry name: ``optistate_kf``, ``truth`` or ``gru`` (with ``checkpoint``;
-    ``base``: the env's estimator, whose x̂ its windows hold).
+    """A policy by registry name: ``base`` (the env's estimator: its estimate), ``truth`` or
+    ``gru`` (with ``checkpoint``; its windows hold ``base``'s x̂).
 
     Raises:
         ValueError: an unknown or renamed name (listing the registry), another registered
-            estimator (a collection's env runs the OptiState KF), ``gru`` without a checkpoint
-            or with one trained over another base filter than ``base``.
+            estimator than the env's, ``gru`` without a checkpoint or with one trained over
+            another base filter than ``base``.
     """
     try:
         estimators.check_names([name])
@@ -83,9 +84,18 @@ def make_policy(
         if not checkpoint:
             raise ValueError("policy 'gru': expected a checkpoint path (checkpoint=PATH)")
         return learned_policy(checkpoint, base)
+    name = estimators.canonical(name)
+    if name == estimators.canonical(base):  # the env's own filter: its kf_state
+        return kf_policy()
+    if name == "optistate_kf":
+        raise ValueError(
+            f"policy 'optistate_kf': the collection's env runs {base!r} (estimator=), whose "
+            f"estimate is kf_state: use policy={base!r}, or the env's default estimator"
+        )
     if name not in POLICY_NAMES:
         raise ValueError(
-            f"policy: expected one of {list(POLICY_NAMES)}, got {name!r} (a collection's env "
-            "runs the OptiState KF; other estimators are scored by evaluate and closed-loop)"
+            f"policy: expected {base!r} (the env's filter), 'truth' or 'gru', got {name!r} (a "
+            f"collection's env runs {base!r}: estimator= names another; other estimators are "
+            "scored by evaluate and closed-loop)"
         )
     return kf_policy() if name == "optistate_kf" else truth_policy()

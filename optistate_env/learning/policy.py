@@ -169,7 +169,8 @@ class LearnedEstimator:
 
 def load_policy(checkpoint: str | Path, base: str = DEFAULT_BASE) -> TensorDictModule:
     """The GRU of ``checkpoint`` as a policy: ``sensor_window`` [+ ``depth_latent``] [+
-    ``kf_cov``, where it has a μ calibration] → ``action`` (x̄) and ``mu`` (μ), for an env whose estimator is ``base`` (the default
-    ``optistate_kf``: ``env.unwrapped.estimator_name`` names another). Refuses invalid
+    ``kf_cov``, where it has a μ calibration] → ``action`` (x̄) and ``mu`` (μ), for an env
+    whose estimator is ``base`` (the default ``optistate_kf``: ``env.unwrapped.estimator_name``
+    names another). Refuses invalid
     checkpoints and one trained over another base filter (``ValueError``)."""
     return LearnedEstimator.load(checkpoint, base).policy()

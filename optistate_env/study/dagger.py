@@ -6,8 +6,10 @@ Round ``k`` (0, 1, ...) of ``rounds``:
    aggregated dataset ``{out}/dataset`` (a new shard; seeds ``seed + k·trajectories`` onwards,
    so no round repeats another's), the MPC fed each tick with ``est + β_k·(truth − est)``
    (:class:`~optistate_env.data.collect.MixedWithTruth`, angle differences wrapped), ``est``
-   the current estimator: the base filter's estimate in round 0 (the truth alone where
-   β_0 = 1, the default), the GRU of round ``k − 1`` after. Every tick is labelled with the
+   the current estimator: the base filter's estimate in round 0 (``base``: the GRU's base
+   filter, the recipe's ``model.base`` by default; the rounds' envs run it, so the GRU that
+   feeds the MPC reads windows of its own base; the truth alone where β_0 = 1, the
+   default), the GRU of round ``k − 1`` after. Every tick is labelled with the
    truth (``true_state``); the stored ``action`` is what the MPC got.
 2. **train** the GRU (``trainers.train_gru``, the recipe file ``recipe`` with ``steps``, no
    vision) **from scratch** on the whole aggregate, validated on its own split (one trajectory
@@ -17,7 +19,7 @@ Round ``k`` (0, 1, ...) of ``rounds``:
    (``heldout_*`` settings: other seeds, start poses, commands and length than the rounds', the
    MPC fed by the OptiState KF): RMSE per component (``evaluate_heldout``, split ``all``), and
    per trajectory ATE and RPE over 1 m (its ``trajectory`` table, averaged), beside the
-   OptiState KF and the linear KF on the same ticks.
+   OptiState KF, the linear KF and the base filter on the same ticks.
 4. write ``{out}/round_{k}/metrics.json`` (beside its ``best.pt``, ``last.pt``, ``train/`` and
    ``heldout/``), then ``{out}/rounds.json`` (atomically): the round is complete.
 
@@ -60,6 +62,7 @@ from optistate_env import estimators
 from optistate_env.data.collect import collect, collect_settings
 from optistate_env.data.dataset import open_dataset, settings_key
 from optistate_env.data.fanout import check_engine, ray_session
+from optistate_env.data.rebase import check_base
 from optistate_env.envs.base import ENV_KWARGS
 from optistate_env.sim.terrain import terrain_list
 from optistate_env.study.heldout import evaluate_heldout
@@ -83,7 +86,9 @@ DAGGER_DEFAULTS: dict[str, Any] = {
     "workers": 1,  # local: collector workers per terrain; ray: trajectories at once
     "engine": "local",  # local | ray (the collections; docs/scale.md)
     "address": None,  # engine=ray: the cluster (None: RAY_ADDRESS; neither: a local Ray)
-    "recipe": "configs/train_gru_tuned.yaml",  # train-gru settings (no vision, the env's base)
+    "recipe": "configs/train_gru_tuned.yaml",  # train-gru settings (no vision)
+    # the GRU's base filter, which the rounds' envs run (estimator=); None: the recipe's
+    "base": None,
     "steps": 1500,
     "eval_every": 500,
     "train_seed": 0,
@@ -104,6 +109,7 @@ DAGGER_TYPES: dict[str, Any] = {
     "heldout_start_pose": str | list[float],
     "heldout_command": str | list[float],
     "address": str | None,
+    "base": str | None,
     "_on_stage": Any,
 }
 # settings that do not change what a run computes (a resume may change them)
@@ -147,6 +153,7 @@ def _train_config(cfg: dict[str, Any], dataset: Path, round_dir: Path) -> dict[s
             "seed": int(cfg["train_seed"]),
             "data.dataset": str(dataset),
             "model.variant": "no_vision",
+            **({"model.base": cfg["base"]} if cfg["base"] is not None else {}),
             "optim.steps": steps,
             "checkpoint.eval_every": max(1, min(int(cfg["eval_every"]), steps)),
             "checkpoint.dir": str(round_dir),
@@ -156,13 +163,14 @@ def _train_config(cfg: dict[str, Any], dataset: Path, round_dir: Path) -> dict[s
         }
     )
     check_config(tcfg)
-    if tcfg["model"]["base"] != ENV_KWARGS["estimator"]:
-        raise ValueError(
-            f"recipe {cfg['recipe']}: model.base {tcfg['model']['base']!r}, but the collection "
-            f"envs run {ENV_KWARGS['estimator']!r}, whose windows the GRU reads when it feeds "
-            "the MPC: DAgger trains over the env's filter only"
-        )
+    check_base(tcfg["model"]["base"])
     return tcfg
+
+
+def _base(cfg: dict[str, Any]) -> str:
+    """The recipe's base filter: the rounds' collection envs run it (``estimator=``), so the GRU
+    feeding the MPC reads windows of its own base."""
+    return estimators.canonical(str(_train_config(cfg, Path("."), Path("."))["model"]["base"]))
 
 
 def _check(cfg: dict[str, Any]) -> list[float]:
@@ -238,7 +246,9 @@ def _start(cfg: dict[str, Any], out: Path, betas: list[float]) -> dict[str, Any]
     return doc
 
 
-def _collect_config(cfg: dict[str, Any], k: int, beta: float, previous: Path | None) -> dict:
+def _collect_config(
+    cfg: dict[str, Any], k: int, beta: float, previous: Path | None, base: str
+) -> dict:
     c = {
         "out": str(Path(cfg["out"]) / "dataset"),
         "env": "OptiState/ClosedLoop-v0",
@@ -255,8 +265,10 @@ def _collect_config(cfg: dict[str, Any], k: int, beta: float, previous: Path | N
         "address": cfg["address"],
         "progress": bool(cfg["progress"]),
     }
+    if base != ENV_KWARGS["estimator"]:  # only then: the settings keys of earlier runs stay
+        c["estimator"] = base
     if previous is None:  # round 0: the base filter's estimate, or the truth alone
-        c |= {"policy": "truth"} if beta == 1.0 else {"policy": "optistate_kf", "beta": beta}
+        c |= {"policy": "truth"} if beta == 1.0 else {"policy": base, "beta": beta}
     else:
         c |= {"policy": "gru", "checkpoint": str(previous), "beta": beta}
     return c
@@ -310,8 +322,11 @@ def _falls(dataset: str | Path, ids: list[int]) -> list[dict[str, Any]]:
     return out
 
 
-def _evaluate(heldout: Path, checkpoint: Path, round_dir: Path) -> dict[str, Any]:
-    m = evaluate_heldout(heldout, {"gru": str(checkpoint)}, round_dir / "heldout", split="all")
+def _evaluate(heldout: Path, checkpoint: Path, round_dir: Path, base: str) -> dict[str, Any]:
+    """The round's model on the held-out set, beside the filters there and its base filter."""
+    extra = None if base in ("optistate_kf", "linear_kf") else [base]
+    m = evaluate_heldout(heldout, {"gru": str(checkpoint)}, round_dir / "heldout", split="all",
+                         estimators=extra)  # fmt: skip
     rmse = {label: by["all"] for label, by in m["rmse"].items()}
     vel = ("v_x", "v_y", "v_z")
     return {
@@ -353,6 +368,7 @@ def _rounds(cfg: dict[str, Any], betas: list[float]) -> dict[str, Any]:
     out = Path(cfg["out"])
     dataset, heldout = out / "dataset", out / "heldout"
     doc = _start(cfg, out, betas)
+    base = _base(cfg)
     held = {
         "out": str(heldout),
         "env": "OptiState/Estimation-v0",
@@ -377,7 +393,7 @@ def _rounds(cfg: dict[str, Any], betas: list[float]) -> dict[str, Any]:
         beta = betas[k]
         round_dir = out / f"round_{k}"
         previous = out / doc["rounds"][-1]["checkpoint"] if k else None
-        ccfg = _collect_config(cfg, k, beta, previous)
+        ccfg = _collect_config(cfg, k, beta, previous, base)
         log.info("dagger round %d: β %.3g, policy %s", k, beta, ccfg["policy"])
         _stage(cfg, k, "collect")
         written = _collect_into(ccfg)
@@ -392,7 +408,7 @@ def _rounds(cfg: dict[str, Any], betas: list[float]) -> dict[str, Any]:
         if not checkpoint.exists():
             checkpoint = round_dir / "last.pt"
         _stage(cfg, k, "evaluate")
-        held_metrics = _evaluate(heldout, checkpoint, round_dir)
+        held_metrics = _evaluate(heldout, checkpoint, round_dir, base)
         ds = open_dataset(dataset)
         record = {
             "round": k,

@@ -3,7 +3,8 @@
 On the held-out trajectories (one per terrain, :func:`split_trajectories`), at the last tick of
 every full window (the longest of ``window`` and the GRUs' own windows, so that every estimator
 is scored on the same ticks), against ``true_state`` (angle errors wrapped): ``optistate_kf``
-(the stored ``features[:, :12]``), ``linear_kf`` (the stored ``baseline_state``, when
+(the stored ``features[:, :12]``; replayed where the data was collected with another filter,
+whose name then labels the stored x̂), ``linear_kf`` (the stored ``baseline_state``, when
 collected), each GRU instance (x̄ and μ of its checkpoint, μ calibrated where the checkpoint
 has a calibration, on windows over its base filter, ``model.base``: the stored windows where
 the trajectory was collected with that filter, else windows rebuilt over it,
@@ -58,9 +59,6 @@ from optistate_env.metrics import per_component, state_error, state_rmse, trajec
 from optistate_env.robots.robot import load_robot
 
 __all__ = ["evaluate_heldout", "features_over", "plot_bars", "plot_mu_band", "plot_timeseries"]
-
-# the stored columns: (registry name, where the dataset keeps its estimate)
-_STORED = ("optistate_kf", "linear_kf")
 
 
 def _replayed(ds: Dataset, ticks: Any, specs: list[EstimatorSpec]) -> dict[str, np.ndarray]:
@@ -165,7 +163,14 @@ def evaluate_heldout(
     truth = ticks["true_state"][last].numpy()
     names = ds.meta["terrains"]
     terrain = np.array([names[int(t)] for t in ticks["terrain"][last]])
-    stored = {"optistate_kf": ticks["features"][last, :12].numpy().astype(np.float64)}
+    # the stored x̂ is the collection env's filter's (optistate_kf unless it ran another,
+    # collect's estimator=): labelled by it where every scored trajectory has the same one
+    kf_names = {stored_base(ds, t) for t in test_ids}
+    stored = {}
+    if len(kf_names) == 1:
+        stored[kf_names.pop()] = ticks["features"][last, :12].numpy().astype(np.float64)
+    if "optistate_kf" not in stored and not any(s.label == "optistate_kf" for s in specs):
+        specs.append(EstimatorSpec("optistate_kf"))  # always scored: replayed where not stored
     if "baseline_state" in ticks.keys():
         stored["linear_kf"] = ticks["baseline_state"][last].numpy()
     est: dict[str, np.ndarray] = dict(stored)

@@ -467,8 +467,9 @@ DAGGER_SEED_OFFSET = 100  # the rounds' seeds: seed + 100 + k·trajectories (bef
 
 
 def _stage_dagger(study: Study, s: dict[str, Any]) -> Any:
-    """The profile's DAgger rounds (none: skipped), held out on the study's own held-out
-    trajectories (the same seeds, poses, commands and length, collected without depth)."""
+    """The profile's DAgger rounds (none: skipped) over the best classical filter
+    (``choose_base``), held out on the study's own held-out trajectories (the same seeds,
+    poses, commands and length, collected without depth)."""
     d = s.get("dagger")
     if not d:
         return {"skipped": "the profile has no dagger rounds"}
@@ -486,6 +487,8 @@ def _stage_dagger(study: Study, s: dict[str, Any]) -> Any:
         "heldout_start_pose": HELDOUT_COLLECT["start_pose"],
         "heldout_command": HELDOUT_COLLECT["command"],
         "recipe": str(config_path("train_gru_tuned.yaml")),
+        # over the best classical filter: the rounds' envs run it, the GRUs read its windows
+        "base": study.result("choose_base")["base"],
         "resume": (study.out / "dagger" / "rounds.json").exists(),
     }
     if study.run["engine"] == "ray":

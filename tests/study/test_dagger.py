@@ -14,6 +14,7 @@ from optistate_env.cli import main
 from optistate_env.data.collect import MixedWithTruth, check_beta, collect_settings
 from optistate_env.data.dataset import DatasetWriter, open_dataset
 from optistate_env.data.policies import kf_policy
+from optistate_env.data.rebase import base_features, stored_base
 from optistate_env.learning.policy import LearnedEstimator
 from optistate_env.study import dagger as dagger_mod
 from optistate_env.study.dagger import beta_schedule, dagger
@@ -58,13 +59,29 @@ def test_bad_settings_are_refused_before_any_work(tmp_path, bad, match):
     assert not out.exists()
 
 
-def test_a_recipe_over_another_base_is_refused(tmp_path):
-    recipe = tmp_path / "recipe.yaml"
-    recipe.write_text("model:\n  base: linear_kf\n")
+def test_a_base_that_cannot_be_one_is_refused_before_any_work(tmp_path):
     out = tmp_path / "run"
-    with pytest.raises(ValueError, match=r"model.base 'linear_kf'.*env's filter only"):
-        dagger({**TINY, "out": str(out), "recipe": str(recipe)})
+    with pytest.raises(ValueError, match=r"model.base: 'truth' cannot be a base filter"):
+        dagger({**TINY, "out": str(out), "base": "truth"})
     assert not out.exists()
+
+
+def test_rounds_over_another_base_collect_with_it_and_store_its_rows(tmp_path):
+    """base=linear_kf: the rounds' envs run the linear KF, so the stored x̂ is its estimate
+    (a replay of it on the recorded inputs rebuilds every stored row exactly), round 0 feeds
+    the MPC its estimate mixed with the truth, and the round's GRU is over it."""
+    out = tmp_path / "run"
+    doc = dagger({**TINY, "rounds": 1, "betas": [0.5], "out": str(out), "base": "linear_kf"})
+    r = doc["rounds"][0]
+    assert r["policy"] == "linear_kf" and r["beta"] == 0.5
+    ds = open_dataset(out / "dataset")
+    assert {stored_base(ds, t) for t in r["trajectories"]} == {"linear_kf"}
+    stored = ds.ticks["features"]
+    for tid, (feats, _) in base_features(ds, "linear_kf", r["trajectories"]).items():
+        assert torch.equal(feats, stored[ds.ticks["traj_id"] == tid])
+    ckpt = LearnedEstimator.load(out / r["checkpoint"], base="linear_kf")
+    assert ckpt.base == "linear_kf"
+    assert {"gru", "optistate_kf", "linear_kf"} <= set(r["heldout"]["rmse_mean"])
 
 
 def test_cli_refuses_bad_settings_with_exit_2(tmp_path, caplog):

@@ -99,7 +99,11 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
     assert len(dg["rounds"]) == 1 and dg["rounds"][0]["policy"] == "truth"
     assert metrics["models"]["dagger"]["checkpoint"] == dg["checkpoint"]
     assert "DAgger rounds" in (out / "report.md").read_text()
-    assert "gru_dagger" in rmse and metrics["heldout"]["base"]["gru_dagger"] == "optistate_kf"
+    # the rounds run over the best classical filter: their envs ran it, the model reads it
+    assert "gru_dagger" in rmse and metrics["heldout"]["base"]["gru_dagger"] == choice["base"]
+    agg = open_dataset(out / "dagger" / "dataset")
+    assert {agg.meta["settings"][r["settings_key"]]["estimator"]
+            for r in agg.trajectory_records().values()} == {choice["base"]}  # fmt: skip
     dagger_held = open_dataset(out / "dagger" / "heldout").trajectory_records().values()
     assert sorted(r["seed"] for r in dagger_held) == sorted(r["seed"] for r in held)
     report = (out / "report.md").read_text()
