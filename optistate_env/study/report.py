@@ -18,6 +18,8 @@ from __future__ import annotations
 import json
 from typing import Any
 
+import numpy as np
+
 from optistate_env.conventions import STATE_NAMES
 from optistate_env.versions import mismatches, running_versions
 
@@ -109,17 +111,37 @@ def heldout_section(heldout: dict[str, Any]) -> list[str]:
         L += [
             "### Predicted error μ (Fig. 5)",
             "",
-            "| estimator | Spearman(μ, abs error), mean | fraction of errors within μ |",
-            "|---|---|---|",
+            "Per component group (the mean over its three components): the reported μ "
+            "(calibrated on the validation split with the base filter's σ where the checkpoint "
+            "has a calibration) and the network's own μ.",
+            "",
+            "| estimator | μ | Spearman(μ, abs error): θ, r, ω, v | fraction within μ: θ, r, ω, "
+            "v | Spearman, mean | within, mean |",
+            "|---|---|---|---|---|---|",
         ]
         for name, m in heldout["mu"].items():
-            L.append(f"| {name} | {m['spearman']['mean']:.3f} | {m['within_mu']['mean']:.3f} |")
+            raw = (heldout.get("mu_raw") or {}).get(name)
+            for kind, mm in (("reported", m), ("network", raw)):
+                if mm is None or (kind == "network" and mm == m):
+                    continue
+                sp = ", ".join(f"{v:.2f}" for v in _groups(mm["spearman"]))
+                wi = ", ".join(f"{v:.2f}" for v in _groups(mm["within_mu"]))
+                L.append(f"| {name} | {kind} | {sp} | {wi} | {mm['spearman']['mean']:.3f} | "
+                         f"{mm['within_mu']['mean']:.3f} |")  # fmt: skip
         L += [""]
     for p in heldout.get("plots", []):
         L += [f"![{p}]({p})", ""]
     for terrain in ticks:
         L += [f"#### {terrain}", "", *_rmse_table(heldout["rmse"], terrain), ""]
     return L
+
+
+_GROUPS = tuple(STATE_NAMES[i : i + 3] for i in range(0, 12, 3))  # θ, r, ω, v
+
+
+def _groups(per_component: dict[str, float]) -> list[float]:
+    """The mean of each group of :data:`_GROUPS` (θ, r, ω, v) of a per-component table."""
+    return [float(np.mean([per_component[c] for c in g])) for g in _GROUPS]
 
 
 def _models(study) -> dict[str, Any]:

@@ -106,9 +106,18 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
             for r in agg.trajectory_records().values()} == {choice["base"]}  # fmt: skip
     dagger_held = open_dataset(out / "dagger" / "heldout").trajectory_records().values()
     assert sorted(r["seed"] for r in dagger_held) == sorted(r["seed"] for r in held)
+    # μ as reported: calibrated on each model's validation split, beside the network's own
+    from optistate_env.learning.checkpoint import load_checkpoint
+
+    held_json = json.loads((out / "heldout.json").read_text())
+    for label, path in (("gru", "gru/full/best.pt"), (best["label"], best["checkpoint"])):
+        cal = load_checkpoint(out / path)["mu_calibration"]
+        assert cal["fitted_on"]["split"] == "validation"
+        assert held_json["mu"][label] != held_json["mu_raw"][label]
     report = (out / "report.md").read_text()
     for needle in ("Held-out", "Closed loop", "heldout_estimates.png", "robot_flat.gif",
-                   "best base", "Base chosen on the training split only"):  # fmt: skip
+                   "best base", "Base chosen on the training split only",
+                   "fraction within μ: θ, r, ω, v", "| gru | network |"):  # fmt: skip
         assert needle in report
     for f in ("heldout_estimates.png", "heldout_rmse.png", "heldout_mu.png", "closed_loop.png",
               "robot_flat.gif", "vit/best.pt", "gru/full/last.pt"):  # fmt: skip
