@@ -453,11 +453,9 @@ class OptiStateBaseEnv(gym.Env):
         self.readings.update(reading)
         self._contact = self.controller.gait.contact(t)
         self._forces = np.asarray(forces_w, dtype=float)
-        self.kf.step(reading, self._forces, self._contact)
-        if self.baseline is not None:
-            self.baseline.step(reading, self._forces, self._contact)
-        self._inputs = pack_inputs(reading, self._forces, self._contact)  # a fresh row
-        self.window.push(self.rows.row(self.kf.state, reading, self._forces, self._contact))
+        # the frame first: an estimator that reads depth latents (a vision gru) gets the
+        # latest one before its step (rendering reads the stepped world only, so the order
+        # changes no data)
         self._new_frame = False
         if self._camera_on and t >= self._next_frame_t - 1e-9:
             self._frame = w.render_depth(noisy=True)
@@ -466,6 +464,13 @@ class OptiStateBaseEnv(gym.Env):
             self._new_frame = True
             if self.encoder is not None:
                 self._latent = self.encoder.encode(self._frame)
+        if self.encoder is not None and getattr(self.kf, "uses_vision", False):
+            self.kf.depth_latent = self._latent
+        self.kf.step(reading, self._forces, self._contact)
+        if self.baseline is not None:
+            self.baseline.step(reading, self._forces, self._contact)
+        self._inputs = pack_inputs(reading, self._forces, self._contact)  # a fresh row
+        self.window.push(self.rows.row(self.kf.state, reading, self._forces, self._contact))
         if self._latents is not None:
             self._latents.push(self._latent)
 

@@ -202,7 +202,7 @@ def run_trial(
         "feedback": feedback,
         "estimator": env_estimator,
     }
-    if spec.name == "gru" and encoder:
+    if spec.name in ("gru", "gru_gated") and encoder:  # a vision model's latents
         kwargs["encoder"] = encoder
     clash = sorted(set(env_options or {}) & {*kwargs, "encoder"})
     if clash:
