@@ -266,6 +266,8 @@ def run_trial(
         "wall_seconds": wall,
         "trajectory": trajectory_digest(truth),
     }
+    if hasattr(core.kf, "gated_fraction"):  # gru_gated: the share of ticks it gave its base
+        row["gated_fraction"] = float(core.kf.gated_fraction)
     run = core.disturbance_run
     row["pushes"] = [float(p.time) for p in run.pushes] if run is not None else []
     if row["fell"]:

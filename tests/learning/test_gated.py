@@ -161,3 +161,14 @@ def test_it_is_registered_and_resolved_like_gru(tmp_path):
     assert (spec.label, spec.options) == ("gated", {"threshold": 2, "checkpoint": "ck.pt"})
     with pytest.raises(ValueError, match=r"'gru_gated' \(gru_gated\): expected checkpoint"):
         resolve_estimators("gru_gated")
+
+
+def test_a_closed_loop_trial_records_the_gated_share(tmp_path):
+    from optistate_env.study.trial import run_trial
+
+    ckpt = _controlled(tmp_path, 0.05, _gate("mu", 0.04))  # μ above the threshold: always gated
+    for threshold, share in ((None, 1.0), (1e9, 0.0)):
+        opts = {"checkpoint": ckpt, **({"threshold": threshold} if threshold else {})}
+        row = run_trial({"name": "gru_gated", "options": opts}, "flat", 0, 0.3)
+        assert row["gated_fraction"] == share and not row["fell"]
+    assert "gated_fraction" not in run_trial("optistate_kf", "flat", 0, 0.1)
