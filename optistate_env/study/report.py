@@ -155,13 +155,18 @@ def _models(study) -> dict[str, Any]:
                                "checkpoint": f"gru/{choice['gru']}/best.pt"}  # fmt: skip
     dag = study.doc["stages"].get("dagger", {}).get("result") or {}
     if "label" in dag:
-        models["dagger"] = {"label": dag["label"], "variant": "no_vision", "base": "optistate_kf",
+        # the base the evaluation read from the checkpoint (the rounds run over choose_base's
+        # filter since 011b6f1, over the paper's KF before)
+        bases = (study.doc["stages"].get("evaluate", {}).get("result") or {}).get("base", {})
+        models["dagger"] = {"label": dag["label"], "variant": "no_vision",
+                            "base": bases.get(dag["label"], "optistate_kf"),
                             "trained": True, "checkpoint": dag["checkpoint"]}  # fmt: skip
     return models
 
 
-def dagger_section(result: dict[str, Any] | None) -> list[str]:
-    """Markdown: the DAgger rounds (collection policy, β, falls, held-out mean RMSE)."""
+def dagger_section(result: dict[str, Any] | None, base: str = "optistate_kf") -> list[str]:
+    """Markdown: the DAgger rounds (collection policy, β, falls, held-out mean RMSE beside the
+    OptiState KF's and the rounds' base filter's)."""
     if not result or "rounds" not in result:
         return []
     L = [
@@ -172,15 +177,16 @@ def dagger_section(result: dict[str, Any] | None) -> list[str]:
         "aggregate; held out on the study's held-out seeds (collected without depth).",
         "",
         "| round | β | fed by | trajectories | falls | aggregate ticks | held-out mean RMSE "
-        "(GRU / OptiState KF) |",
+        "(GRU / OptiState KF / the rounds' base filter) |",
         "|---|---|---|---|---|---|---|",
     ]
     for r in result["rounds"]:
         m = r["heldout_rmse_mean"]
+        ref = f"{base} {_fmt(m[base])}" if base in m else "–"
         L.append(
             f"| {r['round']} | {r['beta']:.3g} | {r['policy']} | {len(r['trajectories'])} | "
             f"{r['falls']} | {r['aggregate']['ticks']} | {_fmt(m['gru'])} / "
-            f"{_fmt(m['optistate_kf'])} |"
+            f"{_fmt(m['optistate_kf'])} / {ref} |"
         )
     return [*L, ""]
 
@@ -300,7 +306,8 @@ def write_report(study) -> dict[str, Any]:
         "",
     ]
     L += models_section(metrics["models"], metrics["base_choice"], heldout)
-    L += dagger_section(st.get("dagger", {}).get("result"))
+    dag_base = metrics["models"].get("dagger", {}).get("base", "optistate_kf")
+    L += dagger_section(st.get("dagger", {}).get("result"), dag_base)
     if heldout:
         L += heldout_section(heldout)
     if closed:

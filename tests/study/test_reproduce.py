@@ -98,7 +98,10 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
     assert dg["label"] == "gru_dagger" and (out / dg["checkpoint"]).exists()
     assert len(dg["rounds"]) == 1 and dg["rounds"][0]["policy"] == "truth"
     assert metrics["models"]["dagger"]["checkpoint"] == dg["checkpoint"]
+    assert metrics["models"]["dagger"]["base"] == choice["base"]  # the rounds' filter
     assert "DAgger rounds" in (out / "report.md").read_text()
+    base_mean = dg["rounds"][0]["heldout_rmse_mean"][choice["base"]]
+    assert f"/ {choice['base']} {base_mean:.4f} |" in (out / "report.md").read_text()
     # the rounds run over the best classical filter: their envs ran it, the model reads it
     assert "gru_dagger" in rmse and metrics["heldout"]["base"]["gru_dagger"] == choice["base"]
     agg = open_dataset(out / "dagger" / "dataset")
