@@ -183,7 +183,9 @@ PROFILES: dict[str, dict[str, Any]] = {
             "patience": 3,
         },
         "dagger": {
-            "rounds": 3,
+            # 5, not 3: rounds 3 and 4 took the DAgger model's closed-loop vx tracking from
+            # 1.00–1.20× the truth-fed MPC's to 1.06–1.11× (docs/study.md, f653d24)
+            "rounds": 5,
             "trajectories": 3,
             "seconds": 20.0,
             "start_pose": "random",
