@@ -27,7 +27,8 @@ Stages, in order (each records itself in ``study.json`` when done; a rerun skips
 8. ``evaluate``    the held-out dataset: RMSE per component for every estimator, % improvement
                    over the KF and the baseline KF, ATE, RPE (1 m), drift and velocity RMSE per
                    terrain, μ calibration, plots
-9. ``closed_loop`` each estimator feeding the MPC on each terrain and seed
+9. ``closed_loop`` each estimator (the filters, ``choose_base``'s among them, and the learned
+                   models) feeding the MPC on each terrain and seed
 10. ``video``      a GIF per terrain
 11. ``report``     ``report.md`` (tables and figures inline) and ``metrics.json``
 
@@ -546,6 +547,7 @@ def _stage_closed_loop(study: Study, s: dict[str, Any]) -> Any:
             "truth",
             "optistate_kf",
             "linear_kf",
+            *_best_filter_trials(study),
             "gru",
             *_best_base_trials(study),
             *(
@@ -565,6 +567,13 @@ def _stage_closed_loop(study: Study, s: dict[str, Any]) -> Any:
     )
     write_trials(study.out, metrics, rows)
     return metrics
+
+
+def _best_filter_trials(study: Study) -> list[str]:
+    """The best classical filter (``choose_base``) feeding the MPC, where it is not one of the
+    two filters every study runs: the learned models' closed loop beside their base's."""
+    base = study.result("choose_base")["base"]
+    return [] if base in ("optistate_kf", "linear_kf") else [base]
 
 
 def _best_base_trials(study: Study) -> list[EstimatorSpec]:

@@ -91,8 +91,9 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
         assert best["base"] in rmse  # its filter is scored beside it
     else:
         assert best["base"] == "optistate_kf" and best["label"] == "gru_no_vision"
+    # the best classical filter feeds the MPC too, beside the models over it
     assert set(metrics["closed_loop"]) == {"truth", "optistate_kf", "linear_kf", "gru",
-                                           best["label"], "gru_dagger"}  # fmt: skip
+                                           best["label"], "gru_dagger", best["base"]}  # fmt: skip
     # the DAgger rounds: a no-vision model from closed-loop data, held out on the same seeds
     dg = doc["stages"]["dagger"]["result"]
     assert dg["label"] == "gru_dagger" and (out / dg["checkpoint"]).exists()
@@ -168,3 +169,20 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
     reproduce({"profile": "tiny", "out": str(out)})
     assert (out / "study.json").read_text() == before
     assert PROFILES["tiny"]["collect"]["terrains"] == "flat,rough"
+
+
+def test_the_closed_loop_runs_the_best_filter_beside_the_models_over_it():
+    from optistate_env.study.reproduce import _best_filter_trials
+
+    class _Chose:  # a study whose choose_base stage picked `base`
+        def __init__(self, base):
+            self.base = base
+
+        def result(self, name):
+            assert name == "choose_base"
+            return {"base": self.base}
+
+    assert _best_filter_trials(_Chose("inekf")) == ["inekf"]
+    # the two filters every study runs are not run twice
+    assert _best_filter_trials(_Chose("linear_kf")) == []
+    assert _best_filter_trials(_Chose("optistate_kf")) == []
