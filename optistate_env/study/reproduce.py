@@ -533,7 +533,7 @@ def _stage_evaluate(study: Study, s: dict[str, Any]) -> Any:
     best = study.result("choose_base")
     ckpts[best["label"]] = _gru_checkpoint(study, best["gru"])
     ckpts |= _dagger_model(study)
-    extra = [best["base"]] if best["base"] not in ("optistate_kf", "linear_kf") else None
+    extra = _best_filter_trials(study) or None
     return evaluate_heldout(study.out / "heldout", ckpts, study.out, seed=s["seed"],
                             estimators=extra, split="all",
                             position_tau=s["evaluate"]["position_tau"])  # fmt: skip
