@@ -8,6 +8,7 @@ errors are wrapped to (−π, π] (DESIGN §3).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from typing import Any
 
 import numpy as np
@@ -21,7 +22,9 @@ from optistate_env.metrics import per_component, rmse, state_error
 
 __all__ = [
     "LATENT_KEY",
+    "error_autocorrelation",
     "heldout_metrics",
+    "mu_oracle",
     "mu_spearman",
     "predict_windows",
     "split_windows",
@@ -122,6 +125,75 @@ def mu_spearman(mu: np.ndarray, abs_err: np.ndarray) -> list[float]:
             r = spearmanr(mu[:, j], abs_err[:, j]).statistic
             rho.append(float(r) if np.isfinite(r) else float("nan"))
     return rho
+
+
+def _runs(traj_id: np.ndarray) -> list[slice]:
+    """The contiguous runs of equal ``traj_id`` (each trajectory's ticks, in order)."""
+    traj_id = np.asarray(traj_id)
+    cut = np.flatnonzero(traj_id[1:] != traj_id[:-1]) + 1
+    edges = [0, *cut.tolist(), len(traj_id)]
+    return [slice(a, b) for a, b in itertools.pairwise(edges) if b > a]
+
+
+def mu_oracle(err: np.ndarray, traj_id: np.ndarray, half_width: int = 50) -> np.ndarray:
+    """The μ of an oracle that knows the true local error level but not the tick's own error:
+    √(2/π) · the RMS of the errors ``err`` (T, 12) over the ticks within ``half_width`` of t in
+    t's trajectory (``traj_id`` (T,), each trajectory's ticks contiguous and in order), t itself
+    left out. √(2/π)·σ is E|e| of a zero-mean Gaussian error of level σ, so ~57 % of errors lie
+    within it where the errors are Gaussian.
+
+    Where the errors are white (no correlation from tick to tick, e.g. the angular rates' gyro
+    noise), the neighbours say nothing of the tick's own error beyond its level, and no μ
+    computed without the truth ranks the errors better than this one (up to the level's
+    estimation noise): it is the bound of the Spearman target. Where they are correlated (the
+    positions' drift), the neighbours carry the tick's own error and the oracle is no bound:
+    :func:`error_autocorrelation` tells the two apart.
+
+    Raises:
+        ValueError: shapes that differ, or ``half_width`` < 1.
+    """
+    err = np.asarray(err, dtype=np.float64)
+    traj_id = np.asarray(traj_id)
+    if err.ndim != 2 or traj_id.shape != (err.shape[0],):
+        raise ValueError(
+            f"mu_oracle: expected err (T, n) and traj_id (T,), got {err.shape} and {traj_id.shape}"
+        )
+    if int(half_width) < 1:
+        raise ValueError(f"mu_oracle: expected half_width >= 1 tick, got {half_width}")
+    k = int(half_width)
+    out = np.full(err.shape, np.nan)
+    for run in _runs(traj_id):
+        e2 = err[run] ** 2
+        n = e2.shape[0]
+        if n < 2:
+            continue
+        c = np.vstack([np.zeros((1, e2.shape[1])), np.cumsum(e2, axis=0)])
+        t = np.arange(n)
+        lo, hi = np.maximum(t - k, 0), np.minimum(t + k + 1, n)
+        total = c[hi] - c[lo] - e2  # the window's sum, the tick itself out
+        count = (hi - lo - 1)[:, None]
+        out[run] = np.sqrt(2.0 / np.pi) * np.sqrt(total / count)
+    return out
+
+
+def error_autocorrelation(err: np.ndarray, traj_id: np.ndarray, lag: int = 1) -> np.ndarray:
+    """Per component (n,), the correlation of each error with the one ``lag`` ticks later in the
+    same trajectory (``err`` (T, n), ``traj_id`` as in :func:`mu_oracle`): ~0 for white errors,
+    ~1 for drift. nan for a component with no variation or no pair."""
+    err = np.asarray(err, dtype=np.float64)
+    a, b = [], []
+    for run in _runs(traj_id):
+        e = err[run]
+        if e.shape[0] > lag:
+            a.append(e[:-lag])
+            b.append(e[lag:])
+    if not a:
+        return np.full(err.shape[1], np.nan)
+    x, y = np.concatenate(a), np.concatenate(b)
+    x, y = x - x.mean(axis=0), y - y.mean(axis=0)
+    den = np.sqrt((x**2).sum(axis=0) * (y**2).sum(axis=0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, (x * y).sum(axis=0) / den, np.nan)
 
 
 def heldout_metrics(

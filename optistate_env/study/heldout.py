@@ -23,6 +23,9 @@ Tables and keys use the instances' labels.
      "mu": {gru label: {"spearman": {component: rho, "mean": ...},
                         "within_mu": {component: fraction, "mean": ...}}},
      "mu_raw": {gru label: the same for the network's μ, before the checkpoint's calibration},
+     "mu_oracle": {gru label: the same for the oracle of the true local error level
+                   (:func:`~optistate_env.data.metrics.mu_oracle`, ±ORACLE_HALF_WIDTH ticks),
+                   and "lag1_autocorr": {component: the errors' lag-1 autocorrelation, ...}},
      "base": {gru label: the base filter its windows' x̂ came from},
      "trajectory": {label: {terrain | "all": {"ate_m", "rpe_1m", "drift_h_pct",
                                               "vel_rmse", "trajectories"}}},
@@ -47,7 +50,7 @@ from optistate_env import estimators as registry
 from optistate_env.conventions import STATE_NAMES
 from optistate_env.data.dataset import Dataset, open_dataset
 from optistate_env.data.loaders import split_trajectories, window_starts
-from optistate_env.data.metrics import mu_spearman
+from optistate_env.data.metrics import error_autocorrelation, mu_oracle, mu_spearman
 from optistate_env.data.rebase import base_features, stored_base
 from optistate_env.estimation.recording import replay
 from optistate_env.estimators import EstimatorSpec, parse_specs
@@ -58,7 +61,16 @@ from optistate_env.learning.smoothing import check_tau, smooth_positions
 from optistate_env.metrics import per_component, state_error, state_rmse, trajectory_metrics
 from optistate_env.robots.robot import load_robot
 
-__all__ = ["evaluate_heldout", "features_over", "plot_bars", "plot_mu_band", "plot_timeseries"]
+__all__ = [
+    "ORACLE_HALF_WIDTH",
+    "evaluate_heldout",
+    "features_over",
+    "plot_bars",
+    "plot_mu_band",
+    "plot_timeseries",
+]
+
+ORACLE_HALF_WIDTH = 50  # ticks (0.25 s at 200 Hz): the μ oracle's window on either side
 
 
 def _replayed(ds: Dataset, ticks: Any, specs: list[EstimatorSpec]) -> dict[str, np.ndarray]:
@@ -266,6 +278,16 @@ def evaluate_heldout(
                 "spearman": per_component(np.array(mu_spearman(mu, err))),
                 "within_mu": per_component(np.mean(err <= mu, axis=0)),
             }
+    metrics["mu_oracle"] = {}
+    traj_last = ticks["traj_id"][last].numpy()
+    for name in mus:  # the bound: what knowing the true local error level ranks
+        e = state_error(est[name], truth)
+        mu_o = mu_oracle(e, traj_last, ORACLE_HALF_WIDTH)
+        metrics["mu_oracle"][name] = {
+            "spearman": per_component(np.array(mu_spearman(mu_o, np.abs(e)))),
+            "within_mu": per_component(np.mean(np.abs(e) <= mu_o, axis=0)),
+            "lag1_autocorr": per_component(error_autocorrelation(e, traj_last)),
+        }
     (out / "heldout.json").write_text(json.dumps(metrics, indent=1))
     t_axis = np.arange(len(truth)) * 0.005
     plots = [

@@ -113,7 +113,11 @@ def heldout_section(heldout: dict[str, Any]) -> list[str]:
             "",
             "Per component group (the mean over its three components): the reported μ "
             "(calibrated on the validation split with the base filter's σ where the checkpoint "
-            "has a calibration) and the network's own μ.",
+            "has a calibration), the network's own μ, and the bound: an oracle that knows the "
+            "model's true local error level (the RMS of its errors within ±0.25 s, the tick "
+            "itself left out) but not the tick's own error. Where the errors are white (lag-1 "
+            "autocorrelation ~0, the angular rates) no μ ranks them better than the oracle; "
+            "where they are correlated its neighbours carry the tick's error and it is no bound.",
             "",
             "| estimator | μ | Spearman(μ, abs error): θ, r, ω, v | fraction within μ: θ, r, ω, "
             "v | Spearman, mean | within, mean |",
@@ -121,13 +125,19 @@ def heldout_section(heldout: dict[str, Any]) -> list[str]:
         ]
         for name, m in heldout["mu"].items():
             raw = (heldout.get("mu_raw") or {}).get(name)
-            for kind, mm in (("reported", m), ("network", raw)):
+            oracle = (heldout.get("mu_oracle") or {}).get(name)
+            for kind, mm in (("reported", m), ("network", raw), ("oracle", oracle)):
                 if mm is None or (kind == "network" and mm == m):
                     continue
                 sp = ", ".join(f"{v:.2f}" for v in _groups(mm["spearman"]))
                 wi = ", ".join(f"{v:.2f}" for v in _groups(mm["within_mu"]))
                 L.append(f"| {name} | {kind} | {sp} | {wi} | {mm['spearman']['mean']:.3f} | "
                          f"{mm['within_mu']['mean']:.3f} |")  # fmt: skip
+        auto = {n: o["lag1_autocorr"] for n, o in (heldout.get("mu_oracle") or {}).items()}
+        if auto:
+            L += ["", "The errors' lag-1 autocorrelation (θ, r, ω, v): " + "; ".join(
+                f"{n} " + ", ".join(f"{v:.2f}" for v in _groups(a)) for n, a in auto.items()
+            ) + "."]  # fmt: skip
         L += [""]
     for p in heldout.get("plots", []):
         L += [f"![{p}]({p})", ""]

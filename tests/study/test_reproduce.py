@@ -118,10 +118,15 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
         cal = load_checkpoint(out / path)["mu_calibration"]
         assert cal["fitted_on"]["split"] == "validation"
         assert held_json["mu"][label] != held_json["mu_raw"][label]
+        oracle = held_json["mu_oracle"][label]  # the bound beside them, with the errors' lag-1
+        assert set(oracle) == {"spearman", "within_mu", "lag1_autocorr"}
+        assert all(-1.0 <= v <= 1.0 for v in oracle["lag1_autocorr"].values())
+        assert all(0.0 <= v <= 1.0 for v in oracle["within_mu"].values())
     report = (out / "report.md").read_text()
     for needle in ("Held-out", "Closed loop", "heldout_estimates.png", "robot_flat.gif",
                    "best base", "Base chosen on the training split only",
-                   "fraction within μ: θ, r, ω, v", "| gru | network |"):  # fmt: skip
+                   "fraction within μ: θ, r, ω, v", "| gru | network |", "| gru | oracle |",
+                   "The errors' lag-1 autocorrelation (θ, r, ω, v): gru "):  # fmt: skip
         assert needle in report
     for f in ("heldout_estimates.png", "heldout_rmse.png", "heldout_mu.png", "closed_loop.png",
               "robot_flat.gif", "vit/best.pt", "gru/full/last.pt"):  # fmt: skip
