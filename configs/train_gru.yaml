@@ -12,6 +12,8 @@ data:
   window: 10          # N ticks (5 ms each)
   test_per_terrain: 1 # held-out trajectories per terrain (the paper: one)
   split_seed: 0
+  validation: null    # a dataset whose trajectories (all) are the validation split; then every
+                      # trajectory of data.dataset trains (null: test_per_terrain of it per terrain)
 model:
   variant: full       # full | no_kf | no_vision (full and no_kf need an encoded dataset)
   hidden: 128

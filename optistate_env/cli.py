@@ -490,6 +490,8 @@ DAGGER_HELP: dict[str, str] = {
     "recipe": "train-gru settings file (trained with model.variant=no_vision, from scratch "
     "each round)",
     "base": "the GRUs' base filter, which the rounds' envs run (null: the recipe's model.base)",
+    "validation": "a dataset that validates every round's GRU (train-gru's data.validation; null: "
+    "a split of the round's aggregate)",
     "steps": "training steps per round",
     "eval_every": "steps between validations (on the aggregate's own split) and checkpoints",
     "train_seed": "seed of each round's training",

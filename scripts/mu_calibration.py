@@ -2,14 +2,15 @@
 
 Reproduces the analysis "μ from the base filter's σ" of ``docs/study.md``: for one GRU of a
 ``reproduce`` folder (``gru/LABEL/best.pt``), on its trainer's validation split (the training
-dataset's split, ``trainers.train_gru.make_splits``) and on the study's held-out dataset, the
-absolute errors ``|e|`` of its estimate (position corrections low-passed at ``position_tau``,
-as the study scores them), its μ and the base filter's σ (``√kf_cov`` over the GRU's base,
-:func:`~optistate_env.data.rebase.with_base`). Reported per component group (the mean over its
-components), held out: Spearman of μ and of σ against ``|e|``; the fraction within μ; the
-fraction within ``k·σ`` and within ``k·(a μ + b σ + c)`` (non-negative least squares fitted on
-the validation split, ``k`` the 0.6 quantile there of ``|e|`` over the fit, so that 60 % of the
-validation errors lie within); and the ratio of the held-out to the validation median error.
+dataset's split, or its ``data.validation`` dataset: ``trainers.train_gru.make_splits``) and on the
+study's held-out dataset, the absolute errors ``|e|`` of its estimate (position corrections
+low-passed at ``position_tau``, as the study scores them), its μ and the base filter's σ
+(``√kf_cov`` over the GRU's base, :func:`~optistate_env.data.rebase.with_base`). Reported per
+component group (the mean over its components), held out: Spearman of μ and of σ against ``|e|``;
+the fraction within μ; the fraction within ``k·σ`` and within ``k·(a μ + b σ + c)`` (non-negative
+least squares fitted on the validation split, ``k`` the 0.6 quantile there of ``|e|`` over the fit,
+so that 60 % of the validation errors lie within); and the ratio of the held-out to the validation
+median error.
 
 python scripts/mu_calibration.py STUDY_DIR [LABEL] [POSITION_TAU]   (LABEL default full_inekf)
 """
@@ -117,9 +118,11 @@ def main(argv: list[str]) -> None:
     base = checkpoint["model_config"]["base"]
     model = LearnedEstimator.load(ck, base=base)
     train = open_dataset(study / "dataset")
-    _, val_ids = make_splits(checkpoint["config"], train)
+    vpath = checkpoint["config"]["data"].get("validation")  # its own validation dataset, if any
+    val = open_dataset(vpath) if vpath else train
+    _, val_ids = make_splits(checkpoint["config"], train, val)
     log.info("%s over %s; validation trajectories %s", ck, base, val_ids)
-    figures = report(errors(model, train, val_ids, tau),
+    figures = report(errors(model, val, val_ids, tau),
                      errors(model, open_dataset(study / "heldout"), None, tau))  # fmt: skip
     for name, row in figures.items():
         log.info("%-10s %s", name, "  ".join(f"{k} {v:.2f}" for k, v in row.items()))

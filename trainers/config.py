@@ -60,6 +60,7 @@ class GRUData:
     window: int = MISSING
     test_per_terrain: int = MISSING
     split_seed: int = MISSING
+    validation: str | None = MISSING
 
 
 @dataclass

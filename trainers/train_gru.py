@@ -16,7 +16,8 @@ weight decay 1e-5, batch 64), ``loss``, ``logger`` (TorchRL ``CSVLogger``), ``ch
 brought no lower loss, resume). Training windows are sampled by ``SliceSampler``
 (:func:`~optistate_env.data.loaders.window_batches`) from the training split; the normaliser is
 fitted on the training split only; validation runs on every window of the held-out split (one
-trajectory per terrain). Writes ``{checkpoint.dir or out}/{best,last}.pt``, the CSV logs under
+trajectory per terrain; with ``data.validation``, every trajectory of that dataset, and every one
+of ``data.dataset`` trains). Writes ``{checkpoint.dir or out}/{best,last}.pt``, the CSV logs under
 ``{out}/{exp_name}/`` and ``{out}/metrics.json`` (held-out RMSE per component, GRU vs KF). A
 vision variant's checkpoints also record the encoder that made the dataset's latents
 (``encoder``: its checkpoint path and sha256). Settings out of range (``optim.steps=-1``) are
@@ -112,6 +113,9 @@ SETTINGS_HELP: dict[str, str] = {
     "data.window": "N ticks per input window (the paper: 10)",
     "data.test_per_terrain": "held-out trajectories per terrain (the paper: 1)",
     "data.split_seed": "seed of the train / held-out split",
+    "data.validation": "a dataset folder whose trajectories, all of them, are the validation "
+    "split (stopping, μ calibration); every trajectory of data.dataset then trains (null: "
+    "test_per_terrain trajectories of data.dataset per terrain)",
     "model.variant": "full (KF estimate and depth latents) | no_kf | no_vision",
     "model.hidden": "GRU hidden units",
     "model.layers": "GRU layers",
@@ -188,15 +192,44 @@ def check_config(cfg: dict[str, Any]) -> None:
     check_base(cfg["model"]["base"])
 
 
-def make_dataset(cfg: dict[str, Any]) -> Dataset:
-    """Open the dataset, its ``features`` and ``kf_cov`` over the base filter ``model.base``
-    (replayed on the recorded inputs where the stored rows are another filter's,
-    :func:`~optistate_env.data.rebase.with_base`), with per-tick latents for vision variants
-    (or the "encode first" error)."""
-    ds = with_base(open_dataset(cfg["data"]["dataset"]), check_base(cfg["model"]["base"]))
+def make_dataset(cfg: dict[str, Any], path: str | None = None) -> Dataset:
+    """Open the dataset (``path``, default ``data.dataset``), its ``features`` and ``kf_cov``
+    over the base filter ``model.base`` (replayed on the recorded inputs where the stored rows
+    are another filter's, :func:`~optistate_env.data.rebase.with_base`), with per-tick latents
+    for vision variants (or the "encode first" error)."""
+    path = cfg["data"]["dataset"] if path is None else path
+    ds = with_base(open_dataset(path), check_base(cfg["model"]["base"]))
     return with_latents(
         ds, GRUConfig(**cfg["model"], window=cfg["data"]["window"], latent_dim=_latent_dim(ds))
     )
+
+
+def make_validation(cfg: dict[str, Any], ds: Dataset) -> Dataset:
+    """The dataset the validation split's windows come from: ``data.validation`` opened as
+    :func:`make_dataset` opens the training one (same base filter, latents), else ``ds``.
+
+    Raises:
+        ValueError: a validation folder that is no dataset, lacks latents a vision variant needs
+            or (for a vision variant) whose latents differ in width from the training one's.
+    """
+    path = cfg["data"].get("validation")
+    if not path:
+        return ds
+    try:
+        val = make_dataset(cfg, str(path))
+    except (OSError, ValueError) as e:
+        raise ValueError(f"data.validation: {e}") from e
+    vision = make_model_config(cfg, ds).uses_vision  # (a no-vision model reads no latents)
+    if vision and _latent_dim(ds) != _latent_dim(val):
+        raise ValueError(
+            f"data.validation {path}: its latents ({_latent_shape(val)}) differ from those of "
+            f"data.dataset {ds.root} ({_latent_shape(ds)}): encode both with one encoder"
+        )
+    return val
+
+
+def _latent_shape(ds: Dataset) -> str:
+    return "none" if ds.latents is None else f"{ds.latents.shape[1]} wide"
 
 
 def _latent_dim(ds: Dataset) -> int:
@@ -237,8 +270,19 @@ def make_model_config(cfg: dict[str, Any], ds: Dataset) -> GRUConfig:
     return GRUConfig(**cfg["model"], window=int(cfg["data"]["window"]), latent_dim=_latent_dim(ds))
 
 
-def make_splits(cfg: dict[str, Any], ds: Dataset) -> tuple[list[int], list[int]]:
+def make_splits(
+    cfg: dict[str, Any], ds: Dataset, val: Dataset | None = None
+) -> tuple[list[int], list[int]]:
+    """Training and validation trajectory ids: with ``data.validation`` (``val``, its opened
+    dataset, :func:`make_validation`), every trajectory of ``ds`` and every one of ``val``;
+    else the split of ``ds`` by :func:`~optistate_env.data.loaders.split_trajectories`."""
     d = cfg["data"]
+    if d.get("validation"):
+        val = make_validation(cfg, ds) if val is None else val
+        train_ids, test_ids = ds.trajectory_ids().tolist(), val.trajectory_ids().tolist()
+        if not test_ids:
+            raise ValueError(f"data.validation {d['validation']}: no trajectory in it")
+        return train_ids, test_ids
     train_ids, test_ids = split_trajectories(ds, int(d["test_per_terrain"]), int(d["split_seed"]))
     if not test_ids:
         raise ValueError(
@@ -300,7 +344,7 @@ def make_batches(cfg: dict[str, Any], ds: Dataset, mcfg: GRUConfig):
         ds,
         batch_size=int(cfg["optim"]["batch_size"]),
         window=mcfg.window,
-        split="train",
+        split="all" if d.get("validation") else "train",
         test_per_terrain=int(d["test_per_terrain"]),
         seed=int(d["split_seed"]),
         keys=keys,
@@ -408,7 +452,7 @@ def make_gate(
 
 
 def make_mu_calibration(
-    model: GRUEstimator, val_w: dict[str, torch.Tensor], val_ids: list
+    model: GRUEstimator, val_w: dict[str, torch.Tensor], val_ids: list, dataset: str | None = None
 ) -> dict[str, Any]:
     """The μ calibration (:func:`~optistate_env.learning.calibration.fit_mu_calibration`) of
     ``model`` on the **validation** windows: its μ, the base filter's variances and its errors
@@ -416,15 +460,17 @@ def make_mu_calibration(
     xbar, mu = predict_windows(model, val_w)
     err = np.abs(state_error(xbar.double().numpy(), val_w["truth"].double().numpy()))
     return fit_mu_calibration(mu.double().numpy(), val_w["kf_cov"].double().numpy(), err,
-                              fitted_on={"split": "validation",
-                                         "traj_ids": list(val_ids)})  # fmt: skip
+                              fitted_on={"split": "validation", "traj_ids": list(val_ids),
+                                         **({"dataset": dataset} if dataset else {})})  # fmt: skip
 
 
-def _calibrate_checkpoint(path: Path, val_w: dict[str, torch.Tensor], val_ids: list) -> dict:
+def _calibrate_checkpoint(
+    path: Path, val_w: dict[str, torch.Tensor], val_ids: list, dataset: str
+) -> dict:
     """Fit the μ calibration of the checkpoint at ``path`` and store it there; returns the
     fraction of the validation errors within μ, raw and calibrated (per component)."""
     model = load_model(path)
-    cal = make_mu_calibration(model, val_w, val_ids)
+    cal = make_mu_calibration(model, val_w, val_ids, dataset)
     update_checkpoint(path, mu_calibration=cal)
     xbar, mu = predict_windows(model, val_w)
     err = np.abs(state_error(xbar.double().numpy(), val_w["truth"].double().numpy()))
@@ -499,14 +545,16 @@ def _train(cfg: dict[str, Any], shard: Any = None) -> dict[str, Any]:
     torch.manual_seed(int(cfg["seed"]))
     ds = with_mu_calibration(make_dataset(cfg), cfg["loss"]["mu_calibration"])
     mcfg = make_model_config(cfg, ds)
-    train_ids, test_ids = make_splits(cfg, ds)
+    val_ds = make_validation(cfg, ds)
+    train_ids, test_ids = make_splits(cfg, ds, val_ds)
     norm = make_normaliser(mcfg, ds, train_ids)
     model = make_model(mcfg, norm, ds, train_ids)
     opt, sched = make_optimizer(cfg, model)
     ck = cfg["checkpoint"]
     out = Path(cfg["logger"]["out"])
     ckdir = Path(ck["dir"]) if ck["dir"] else out
-    data_key = {k: cfg["data"][k] for k in ("dataset", "window", "test_per_terrain", "split_seed")}
+    data_keys = ("dataset", "window", "test_per_terrain", "split_seed", "validation")
+    data_key = {k: cfg["data"][k] for k in data_keys}  # (a key a checkpoint lacks: not checked)
     start, best, stale = 0, math.inf, 0  # stale: validations since the best one
     patience = ck["patience"]
     if ck["resume"]:
@@ -532,7 +580,7 @@ def _train(cfg: dict[str, Any], shard: Any = None) -> dict[str, Any]:
     if main:
         logger = make_logger(cfg)
         encoder_record = trained_with_encoder(ds) if mcfg.uses_vision else {}
-        val_w = split_windows(split_rows(ds, test_ids), mcfg.window, ck["eval_max_windows"])
+        val_w = split_windows(split_rows(val_ds, test_ids), mcfg.window, ck["eval_max_windows"])
         train_w = split_windows(split_rows(ds, train_ids), mcfg.window, 4096)
         log.info(
             "GRU %s: %d inputs, %d train / %d held-out trajectories, %d held-out windows, %d steps",
@@ -641,7 +689,7 @@ def _train(cfg: dict[str, Any], shard: Any = None) -> dict[str, Any]:
         result["heldout_best"] = _evaluate(load_model(best_path), val_w)
     # μ calibrated on the validation split, stored in each checkpoint (learning/calibration.py)
     result["mu_calibration"] = {
-        name: _calibrate_checkpoint(ckdir / name, val_w, test_ids)
+        name: _calibrate_checkpoint(ckdir / name, val_w, test_ids, str(val_ds.root))
         for name in ("best.pt", "last.pt")
         if (ckdir / name).exists()
     }

@@ -13,8 +13,8 @@ Round ``k`` (0, 1, ...) of ``rounds``:
    truth (``true_state``); the stored ``action`` is what the MPC got.
 2. **train** the GRU (``trainers.train_gru``, the recipe file ``recipe`` with ``steps``, no
    vision) **from scratch** on the whole aggregate, validated on its own split (one trajectory
-   per terrain of the aggregate); the round's model is the checkpoint of the lowest validation
-   loss (``best.pt``).
+   per terrain of the aggregate), or on the dataset ``validation`` (then the whole aggregate
+   trains); the round's model is the checkpoint of the lowest validation loss (``best.pt``).
 3. **evaluate** it on the held-out dataset ``{out}/heldout``, collected once before round 0
    (``heldout_*`` settings: other seeds, start poses, commands and length than the rounds', the
    MPC fed by the OptiState KF): RMSE per component (``evaluate_heldout``, split ``all``), and
@@ -89,6 +89,9 @@ DAGGER_DEFAULTS: dict[str, Any] = {
     "recipe": "configs/train_gru_tuned.yaml",  # train-gru settings (no vision)
     # the GRU's base filter, which the rounds' envs run (estimator=); None: the recipe's
     "base": None,
+    # a dataset whose trajectories validate every round's GRU (train-gru's data.validation);
+    # None: a split of the round's aggregate (one trajectory per terrain)
+    "validation": None,
     "steps": 1500,
     "eval_every": 500,
     "train_seed": 0,
@@ -110,6 +113,7 @@ DAGGER_TYPES: dict[str, Any] = {
     "heldout_command": str | list[float],
     "address": str | None,
     "base": str | None,
+    "validation": str | None,
     "_on_stage": Any,
 }
 # settings that do not change what a run computes (a resume may change them)
@@ -154,6 +158,7 @@ def _train_config(cfg: dict[str, Any], dataset: Path, round_dir: Path) -> dict[s
             "data.dataset": str(dataset),
             "model.variant": "no_vision",
             **({"model.base": cfg["base"]} if cfg["base"] is not None else {}),
+            **({"data.validation": str(cfg["validation"])} if cfg["validation"] else {}),
             "optim.steps": steps,
             "checkpoint.eval_every": max(1, min(int(cfg["eval_every"]), steps)),
             "checkpoint.dir": str(round_dir),

@@ -8,17 +8,21 @@ Stages, in order (each records itself in ``study.json`` when done; a rerun skips
                    seed): longer than the training ones, from random start poses and headings,
                    random commands, seeds no training trajectory has (so that no model is
                    scored on trajectories it could have memorised, docs/study.md)
+   ``collect_validation`` (profiles with a ``validation`` section: ``standard``) the GRUs'
+                   validation dataset ``validation/``: drawn as the held-out trajectories are,
+                   from seeds of its own; then every training trajectory trains
 3. ``train_vit``   the ViT depth autoencoder (on the training dataset)
-4. ``encode``      latents for every depth frame of both datasets
+4. ``encode``      latents for every depth frame of the datasets
 5. ``choose_base`` the best classical filter (``optistate_kf``, ``linear_kf``, ``inekf``: the
                    lowest mean RMSE over the 12 components) on the GRUs' training split only
 6. ``train_gru``   the GRU variants over the paper's KF: full, no_kf, no_vision (the paper's
                    ablation), and the best-base model: the profile's ``best_base`` variant over
                    the chosen filter (``model.base``; not trained again when that filter is the
                    paper's KF: the paper model of that variant is it). Each is validated on a
-                   split of the training dataset (one trajectory per terrain), stops when that
-                   loss stops falling (``patience``) and is scored as its best checkpoint
-                   (``best.pt``): the validation split is not the held-out dataset
+                   split of the training dataset (one trajectory per terrain), or on the
+                   validation dataset where the profile has one, stops when that loss stops
+                   falling (``patience``) and is scored as its best checkpoint (``best.pt``):
+                   the validation split is not the held-out dataset
 7. ``dagger``      (profiles with a ``dagger`` section: ``standard``) closed-loop data aggregation,
                    :func:`~optistate_env.study.dagger.dagger` in ``dagger/``: rounds of
                    ``ClosedLoop-v0`` collection with the latest no-vision GRU feeding the MPC
@@ -123,6 +127,7 @@ PROFILES: dict[str, dict[str, Any]] = {
             "frames_per_batch": 100,
         },
         "heldout": {"trajectories": 1, "seconds": 2.0},
+        "validation": {"trajectories": 1, "seconds": 2.0},  # as the standard profile's
         "train_vit": {"epochs": 1, "max_steps": 2, "batch_size": 8},
         "train_gru": {
             "steps": 30,
@@ -166,15 +171,18 @@ PROFILES: dict[str, dict[str, Any]] = {
     "standard": {
         "collect": {
             "terrains": "all",
-            "trajectories": 6,  # 5 train, 1 the validation split
+            "trajectories": 6,  # all train (the validation trajectories are a dataset of their own)
             "seconds": 20.0,
             "workers": 2,
             "frames_per_batch": 1000,
-            # drawn as the held-out trajectories are (other seeds, a third of their length), so
-            # the validation split that stops training and calibrates μ sees held-out-like errors
+            # drawn as the held-out trajectories are (other seeds, a third of their length)
             **HELDOUT_COLLECT,
         },
         "heldout": {"trajectories": 2, "seconds": 60.0},
+        # the GRUs' validation split: trajectories drawn as the held-out ones (their 60 s), not
+        # a split of the 20 s training ones: calibrated on 60 s trajectories, μ put 56-59 % of the
+        # held-out errors within in every group (30 % of the positions' before), docs/study.md
+        "validation": {"trajectories": 2, "seconds": 60.0},
         "train_vit": {"epochs": 1, "max_steps": 300, "batch_size": 32},
         "train_gru": {
             "steps": 6000,
@@ -225,6 +233,9 @@ PROFILES: dict[str, dict[str, Any]] = {
 # the held-out trajectories: seeds from seed + HELDOUT_SEED_OFFSET (a training trajectory's is
 # seed + 1000·terrain + k, k < the profile's trajectories), drawn as HELDOUT_COLLECT says
 HELDOUT_SEED_OFFSET = 500
+# the validation trajectories (profiles with a ``validation`` section): seeds from seed + 700,
+# drawn as the held-out ones are, so training stops and μ is calibrated on held-out-like data
+VALIDATION_SEED_OFFSET = 700
 
 REPRODUCE_DEFAULTS: dict[str, Any] = {
     "profile": "quick",
@@ -330,6 +341,29 @@ def _stage_collect_heldout(study: Study, s: dict[str, Any]) -> Any:
     return _collect_into(study, "heldout", cfg)
 
 
+def _stage_collect_validation(study: Study, s: dict[str, Any]) -> Any:
+    """The GRUs' validation dataset ``validation/`` (profiles with a ``validation`` section):
+    drawn as the held-out trajectories are (their length, random poses, headings and
+    commands), from seeds of its own; none: the GRUs validate on a split of the training
+    dataset."""
+    v = s.get("validation")
+    if not v:
+        return {"skipped": "the profile validates on a split of the training dataset"}
+    cfg = {
+        **s["collect"],
+        **HELDOUT_COLLECT,
+        "trajectories": v["trajectories"],
+        "seconds": v["seconds"],
+        "seed": s["seed"] + VALIDATION_SEED_OFFSET,
+    }
+    return _collect_into(study, "validation", cfg)
+
+
+def _validation(study: Study, s: dict[str, Any]) -> str | None:
+    """The GRUs' validation dataset (``data.validation``), or None where the profile has none."""
+    return str(study.out / "validation") if s.get("validation") else None
+
+
 def _stage_train_vit(study: Study, s: dict[str, Any]) -> Any:
     v = s["train_vit"]
     over = {
@@ -358,7 +392,7 @@ def _stage_encode(study: Study, s: dict[str, Any]) -> Any:
                 "batch_size": 32,
             }
         )
-        for name in ("dataset", "heldout")
+        for name in ("dataset", "heldout", *(["validation"] if _validation(study, s) else []))
     }
 
 
@@ -427,6 +461,7 @@ def _gru_cfg(
         "optim.lr": g["lr"],
         "checkpoint.eval_every": g["eval_every"],
         "checkpoint.patience": g["patience"],
+        "data.validation": _validation(study, s),
     }
     if variant == "no_kf":
         # without x̂ there is nothing to add a residual to, nor a KF pose to make relative
@@ -492,6 +527,7 @@ def _stage_dagger(study: Study, s: dict[str, Any]) -> Any:
         "recipe": str(config_path("train_gru_tuned.yaml")),
         # over the best classical filter: the rounds' envs run it, the GRUs read its windows
         "base": study.result("choose_base")["base"],
+        "validation": _validation(study, s),  # the rounds' GRUs validate where the study's do
         "resume": (study.out / "dagger" / "rounds.json").exists(),
     }
     if study.run["engine"] == "ray":
@@ -607,6 +643,7 @@ def _terrains(s: dict[str, Any]) -> list[str]:
 STAGES: dict[str, Callable[[Study, dict[str, Any]], Any]] = {
     "collect": _stage_collect,
     "collect_heldout": _stage_collect_heldout,
+    "collect_validation": _stage_collect_validation,
     "train_vit": _stage_train_vit,
     "encode": _stage_encode,
     "choose_base": _stage_choose_base,

@@ -127,3 +127,62 @@ def test_cli_train_gru_runs(small_dataset, tmp_path, capsys):
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
     assert out["steps"] == 3 and "rmse_kf" in out["heldout"]
+
+
+@pytest.fixture(scope="module")
+def validation_dataset(tmp_path_factory):
+    """One flat trajectory of 200 ticks, seeds of its own: another dataset to validate on."""
+    from optistate_env.data.collect import collect
+    from tests.learning.conftest import SMALL
+
+    out = tmp_path_factory.mktemp("gru_val") / "val"
+    collect({**SMALL, "terrains": "flat", "trajectories": 1, "seed": 77, "out": str(out)})
+    return out
+
+
+def test_a_validation_dataset_validates_and_every_training_trajectory_trains(
+    small_dataset, validation_dataset, tmp_path
+):
+    from optistate_env.learning.checkpoint import load_checkpoint
+
+    over = {"data.validation": str(validation_dataset), "optim.steps": 4,
+            "checkpoint.eval_every": 2}  # fmt: skip
+    r = train(tiny(small_dataset, tmp_path, **over))
+    train_ids = open_dataset(small_dataset).trajectory_ids().tolist()
+    val = open_dataset(validation_dataset)
+    assert r["train_trajectories"] == train_ids and len(train_ids) == 4  # all of them train
+    assert r["test_trajectories"] == val.trajectory_ids().tolist()
+    assert r["heldout_last"]["n"] == val.ticks.shape[0] - 9  # every window of its one trajectory
+    doc = load_checkpoint(tmp_path / "best.pt")
+    assert doc["normaliser"]["fitted_on"]["traj_ids"] == train_ids
+    fitted = doc["mu_calibration"]["fitted_on"]
+    assert fitted["dataset"] == str(validation_dataset) and fitted["split"] == "validation"
+    two = {"optim.steps": 2, "checkpoint.eval_every": 2}
+    split = train(tiny(small_dataset, tmp_path / "split", **two))
+    assert (
+        len(split["train_trajectories"]) == 2
+        and split["heldout_last"]["n"] != r["heldout_last"]["n"]
+    )
+    # a resume validated elsewhere is another run
+    other = tmp_path / "val_copy"
+    shutil.copytree(validation_dataset, other)
+    resume = {**over, "optim.steps": 6, "checkpoint.resume": str(tmp_path / "last.pt")}
+    with pytest.raises(ValueError, match=r"another data config.*validation"):
+        train(tiny(small_dataset, tmp_path / "b", **{**resume, "data.validation": str(other)}))
+    assert train(tiny(small_dataset, tmp_path / "c", **resume))["steps"] == 6
+
+
+def test_a_validation_dataset_needs_the_training_datasets_latents(depth_dataset, tmp_path):
+    enc, bare, narrow = tmp_path / "enc", tmp_path / "bare", tmp_path / "narrow"
+    for d in (enc, bare, narrow):
+        shutil.copytree(depth_dataset, d)
+    n = open_dataset(enc).frames.shape[0]
+    write_latents(enc, torch.randn(n, 128), {"encoder": "random (test)"})
+    write_latents(narrow, torch.randn(n, 64), {"encoder": "random (test)"})
+    full = {"model.variant": "full", "optim.steps": 2, "checkpoint.eval_every": 2}
+    with pytest.raises(ValueError, match=r"data.validation: .*encode it first"):
+        train(tiny(enc, tmp_path / "a", **full, **{"data.validation": str(bare)}))
+    with pytest.raises(ValueError, match=r"data.validation .*latents \(64 wide\) differ"):
+        train(tiny(enc, tmp_path / "b", **full, **{"data.validation": str(narrow)}))
+    with pytest.raises(ValueError, match=r"data.validation: .*missing is not a dataset"):
+        train(tiny(enc, tmp_path / "c", **{"data.validation": str(tmp_path / "missing")}))

@@ -61,7 +61,7 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
     choice = metrics["base_choice"]
     assert set(choice["rmse"]) == {"optistate_kf", "linear_kf", "inekf"}
     assert choice["base"] == min(choice["rmse"], key=lambda b: choice["rmse"][b]["mean"])
-    assert len(choice["trajectories"]) == 2  # one a terrain: the validation split never enters
+    assert len(choice["trajectories"]) == 4  # all train: the validation dataset is its own
     # the held-out dataset: its own trajectories, longer, from random poses, random commands
     from optistate_env.data.dataset import open_dataset
 
@@ -72,6 +72,19 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
     settings = [held_ds.meta["settings"][r["settings_key"]] for r in held]
     assert all(c["start_pose"] == "random" and c["command"] == "random" for c in settings)
     assert all(c["seconds"] > 1.0 for c in settings)  # longer than the training ones
+    # the GRUs' validation dataset: drawn as the held-out one, from seeds of its own; the GRUs
+    # (the DAgger rounds' too) validate and calibrate μ on it, and every training trajectory trains
+    val_ds = open_dataset(out / "validation")
+    val = list(val_ds.trajectory_records().values())
+    val_seeds = {r["seed"] for r in val}
+    assert len(val) == 2 and not val_seeds & (train_seeds | {r["seed"] for r in held})
+    assert {val_ds.meta["settings"][r["settings_key"]]["start_pose"] for r in val} == {"random"}
+    assert val_ds.latents is not None  # encoded, for the vision variants
+    gru_metrics = json.loads((out / "gru" / "full" / "metrics.json").read_text())
+    assert gru_metrics["test_trajectories"] == val_ds.trajectory_ids().tolist()
+    assert gru_metrics["train_trajectories"] == train_ds.trajectory_ids().tolist()
+    round_cfg = torch.load(out / "dagger" / "round_0" / "best.pt", weights_only=True)["config"]
+    assert round_cfg["data"]["validation"] == str(out / "validation")
     starts = held_ds.ticks["true_state"][torch.tensor([0, -1])]
     assert float(starts[0, 3:5].abs().max()) > 0.05  # not at the origin
     tr = metrics["heldout"]["trajectory"]
