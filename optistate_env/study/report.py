@@ -315,6 +315,11 @@ def write_report(study) -> dict[str, Any]:
         + ".",
         "",
     ]
+    v = st.get("collect_validation", {}).get("result") or {}
+    if "trajectories" in v:  # the GRUs' validation split is a dataset of its own
+        L += [f"Validation: {v['trajectories']} trajectories, {v.get('ticks')} ticks, drawn as "
+              "the held-out ones from seeds of their own: the GRUs stop and calibrate μ on "
+              "them, and every trajectory of the dataset trains.", ""]  # fmt: skip
     L += models_section(metrics["models"], metrics["base_choice"], heldout)
     dag_base = metrics["models"].get("dagger", {}).get("base", "optistate_kf")
     L += dagger_section(st.get("dagger", {}).get("result"), dag_base)

@@ -139,7 +139,8 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
     for needle in ("Held-out", "Closed loop", "heldout_estimates.png", "robot_flat.gif",
                    "best base", "Base chosen on the training split only",
                    "fraction within μ: θ, r, ω, v", "| gru | network |", "| gru | oracle |",
-                   "The errors' lag-1 autocorrelation (θ, r, ω, v): gru "):  # fmt: skip
+                   "The errors' lag-1 autocorrelation (θ, r, ω, v): gru ",
+                   "Validation: 2 trajectories"):  # fmt: skip
         assert needle in report
     for f in ("heldout_estimates.png", "heldout_rmse.png", "heldout_mu.png", "closed_loop.png",
               "robot_flat.gif", "vit/best.pt", "gru/full/last.pt"):  # fmt: skip
